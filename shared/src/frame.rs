@@ -1,0 +1,322 @@
+//! Shared-memory payloads and topic names.
+//!
+//! Every payload is `#[repr(C)]`, `Copy`, free of pointers, `ZeroCopySend` for iceoryx2 and
+//! `bytemuck::Pod` (so that the recorder can log it byte for byte). Type names carry a version:
+//! a client built against an older layout fails to connect instead of reading garbage. Change a
+//! layout, bump its version.
+//!
+//! Conventions: quaternions are **w, x, y, z**, `world_from_sensor` (node samples) or
+//! `world_from_segment` (skeleton), world frame ENU; positions in metres, ENU; times are
+//! nanoseconds since the Unix epoch (`CLOCK_REALTIME`, comparable between processes).
+
+use crate::body::{SEGMENT_COUNT, Segment};
+use bytemuck::{Pod, Zeroable};
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use std::fmt;
+use std::net::{Ipv4Addr, SocketAddrV4};
+
+/// Most nodes one service tracks, and so the capacity of the per-node arrays.
+pub const MAX_NODES: usize = 32;
+
+/// An IPv4 node address in shared memory.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.NodeAddr.v1")]
+pub struct NodeAddr {
+    pub ip: [u8; 4],
+    pub port: u16,
+    pub _pad: u16,
+}
+
+impl NodeAddr {
+    pub const UNSET: NodeAddr = NodeAddr {
+        ip: [0; 4],
+        port: 0,
+        _pad: 0,
+    };
+
+    pub fn is_unset(&self) -> bool {
+        *self == NodeAddr::UNSET
+    }
+}
+
+impl From<SocketAddrV4> for NodeAddr {
+    fn from(a: SocketAddrV4) -> NodeAddr {
+        NodeAddr {
+            ip: a.ip().octets(),
+            port: a.port(),
+            _pad: 0,
+        }
+    }
+}
+
+impl From<NodeAddr> for SocketAddrV4 {
+    fn from(a: NodeAddr) -> SocketAddrV4 {
+        SocketAddrV4::new(Ipv4Addr::from(a.ip), a.port)
+    }
+}
+
+impl fmt::Display for NodeAddr {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        SocketAddrV4::from(*self).fmt(f)
+    }
+}
+
+/// Bits of [`NodeSample::flags`].
+pub mod sample_flags {
+    /// `quat_wxyz` holds a quaternion from frame 0x59.
+    pub const HAS_QUATERNION: u32 = 1 << 0;
+    /// `acc_g` holds frame 0x51.
+    pub const HAS_ACCELERATION: u32 = 1 << 1;
+    /// `gyro_dps` holds frame 0x52.
+    pub const HAS_ANGULAR_VELOCITY: u32 = 1 << 2;
+    /// `euler_deg` holds frame 0x53.
+    pub const HAS_EULER: u32 = 1 << 3;
+    /// The sample came from a node in auto-send mode (not an answer to a query).
+    pub const UNSOLICITED: u32 = 1 << 4;
+    /// Replayed from a log, not received live.
+    pub const REPLAYED: u32 = 1 << 5;
+}
+
+/// One reply of one node, as the service received it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.NodeSample.v1")]
+pub struct NodeSample {
+    pub addr: NodeAddr,
+    /// Per-node sample counter, starting at 0 when the node joins the table; a gap means lost
+    /// samples downstream of the service.
+    pub sequence: u64,
+    /// When the reply was received (ns since the Unix epoch).
+    pub receive_time_ns: u64,
+    /// `world_from_sensor`, **w, x, y, z**, ENU (frame 0x59).
+    pub quat_wxyz: [f32; 4],
+    /// Acceleration in the sensor frame, g (frame 0x51).
+    pub acc_g: [f32; 3],
+    /// Angular velocity in the sensor frame, deg/s (frame 0x52).
+    pub gyro_dps: [f32; 3],
+    /// Roll, pitch, yaw, deg, Z-Y-X (frame 0x53).
+    pub euler_deg: [f32; 3],
+    /// [`sample_flags`].
+    pub flags: u32,
+    /// Query-to-reply time, µs; 0 when unknown (auto-send).
+    pub rtt_us: u32,
+    /// Slot of the node in the service's inquiry table.
+    pub slot: u16,
+    pub _pad: u16,
+}
+
+impl NodeSample {
+    pub fn has(&self, flag: u32) -> bool {
+        self.flags & flag != 0
+    }
+}
+
+/// The node samples of one loop iteration, at most one batch per query tick. Several samples of
+/// the same node appear in receive order.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.NodeSamples.v1")]
+pub struct NodeSamples {
+    /// Batch counter of the publishing service.
+    pub batch: u64,
+    /// When the batch was published (ns since the Unix epoch).
+    pub publish_time_ns: u64,
+    pub count: u32,
+    pub _pad: u32,
+    pub samples: [NodeSample; MAX_NODES],
+}
+
+impl Default for NodeSamples {
+    fn default() -> NodeSamples {
+        NodeSamples::zeroed()
+    }
+}
+
+impl NodeSamples {
+    /// The filled part of the batch.
+    pub fn as_slice(&self) -> &[NodeSample] {
+        &self.samples[..(self.count as usize).min(MAX_NODES)]
+    }
+
+    /// Appends a sample; returns it back if the batch is full.
+    pub fn push(&mut self, s: NodeSample) -> Result<(), NodeSample> {
+        let n = self.count as usize;
+        if n >= MAX_NODES {
+            return Err(s);
+        }
+        self.samples[n] = s;
+        self.count += 1;
+        Ok(())
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.count as usize >= MAX_NODES
+    }
+
+    pub fn clear(&mut self) {
+        self.count = 0;
+    }
+}
+
+/// One segment of a skeleton frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.SegmentPose.v1")]
+pub struct SegmentPose {
+    /// `world_from_segment`, **w, x, y, z**, ENU.
+    pub orientation_wxyz: [f32; 4],
+    /// Segment origin (proximal joint), metres, ENU.
+    pub position_m: [f32; 3],
+    /// The node the orientation comes from; unset when none is bound.
+    pub source: NodeAddr,
+    /// Age of the node sample the orientation comes from, µs at the frame time.
+    pub data_age_us: u32,
+    /// 1 when the orientation comes from a live node sample, 0 when held at the T-pose.
+    pub valid: u8,
+    pub _pad: [u8; 3],
+}
+
+/// The 17-segment skeleton, once per query cycle after calibration.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.SkeletonFrame.v1")]
+pub struct SkeletonFrame {
+    pub frame: u64,
+    /// Frame time (ns since the Unix epoch).
+    pub time_ns: u64,
+    /// Id of the calibration in force (its creation time in ms since the Unix epoch).
+    pub calibration_id: u64,
+    /// Body height of the calibration, metres.
+    pub body_height_m: f32,
+    /// Segments in [`Segment`] id order.
+    pub segments: [SegmentPose; SEGMENT_COUNT],
+}
+
+impl Default for SkeletonFrame {
+    fn default() -> SkeletonFrame {
+        SkeletonFrame::zeroed()
+    }
+}
+
+impl SkeletonFrame {
+    pub fn segment(&self, s: Segment) -> &SegmentPose {
+        &self.segments[s.index()]
+    }
+}
+
+/// Names of every iceoryx2 service flextrack opens, under one prefix so that parallel tests and
+/// several installations never cross-talk.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Topics {
+    prefix: String,
+}
+
+impl Default for Topics {
+    fn default() -> Topics {
+        Topics::new(Topics::DEFAULT_PREFIX)
+    }
+}
+
+impl Topics {
+    pub const DEFAULT_PREFIX: &'static str = "flextrack";
+
+    pub fn new(prefix: &str) -> Topics {
+        Topics {
+            prefix: prefix.trim_end_matches('/').to_owned(),
+        }
+    }
+
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Publish-subscribe [`NodeSamples`], and the event service of the same name.
+    pub fn node_samples(&self) -> String {
+        format!("{}/nodes/samples", self.prefix)
+    }
+
+    /// Publish-subscribe [`SkeletonFrame`], and the event service of the same name.
+    pub fn skeleton(&self) -> String {
+        format!("{}/skeleton", self.prefix)
+    }
+
+    /// Publish-subscribe inquiry-table changes.
+    pub fn table_events(&self) -> String {
+        format!("{}/nodes/events", self.prefix)
+    }
+
+    /// Publish-subscribe service statistics, 1 Hz.
+    pub fn statistics(&self) -> String {
+        format!("{}/stats", self.prefix)
+    }
+
+    /// Request-response: a new calibration for the running service.
+    pub fn calibration(&self) -> String {
+        format!("{}/calibration", self.prefix)
+    }
+
+    /// Publish-subscribe: the calibration tool's prompts (which pose it waits for).
+    pub fn calibration_prompts(&self) -> String {
+        format!("{}/calibration/prompts", self.prefix)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_are_versioned() {
+        // SAFETY-free: type_name is an unsafe fn only because iceoryx2 trusts its result.
+        #[allow(unsafe_code)]
+        let names = unsafe {
+            [
+                NodeSample::type_name(),
+                NodeSamples::type_name(),
+                SkeletonFrame::type_name(),
+            ]
+        };
+        assert_eq!(
+            names,
+            [
+                "flextrack.NodeSample.v1",
+                "flextrack.NodeSamples.v1",
+                "flextrack.SkeletonFrame.v1"
+            ]
+        );
+    }
+
+    #[test]
+    fn batch_holds_at_least_32_nodes() {
+        let mut b = NodeSamples::default();
+        for i in 0..MAX_NODES {
+            assert!(
+                b.push(NodeSample {
+                    slot: i as u16,
+                    ..NodeSample::default()
+                })
+                .is_ok()
+            );
+        }
+        assert!(b.is_full());
+        assert!(b.push(NodeSample::default()).is_err());
+        assert_eq!(b.as_slice().len(), 32);
+    }
+
+    #[test]
+    fn addresses_round_trip() {
+        let a: SocketAddrV4 = "127.0.1.3:9250".parse().expect("addr");
+        let n = NodeAddr::from(a);
+        assert_eq!(SocketAddrV4::from(n), a);
+        assert_eq!(n.to_string(), "127.0.1.3:9250");
+    }
+
+    #[test]
+    fn topics_share_one_prefix() {
+        let t = Topics::new("test-42/");
+        assert_eq!(t.node_samples(), "test-42/nodes/samples");
+        assert!(t.skeleton().starts_with("test-42/"));
+    }
+}

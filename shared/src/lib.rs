@@ -1,0 +1,11 @@
+//! `flextrack-shared`: what every flextrack process agrees on, and nothing that does I/O.
+//!
+//! - [`wire`]: the JY901 serial protocol (frames and commands), streaming decoder.
+//! - [`math`]: quaternion math of the calibration (paper, section 3.1).
+//! - [`body`]: the 17 body segments, their tree, proportions and forward kinematics.
+//! - [`frame`]: the shared-memory payloads and the topic names.
+
+pub mod body;
+pub mod frame;
+pub mod math;
+pub mod wire;
