@@ -3,9 +3,11 @@
 //! - [`wire`]: the JY901 serial protocol (frames and commands), streaming decoder.
 //! - [`math`]: quaternion math of the calibration (paper, section 3.1).
 //! - [`body`]: the 17 body segments, their tree, proportions and forward kinematics.
+//! - [`bvh`]: BVH files: parse, write, forward kinematics, joint-to-segment mapping.
 //! - [`frame`]: the shared-memory payloads and the topic names.
 
 pub mod body;
+pub mod bvh;
 pub mod frame;
 pub mod math;
 pub mod wire;

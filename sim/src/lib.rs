@@ -1,1 +1,548 @@
-pub fn x() {}
+//! `flextrack-sim`: emulated JY901 + ESP-12S nodes on loopback, worn by a virtual performer.
+//!
+//! [`Emulator::start`] binds one UDP socket per node (default `127.0.1.1:9250`,
+//! `127.0.1.2:9250`, ...), draws the hidden session (body height, heading, which node sits on
+//! which segment, how each is strapped) from the seed, and serves queries until stopped. The
+//! hidden session is available as [`Truth`] for tests and benchmarks only.
+
+pub mod clip;
+pub mod node;
+pub mod performer;
+pub mod pose;
+
+use anyhow::{Context, bail};
+use clip::Clip;
+use flextrack_shared::body::{BodyModel, Segment};
+use flextrack_shared::bvh::Bvh;
+use flextrack_shared::math::{Rotation, quat_to_wxyz};
+use flextrack_shared::wire::{FrameType, OutputRate};
+use nalgebra::Vector3;
+use node::{Mode, Node, NodeSpec, Presence, SensorModel};
+use performer::{Activity, Execution, Performer, script_calibration};
+use pose::Gesture;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::net::{Ipv4Addr, SocketAddrV4, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// What the performer does.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Motion {
+    /// Hold one gesture (with sway).
+    Hold(Gesture),
+    Idle,
+    Walk,
+    Wave,
+    /// T-pose, the calibration gestures, then walking.
+    Calibrate,
+    /// Play a BVH file, looping.
+    Bvh(PathBuf),
+}
+
+impl std::str::FromStr for Motion {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Motion, String> {
+        Ok(match s {
+            "idle" => Motion::Idle,
+            "walk" => Motion::Walk,
+            "wave" => Motion::Wave,
+            "calibrate" => Motion::Calibrate,
+            "tpose" | "t-pose" => Motion::Hold(Gesture::TPose),
+            f if f.to_ascii_lowercase().ends_with(".bvh") => Motion::Bvh(PathBuf::from(f)),
+            g => Motion::Hold(g.parse().map_err(|_| {
+                format!(
+                    "unknown motion {g:?}: use idle, walk, wave, calibrate, tpose, upper-limbs, \
+                     left-leg, right-leg, arms-down or a .bvh file"
+                )
+            })?),
+        })
+    }
+}
+
+/// How nodes are strapped on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Strapping {
+    /// Any rotation, uniformly drawn per node.
+    #[default]
+    Random,
+    /// Board axes aligned with the segment axes.
+    Aligned,
+}
+
+/// Everything the emulator needs to know.
+#[derive(Debug, Clone)]
+pub struct SimConfig {
+    pub nodes: usize,
+    /// Address of node 1; node k gets the k-th address after it... (last octet + k - 1).
+    pub base_addr: Ipv4Addr,
+    pub port: u16,
+    /// Segments that wear a node.
+    pub segments: Vec<Segment>,
+    /// Frames each reply carries.
+    pub frames: Vec<FrameType>,
+    pub mode: Mode,
+    pub motion: Motion,
+    /// Seed of the hidden session; random when `None`.
+    pub seed: Option<u64>,
+    pub height_m: Option<f64>,
+    pub heading_deg: Option<f64>,
+    pub strapping: Strapping,
+    /// Orientation noise per axis, degrees.
+    pub noise_deg: f64,
+    /// Largest yaw drift, degrees per minute (each node draws its own within +-this).
+    pub drift_deg_per_min: f64,
+    pub execution: Execution,
+    /// `(node number, seconds)`: the node goes silent at that time.
+    pub drops: Vec<(usize, f64)>,
+    /// `(node number, seconds)`: the node comes (back) at that time; silent before if it has no
+    /// earlier drop.
+    pub joins: Vec<(usize, f64)>,
+    pub truth: Option<PathBuf>,
+}
+
+impl Default for SimConfig {
+    fn default() -> SimConfig {
+        SimConfig {
+            nodes: 17,
+            base_addr: Ipv4Addr::new(127, 0, 1, 1),
+            port: 9250,
+            segments: Segment::ALL.to_vec(),
+            frames: vec![FrameType::Quaternion],
+            mode: Mode::Query,
+            motion: Motion::Walk,
+            seed: None,
+            height_m: None,
+            heading_deg: None,
+            strapping: Strapping::Random,
+            noise_deg: 0.2,
+            drift_deg_per_min: 0.5,
+            execution: Execution::default(),
+            drops: Vec::new(),
+            joins: Vec::new(),
+            truth: None,
+        }
+    }
+}
+
+/// The hidden ground truth of a session. Only tests and benchmarks read it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    pub seed: u64,
+    pub body_height_m: f64,
+    pub heading_deg: f64,
+    pub nodes: Vec<TruthNode>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthNode {
+    pub number: usize,
+    /// `"127.0.1.3:9250"`.
+    pub address: String,
+    pub segment: Segment,
+    /// `segment_from_sensor`, w, x, y, z.
+    pub strapping_wxyz: [f64; 4],
+    pub drift_deg_per_min: f64,
+}
+
+impl Truth {
+    pub fn load(path: &Path) -> anyhow::Result<Truth> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading truth file {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    }
+
+    pub fn segment_of(&self, addr: &str) -> Option<Segment> {
+        self.nodes
+            .iter()
+            .find(|n| n.address == addr)
+            .map(|n| n.segment)
+    }
+}
+
+/// Address of node `number` (1-based).
+pub fn node_address(base: Ipv4Addr, port: u16, number: usize) -> anyhow::Result<SocketAddrV4> {
+    let ip = u32::from(base)
+        .checked_add(number as u32 - 1)
+        .filter(|ip| Ipv4Addr::from(*ip).is_loopback() || !base.is_loopback())
+        .with_context(|| format!("node {number} falls outside the loopback range from {base}"))?;
+    Ok(SocketAddrV4::new(Ipv4Addr::from(ip), port))
+}
+
+/// Draws the hidden session from the seed.
+fn draw_session(cfg: &SimConfig, seed: u64) -> anyhow::Result<(BodyModel, f64, Vec<NodeSpec>)> {
+    if cfg.nodes == 0 {
+        bail!("--nodes must be at least 1");
+    }
+    if cfg.segments.is_empty() {
+        bail!("no segments to place nodes on");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let height = cfg.height_m.unwrap_or_else(|| rng.random_range(1.50..2.00));
+    if !(0.5..=2.5).contains(&height) {
+        bail!("body height {height} m is outside 0.5..2.5 m");
+    }
+    let heading = cfg
+        .heading_deg
+        .map(f64::to_radians)
+        .unwrap_or_else(|| rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
+    // Placement: one node per declared segment (in a random order); with more nodes than
+    // segments the extra ones ride along on random segments; with fewer, the first segments in
+    // id order are worn.
+    let mut worn: Vec<Segment> = cfg.segments.clone();
+    worn.sort();
+    worn.dedup();
+    worn.truncate(cfg.nodes);
+    while worn.len() < cfg.nodes {
+        let s = cfg.segments[rng.random_range(0..cfg.segments.len())];
+        worn.push(s);
+    }
+    worn.shuffle(&mut rng);
+    let mut specs = Vec::with_capacity(cfg.nodes);
+    for (i, seg) in worn.into_iter().enumerate() {
+        let number = i + 1;
+        let strap = match cfg.strapping {
+            Strapping::Aligned => Rotation::identity(),
+            Strapping::Random => random_rotation(&mut rng),
+        };
+        let drift = rng.random_range(-1.0..=1.0) * cfg.drift_deg_per_min;
+        let mut changes: Vec<(f64, bool)> = Vec::new();
+        for &(n, t) in &cfg.drops {
+            if n == number {
+                changes.push((t, false));
+            }
+        }
+        for &(n, t) in &cfg.joins {
+            if n == number {
+                changes.push((t, true));
+            }
+        }
+        changes.sort_by(|a, b| a.0.total_cmp(&b.0));
+        specs.push(NodeSpec {
+            number,
+            addr: node_address(cfg.base_addr, cfg.port, number)?,
+            model: SensorModel {
+                segment: seg,
+                segment_from_sensor: strap,
+                drift_rad_per_s: drift.to_radians() / 60.0,
+                noise_rad: cfg.noise_deg.to_radians(),
+            },
+            presence: Presence { changes },
+        });
+    }
+    Ok((BodyModel::from_height(height), heading, specs))
+}
+
+/// A uniformly distributed rotation (Shoemake's method).
+pub fn random_rotation(rng: &mut impl Rng) -> Rotation {
+    let (u1, u2, u3): (f64, f64, f64) = (rng.random(), rng.random(), rng.random());
+    let tau = std::f64::consts::TAU;
+    let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
+    let q = nalgebra::Quaternion::new(
+        b * (tau * u3).cos(),
+        a * (tau * u2).sin(),
+        a * (tau * u2).cos(),
+        b * (tau * u3).sin(),
+    );
+    Rotation::from_quaternion(q)
+}
+
+/// A running emulator.
+pub struct Emulator {
+    pub truth: Truth,
+    pub performer: Arc<Performer>,
+    pub nodes: Vec<Arc<Node>>,
+    pub epoch: Instant,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Emulator {
+    /// Binds every node's socket and starts serving.
+    pub fn start(cfg: &SimConfig) -> anyhow::Result<Emulator> {
+        let seed = cfg.seed.unwrap_or_else(rand::random);
+        let (body, heading, specs) = draw_session(cfg, seed)?;
+        let truth = Truth {
+            seed,
+            body_height_m: body.height_m,
+            heading_deg: heading.to_degrees(),
+            nodes: specs
+                .iter()
+                .map(|s| TruthNode {
+                    number: s.number,
+                    address: s.addr.to_string(),
+                    segment: s.model.segment,
+                    strapping_wxyz: quat_to_wxyz(&s.model.segment_from_sensor),
+                    drift_deg_per_min: s.model.drift_rad_per_s.to_degrees() * 60.0,
+                })
+                .collect(),
+        };
+        let performer = Arc::new(Performer::new(
+            body.clone(),
+            heading,
+            cfg.execution,
+            ChaCha8Rng::seed_from_u64(seed ^ 0x005E_ED0F_BEEF),
+        ));
+        script_motion(&performer, &cfg.motion, &body)?;
+        if let Some(path) = &cfg.truth {
+            write_atomically(path, &serde_json::to_string_pretty(&truth)?)
+                .with_context(|| format!("writing truth file {}", path.display()))?;
+        }
+        let epoch = Instant::now();
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut nodes = Vec::new();
+        let mut sockets = Vec::new();
+        for spec in specs {
+            let socket = UdpSocket::bind(spec.addr).with_context(|| {
+                format!(
+                    "binding node {} to {} (is another emulator running?)",
+                    spec.number, spec.addr
+                )
+            })?;
+            let rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(spec.number as u64 * 7919));
+            let node = Arc::new(Node::new(
+                spec,
+                performer.clone(),
+                epoch,
+                &cfg.frames,
+                OutputRate::Hz100,
+                rng,
+            ));
+            if let Mode::AutoSend { .. } = cfg.mode {
+                node.set_rate_register(0);
+            }
+            nodes.push(node);
+            sockets.push(socket);
+        }
+        let mut threads = Vec::new();
+        for (node, socket) in nodes.iter().zip(sockets) {
+            let node = node.clone();
+            let stop = stop.clone();
+            let mode = cfg.mode;
+            let t = std::thread::Builder::new()
+                .name(format!("node-{}", node.spec.number))
+                .spawn(move || node.serve(&socket, mode, &stop))
+                .context("spawning a node thread")?;
+            threads.push(t);
+        }
+        Ok(Emulator {
+            truth,
+            performer,
+            nodes,
+            epoch,
+            stop,
+            threads,
+        })
+    }
+
+    /// Seconds since the nodes started.
+    pub fn now(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+
+    /// Stops every node and waits for their threads.
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// Puts the motion on the performer's timeline.
+fn script_motion(p: &Performer, motion: &Motion, body: &BodyModel) -> anyhow::Result<()> {
+    match motion {
+        Motion::Hold(g) => p.push(0.5, p.hold(*g), 1.0, 0.0),
+        Motion::Idle => {}
+        Motion::Walk => p.push(0.5, Activity::Walk, 1.0, 0.0),
+        Motion::Wave => p.push(0.5, Activity::Wave, 1.0, 0.0),
+        Motion::Calibrate => {
+            script_calibration(
+                p,
+                &[Gesture::UpperLimbs, Gesture::LeftLeg, Gesture::RightLeg],
+                1.0,
+            );
+        }
+        Motion::Bvh(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading BVH file {}", path.display()))?;
+            let bvh = Bvh::parse(&text).with_context(|| format!("parsing {}", path.display()))?;
+            let name = path
+                .file_name()
+                .map_or("clip".into(), |n| n.to_string_lossy().into_owned());
+            let clip = Clip::from_bvh(&bvh, &name, body)
+                .with_context(|| format!("mapping {} onto the 17 segments", path.display()))?;
+            if !clip.unmapped.is_empty() {
+                tracing::warn!(
+                    "{}: no joint for {:?}; those segments follow their parents",
+                    path.display(),
+                    clip.unmapped
+                );
+            }
+            p.push(0.0, Activity::Clip(Arc::new(clip)), 0.0, 0.0);
+        }
+    }
+    Ok(())
+}
+
+/// Writes `text` to `path` through a temporary file and a rename.
+pub fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp~");
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// Parses `NODE@SECONDS`.
+pub fn parse_node_at(s: &str) -> Result<(usize, f64), String> {
+    let (n, t) = s
+        .split_once('@')
+        .ok_or_else(|| format!("{s:?}: expected NODE@SECONDS, e.g. 5@3.5"))?;
+    let n: usize = n
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?}: node number {n:?} is not a positive integer"))?;
+    let t: f64 = t
+        .trim()
+        .trim_end_matches('s')
+        .parse()
+        .map_err(|_| format!("{s:?}: time {t:?} is not a number of seconds"))?;
+    if n == 0 || t.is_nan() || t < 0.0 {
+        return Err(format!("{s:?}: nodes count from 1 and times from 0"));
+    }
+    Ok((n, t))
+}
+
+/// Parses `--segments full|upper|lower|A,B,C`.
+pub fn parse_segments(s: &str) -> Result<Vec<Segment>, String> {
+    match s {
+        "full" | "all" => Ok(Segment::ALL.to_vec()),
+        "upper" => Ok(Segment::UPPER.to_vec()),
+        "lower" => Ok(Segment::LOWER.to_vec()),
+        list => list
+            .split(',')
+            .map(|n| n.trim().parse::<Segment>().map_err(|e| e.to_string()))
+            .collect(),
+    }
+}
+
+/// A comma-separated list as one command-line value (clap would read a `Vec` as many values).
+#[derive(Debug, Clone, PartialEq)]
+pub struct List<T>(pub Vec<T>);
+
+impl std::str::FromStr for List<Segment> {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        parse_segments(s).map(List)
+    }
+}
+
+impl std::str::FromStr for List<FrameType> {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        parse_frames(s).map(List)
+    }
+}
+
+/// Parses `--frames acc,gyro,angle,quat`.
+pub fn parse_frames(s: &str) -> Result<Vec<FrameType>, String> {
+    s.split(',')
+        .map(|n| {
+            let t = FrameType::from_short_name(n.trim()).ok_or_else(|| {
+                format!("unknown frame {n:?}: use time, acc, gyro, angle, mag, quat, ...")
+            })?;
+            if t == FrameType::RegisterRead {
+                return Err("the register-read reply is not a streamed frame".into());
+            }
+            Ok(t)
+        })
+        .collect()
+}
+
+/// The direction a bone of `seg` points in the world, for a pose.
+pub fn bone_direction(
+    body: &BodyModel,
+    world_from_segment: &Rotation,
+    seg: Segment,
+) -> Vector3<f64> {
+    (world_from_segment * body.tip(seg)).normalize()
+}
+
+/// Runs the emulator until `stop` is set, printing a status line every `status` interval.
+pub fn run(cfg: &SimConfig, stop: &AtomicBool, status: Option<Duration>) -> anyhow::Result<()> {
+    let emu = Emulator::start(cfg)?;
+    let first = emu
+        .nodes
+        .first()
+        .map(|n| n.spec.addr.to_string())
+        .unwrap_or_default();
+    let last = emu
+        .nodes
+        .last()
+        .map(|n| n.spec.addr.to_string())
+        .unwrap_or_default();
+    eprintln!(
+        "flextrack-sim: {} nodes {first} .. {last}, {} mode, motion {:?}, seed {}, body {:.2} m, heading {:.0} deg",
+        emu.nodes.len(),
+        match cfg.mode {
+            Mode::Query => "query".to_owned(),
+            Mode::AutoSend { hz, .. } => format!("auto-send {hz} Hz"),
+        },
+        cfg.motion,
+        emu.truth.seed,
+        emu.truth.body_height_m,
+        emu.truth.heading_deg
+    );
+    eprintln!("query a node with one byte, e.g.: flextrack-sim query {first}   (Ctrl-C stops)");
+    let mut last_counts: Vec<u64> = vec![0; emu.nodes.len()];
+    let mut last_time = Instant::now();
+    let mut next_status = status.map(|every| Instant::now() + every);
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+        let (Some(every), Some(due)) = (status, next_status) else {
+            continue;
+        };
+        if Instant::now() < due {
+            continue;
+        }
+        next_status = Some(due + every);
+        let dt = last_time.elapsed().as_secs_f64();
+        last_time = Instant::now();
+        let rates: Vec<f64> = emu
+            .nodes
+            .iter()
+            .zip(last_counts.iter_mut())
+            .map(|(n, last)| {
+                let c = n.counters.replies.load(Ordering::Relaxed);
+                let r = (c - *last) as f64 / dt;
+                *last = c;
+                r
+            })
+            .collect();
+        let total: f64 = rates.iter().sum();
+        let min = rates.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = rates.iter().copied().fold(0.0, f64::max);
+        let (_, activity) = emu.performer.activity_at(emu.now());
+        eprintln!(
+            "t={:6.1}s  {activity:<12} replies {total:7.0}/s (per node {min:.0}..{max:.0})",
+            emu.now()
+        );
+    }
+    emu.stop();
+    Ok(())
+}

@@ -1,0 +1,919 @@
+//! BVH (Biovision Hierarchy): parse from text, write to text, forward kinematics, and the
+//! mapping of a file's joints onto the 17 body segments.
+//!
+//! Rotation channels are applied in the order the file writes them (`Zrotation Xrotation
+//! Yrotation` means `R = Rz * Rx * Ry`, `v_parent = R * v_joint`), degrees, per joint: a reader
+//! must honour each joint's own order. Root translation channels give the root position
+//! directly. BVH files are conventionally Y-up; [`BvhAxes`] works out where the character faces
+//! from its rest pose.
+
+use crate::body::{SEGMENT_COUNT, Segment};
+use crate::math::Rotation;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use std::fmt::Write as _;
+
+/// One channel of a joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channel {
+    Xposition,
+    Yposition,
+    Zposition,
+    Xrotation,
+    Yrotation,
+    Zrotation,
+}
+
+impl Channel {
+    fn parse(s: &str) -> Option<Channel> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "xposition" => Channel::Xposition,
+            "yposition" => Channel::Yposition,
+            "zposition" => Channel::Zposition,
+            "xrotation" => Channel::Xrotation,
+            "yrotation" => Channel::Yrotation,
+            "zrotation" => Channel::Zrotation,
+            _ => return None,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Channel::Xposition => "Xposition",
+            Channel::Yposition => "Yposition",
+            Channel::Zposition => "Zposition",
+            Channel::Xrotation => "Xrotation",
+            Channel::Yrotation => "Yrotation",
+            Channel::Zrotation => "Zrotation",
+        }
+    }
+
+    pub fn is_rotation(self) -> bool {
+        matches!(
+            self,
+            Channel::Xrotation | Channel::Yrotation | Channel::Zrotation
+        )
+    }
+
+    fn axis(self) -> Vector3<f64> {
+        match self {
+            Channel::Xposition | Channel::Xrotation => Vector3::x(),
+            Channel::Yposition | Channel::Yrotation => Vector3::y(),
+            Channel::Zposition | Channel::Zrotation => Vector3::z(),
+        }
+    }
+}
+
+/// A joint of the hierarchy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Joint {
+    pub name: String,
+    pub parent: Option<usize>,
+    /// Offset from the parent joint, in the parent's frame, file units.
+    pub offset: Vector3<f64>,
+    pub channels: Vec<Channel>,
+    /// Index of this joint's first channel in a motion line.
+    pub first_channel: usize,
+    /// Offset of the `End Site`, if the joint has one.
+    pub end_site: Option<Vector3<f64>>,
+}
+
+/// A parsed BVH file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bvh {
+    /// Joints in file order; parents come before their children.
+    pub joints: Vec<Joint>,
+    pub frame_time: f64,
+    /// One line of channel values per frame.
+    pub frames: Vec<Vec<f64>>,
+}
+
+/// What is wrong with a BVH text, and where.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BvhError {
+    #[error("line {line}: expected {expected}, found {found:?}")]
+    Unexpected {
+        line: usize,
+        expected: &'static str,
+        found: String,
+    },
+    #[error("unexpected end of file: expected {0}")]
+    Eof(&'static str),
+    #[error("line {line}: unknown channel {name:?}")]
+    UnknownChannel { line: usize, name: String },
+    #[error("line {line}: {found:?} is not a number")]
+    NotANumber { line: usize, found: String },
+    #[error(
+        "the file declares {declared} frames but has {found} motion values for {channels} channels per frame"
+    )]
+    FrameCount {
+        declared: usize,
+        found: usize,
+        channels: usize,
+    },
+    #[error("Frame Time must be positive, got {0}")]
+    FrameTime(f64),
+    #[error("the hierarchy has no joints")]
+    Empty,
+}
+
+struct Tokens<'a> {
+    items: Vec<(usize, &'a str)>,
+    pos: usize,
+}
+
+impl<'a> Tokens<'a> {
+    fn new(text: &'a str) -> Tokens<'a> {
+        let items = text
+            .lines()
+            .enumerate()
+            .flat_map(|(i, l)| l.split_whitespace().map(move |t| (i + 1, t)))
+            .collect();
+        Tokens { items, pos: 0 }
+    }
+
+    fn next(&mut self, what: &'static str) -> Result<(usize, &'a str), BvhError> {
+        let t = self
+            .items
+            .get(self.pos)
+            .copied()
+            .ok_or(BvhError::Eof(what))?;
+        self.pos += 1;
+        Ok(t)
+    }
+
+    fn peek(&self) -> Option<&'a str> {
+        self.items.get(self.pos).map(|t| t.1)
+    }
+
+    fn expect(&mut self, word: &'static str) -> Result<usize, BvhError> {
+        let (line, t) = self.next(word)?;
+        if t.eq_ignore_ascii_case(word) {
+            Ok(line)
+        } else {
+            Err(BvhError::Unexpected {
+                line,
+                expected: word,
+                found: t.to_owned(),
+            })
+        }
+    }
+
+    fn number(&mut self, what: &'static str) -> Result<f64, BvhError> {
+        let (line, t) = self.next(what)?;
+        t.parse::<f64>().map_err(|_| BvhError::NotANumber {
+            line,
+            found: t.to_owned(),
+        })
+    }
+
+    fn vec3(&mut self) -> Result<Vector3<f64>, BvhError> {
+        Ok(Vector3::new(
+            self.number("offset x")?,
+            self.number("offset y")?,
+            self.number("offset z")?,
+        ))
+    }
+}
+
+impl Bvh {
+    /// Parses a BVH text.
+    pub fn parse(text: &str) -> Result<Bvh, BvhError> {
+        let mut tk = Tokens::new(text);
+        tk.expect("HIERARCHY")?;
+        tk.expect("ROOT")?;
+        let mut joints = Vec::new();
+        let mut channel_count = 0;
+        parse_joint(&mut tk, None, &mut joints, &mut channel_count)?;
+        if tk.peek().is_some_and(|t| t.eq_ignore_ascii_case("ROOT")) {
+            // A second root: not supported by the importers we target; reject clearly.
+            let (line, t) = tk.next("MOTION")?;
+            return Err(BvhError::Unexpected {
+                line,
+                expected: "MOTION (only one ROOT is supported)",
+                found: t.to_owned(),
+            });
+        }
+        tk.expect("MOTION")?;
+        tk.expect("Frames:")?;
+        let declared = tk.number("frame count")?;
+        let declared = if declared >= 0.0 && declared.fract() == 0.0 {
+            declared as usize
+        } else {
+            return Err(BvhError::FrameCount {
+                declared: 0,
+                found: 0,
+                channels: channel_count,
+            });
+        };
+        tk.expect("Frame")?;
+        tk.expect("Time:")?;
+        let frame_time = tk.number("frame time")?;
+        if frame_time.is_nan() || frame_time <= 0.0 {
+            return Err(BvhError::FrameTime(frame_time));
+        }
+        let mut values = Vec::with_capacity(declared * channel_count);
+        while tk.peek().is_some() {
+            values.push(tk.number("motion value")?);
+        }
+        if values.len() != declared * channel_count {
+            return Err(BvhError::FrameCount {
+                declared,
+                found: values.len(),
+                channels: channel_count,
+            });
+        }
+        let frames = if channel_count == 0 {
+            vec![Vec::new(); declared]
+        } else {
+            values.chunks(channel_count).map(<[f64]>::to_vec).collect()
+        };
+        Ok(Bvh {
+            joints,
+            frame_time,
+            frames,
+        })
+    }
+
+    /// Channels per motion line.
+    pub fn channel_count(&self) -> usize {
+        self.joints.iter().map(|j| j.channels.len()).sum()
+    }
+
+    /// Index of the joint called `name` (exact match).
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// Children of joint `i`.
+    pub fn children(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
+        self.joints
+            .iter()
+            .enumerate()
+            .filter(move |(_, j)| j.parent == Some(i))
+            .map(|(k, _)| k)
+    }
+
+    /// Local rotation (`parent_from_joint`) and root translation of joint `i` in `frame`.
+    pub fn local(&self, frame: &[f64], i: usize) -> (Rotation, Option<Vector3<f64>>) {
+        let j = &self.joints[i];
+        let mut r = Rotation::identity();
+        let mut t = Vector3::zeros();
+        let mut has_t = false;
+        for (k, c) in j.channels.iter().enumerate() {
+            let v = frame.get(j.first_channel + k).copied().unwrap_or(0.0);
+            if c.is_rotation() {
+                r *= Rotation::from_axis_angle(
+                    &nalgebra::Unit::new_unchecked(c.axis()),
+                    v.to_radians(),
+                );
+            } else {
+                t += c.axis() * v;
+                has_t = true;
+            }
+        }
+        (r, has_t.then_some(t))
+    }
+
+    /// World rotations and positions of every joint in `frame` (file axes and units).
+    pub fn forward_kinematics(&self, frame: &[f64]) -> (Vec<Rotation>, Vec<Vector3<f64>>) {
+        let n = self.joints.len();
+        let mut rot = vec![Rotation::identity(); n];
+        let mut pos = vec![Vector3::zeros(); n];
+        for i in 0..n {
+            let (r, t) = self.local(frame, i);
+            match self.joints[i].parent {
+                None => {
+                    rot[i] = r;
+                    pos[i] = t.unwrap_or(self.joints[i].offset);
+                }
+                Some(p) => {
+                    rot[i] = rot[p] * r;
+                    pos[i] = pos[p] + rot[p] * self.joints[i].offset;
+                }
+            }
+        }
+        (rot, pos)
+    }
+
+    /// Rest-pose (all channels zero) positions of every joint, the root at its offset.
+    pub fn rest_positions(&self) -> Vec<Vector3<f64>> {
+        let mut out = vec![Vector3::zeros(); self.joints.len()];
+        for (i, j) in self.joints.iter().enumerate() {
+            out[i] = match j.parent {
+                None => j.offset,
+                Some(p) => out[p] + j.offset,
+            };
+        }
+        out
+    }
+
+    /// The text of this file, numbers with six decimals.
+    pub fn to_text(&self) -> String {
+        let mut s = String::from("HIERARCHY\n");
+        for (i, j) in self.joints.iter().enumerate() {
+            if j.parent.is_none() {
+                self.write_joint(&mut s, i, 0);
+            }
+        }
+        let _ = writeln!(s, "MOTION\nFrames: {}", self.frames.len());
+        let _ = writeln!(s, "Frame Time: {:.6}", self.frame_time);
+        for f in &self.frames {
+            write_motion_line(&mut s, f);
+        }
+        s
+    }
+
+    fn write_joint(&self, s: &mut String, i: usize, depth: usize) {
+        let j = &self.joints[i];
+        let ind = "\t".repeat(depth);
+        let kind = if j.parent.is_none() { "ROOT" } else { "JOINT" };
+        let _ = writeln!(s, "{ind}{kind} {}\n{ind}{{", j.name);
+        let _ = writeln!(
+            s,
+            "{ind}\tOFFSET {:.6} {:.6} {:.6}",
+            j.offset.x, j.offset.y, j.offset.z
+        );
+        let names: Vec<_> = j.channels.iter().map(|c| c.name()).collect();
+        let _ = writeln!(s, "{ind}\tCHANNELS {} {}", names.len(), names.join(" "));
+        for c in self.children(i).collect::<Vec<_>>() {
+            self.write_joint(s, c, depth + 1);
+        }
+        if let Some(e) = j.end_site {
+            let _ = writeln!(
+                s,
+                "{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {:.6} {:.6} {:.6}\n{ind}\t}}",
+                e.x, e.y, e.z
+            );
+        }
+        let _ = writeln!(s, "{ind}}}");
+    }
+}
+
+/// One motion line, values separated by spaces, six decimals.
+pub fn write_motion_line(s: &mut String, values: &[f64]) {
+    for (k, v) in values.iter().enumerate() {
+        if k > 0 {
+            s.push(' ');
+        }
+        let _ = write!(s, "{v:.6}");
+    }
+    s.push('\n');
+}
+
+fn parse_joint(
+    tk: &mut Tokens<'_>,
+    parent: Option<usize>,
+    joints: &mut Vec<Joint>,
+    channel_count: &mut usize,
+) -> Result<(), BvhError> {
+    let (_, name) = tk.next("joint name")?;
+    let index = joints.len();
+    tk.expect("{")?;
+    tk.expect("OFFSET")?;
+    let offset = tk.vec3()?;
+    let mut channels = Vec::new();
+    if tk
+        .peek()
+        .is_some_and(|t| t.eq_ignore_ascii_case("CHANNELS"))
+    {
+        tk.expect("CHANNELS")?;
+        let n = tk.number("channel count")?;
+        if !(0.0..=6.0).contains(&n) || n.fract() != 0.0 {
+            return Err(BvhError::NotANumber {
+                line: 0,
+                found: format!("{n} channels"),
+            });
+        }
+        for _ in 0..n as usize {
+            let (line, c) = tk.next("channel name")?;
+            channels.push(Channel::parse(c).ok_or_else(|| BvhError::UnknownChannel {
+                line,
+                name: c.to_owned(),
+            })?);
+        }
+    }
+    joints.push(Joint {
+        name: name.to_owned(),
+        parent,
+        offset,
+        first_channel: *channel_count,
+        channels,
+        end_site: None,
+    });
+    *channel_count += joints[index].channels.len();
+    loop {
+        let (line, t) = tk.next("JOINT, End Site or }")?;
+        if t.eq_ignore_ascii_case("JOINT") {
+            parse_joint(tk, Some(index), joints, channel_count)?;
+        } else if t.eq_ignore_ascii_case("End") {
+            tk.expect("Site")?;
+            tk.expect("{")?;
+            tk.expect("OFFSET")?;
+            joints[index].end_site = Some(tk.vec3()?);
+            tk.expect("}")?;
+        } else if t == "}" {
+            return Ok(());
+        } else {
+            return Err(BvhError::Unexpected {
+                line,
+                expected: "JOINT, End Site or }",
+                found: t.to_owned(),
+            });
+        }
+    }
+}
+
+/// Joint names a file may use for each segment, most specific first, compared without case and
+/// without a namespace prefix (`mixamorig:LeftArm` is `leftarm`). Covers this project's own
+/// names, CMU / MotionBuilder (`LeftArm`, `LeftForeArm`, `LeftUpLeg`, `LeftLeg`), Mixamo, and
+/// Unity HumanBodyBones (`Hips`, `LeftUpperArm`, `LeftLowerArm`, `LeftLowerLeg`).
+pub fn segment_name_candidates(s: Segment) -> &'static [&'static str] {
+    use Segment::*;
+    match s {
+        Pelvis => &["pelvis", "hips", "hip", "root"],
+        Sternum => &[
+            "sternum",
+            "spine2",
+            "upperchest",
+            "chest",
+            "spine1",
+            "thorax",
+            "spine",
+        ],
+        Head => &["head"],
+        LeftShoulder => &["leftshoulder", "leftcollar", "lcollar", "leftclavicle"],
+        LeftUpperArm => &["leftupperarm", "leftarm", "lshldr"],
+        LeftForearm => &["leftforearm", "leftlowerarm", "lforearm"],
+        LeftHand => &["lefthand", "lhand"],
+        RightShoulder => &["rightshoulder", "rightcollar", "rcollar", "rightclavicle"],
+        RightUpperArm => &["rightupperarm", "rightarm", "rshldr"],
+        RightForearm => &["rightforearm", "rightlowerarm", "rforearm"],
+        RightHand => &["righthand", "rhand"],
+        LeftUpperLeg => &["leftupperleg", "leftupleg", "leftthigh", "lthigh"],
+        LeftLowerLeg => &["leftlowerleg", "leftleg", "leftshin", "lshin"],
+        LeftFoot => &["leftfoot", "lfoot"],
+        RightUpperLeg => &["rightupperleg", "rightupleg", "rightthigh", "rthigh"],
+        RightLowerLeg => &["rightlowerleg", "rightleg", "rightshin", "rshin"],
+        RightFoot => &["rightfoot", "rfoot"],
+    }
+}
+
+/// A joint name without namespace and case: `mixamorig:LeftArm` -> `leftarm`.
+pub fn normalized_joint_name(name: &str) -> String {
+    let base = name.rsplit([':', '|']).next().unwrap_or(name);
+    base.chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .collect::<String>()
+        .to_ascii_lowercase()
+}
+
+/// Which joint of a file drives each segment, found by name.
+pub fn map_segments_by_name(bvh: &Bvh) -> [Option<usize>; SEGMENT_COUNT] {
+    let names: Vec<String> = bvh
+        .joints
+        .iter()
+        .map(|j| normalized_joint_name(&j.name))
+        .collect();
+    let mut map = [None; SEGMENT_COUNT];
+    for s in Segment::ALL {
+        for cand in segment_name_candidates(s) {
+            if let Some(i) = names.iter().position(|n| n == cand)
+                && !map.contains(&Some(i))
+            {
+                map[s.index()] = Some(i);
+                break;
+            }
+        }
+    }
+    map
+}
+
+/// The axes of a BVH file: `body_from_file` turns file vectors into this project's body frame
+/// (`x` right, `y` forward, `z` up). Up is the file's `+Y`; right is found from the rest pose
+/// (right hip minus left hip, or shoulders), so a file whose character faces `+Z` or `-Z` both
+/// play the right way round.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BvhAxes {
+    pub body_from_file: Rotation,
+}
+
+impl BvhAxes {
+    /// The usual convention: Y up, character facing `+Z`, so its right is `-X`.
+    pub fn y_up_facing_z() -> BvhAxes {
+        BvhAxes::from_right_up(-Vector3::x(), Vector3::y())
+    }
+
+    /// From the file's right and up directions.
+    pub fn from_right_up(right: Vector3<f64>, up: Vector3<f64>) -> BvhAxes {
+        let up = up.normalize();
+        let right = (right - up * up.dot(&right)).normalize();
+        let forward = up.cross(&right);
+        // Rows: the body axes expressed in file coordinates.
+        let m = Matrix3::from_rows(&[right.transpose(), forward.transpose(), up.transpose()]);
+        BvhAxes {
+            body_from_file: UnitQuaternion::from_rotation_matrix(
+                &Rotation3::from_matrix_unchecked(m),
+            ),
+        }
+    }
+
+    /// Detects the axes from the rest pose of a file mapped with `map`.
+    pub fn detect(bvh: &Bvh, map: &[Option<usize>; SEGMENT_COUNT]) -> BvhAxes {
+        let rest = bvh.rest_positions();
+        let pair = |l: Segment, r: Segment| match (map[l.index()], map[r.index()]) {
+            (Some(a), Some(b)) => Some(rest[b] - rest[a]),
+            _ => None,
+        };
+        let right = pair(Segment::LeftUpperLeg, Segment::RightUpperLeg)
+            .or_else(|| pair(Segment::LeftUpperArm, Segment::RightUpperArm))
+            .filter(|v| {
+                let h = Vector3::new(v.x, 0.0, v.z);
+                h.norm() > 1e-9
+            });
+        match right {
+            Some(r) => BvhAxes::from_right_up(r, Vector3::y()),
+            None => BvhAxes::y_up_facing_z(),
+        }
+    }
+
+    pub fn to_body(&self, v: &Vector3<f64>) -> Vector3<f64> {
+        self.body_from_file * v
+    }
+
+    pub fn rotation_to_body(&self, r: &Rotation) -> Rotation {
+        self.body_from_file * r * self.body_from_file.inverse()
+    }
+}
+
+/// Decomposes `r` into the three rotation angles (radians) of `order`, such that
+/// `r = R_order[0](a) * R_order[1](b) * R_order[2](c)`. The axes must be distinct.
+pub fn euler_from_rotation(order: [Channel; 3], r: &Rotation) -> Option<[f64; 3]> {
+    let idx = |c: Channel| match c {
+        Channel::Xrotation => Some(0usize),
+        Channel::Yrotation => Some(1),
+        Channel::Zrotation => Some(2),
+        _ => None,
+    };
+    let (i, j, k) = (idx(order[0])?, idx(order[1])?, idx(order[2])?);
+    if i == j || j == k || i == k {
+        return None;
+    }
+    // Parity of the permutation (i, j, k) of (0, 1, 2).
+    let s = if (j + 3 - i) % 3 == 1 { 1.0 } else { -1.0 };
+    let m = r.to_rotation_matrix().into_inner();
+    let b = (s * m[(i, k)]).clamp(-1.0, 1.0).asin();
+    let (a, c) = if m[(i, k)].abs() < 1.0 - 1e-10 {
+        (
+            (-s * m[(j, k)]).atan2(m[(k, k)]),
+            (-s * m[(i, j)]).atan2(m[(i, i)]),
+        )
+    } else {
+        // Gimbal lock: only a + c (or a - c) is defined; put it all in a.
+        ((s * m[(k, j)]).atan2(m[(j, j)]), 0.0)
+    };
+    Some([a, b, c])
+}
+
+/// The rotation of three angles (radians) in `order`.
+pub fn rotation_from_euler(order: [Channel; 3], angles: [f64; 3]) -> Rotation {
+    let mut r = Rotation::identity();
+    for (c, a) in order.iter().zip(angles) {
+        r *= Rotation::from_axis_angle(&nalgebra::Unit::new_unchecked(c.axis()), a);
+    }
+    r
+}
+
+/// Of the two angle triples that give the same rotation (`(a, b, c)` and
+/// `(a + π, π - b, c + π)`), each shifted by whole turns, the one closest to `previous`
+/// (degrees in, degrees out): keeps Euler curves continuous between frames.
+pub fn unwrap_euler_deg(angles: [f64; 3], previous: [f64; 3]) -> [f64; 3] {
+    let near = |x: f64, p: f64| x - 360.0 * ((x - p) / 360.0).round();
+    let candidates = [
+        angles,
+        [angles[0] + 180.0, 180.0 - angles[1], angles[2] + 180.0],
+    ];
+    let mut best = angles;
+    let mut best_d = f64::INFINITY;
+    for c in candidates {
+        let v = [
+            near(c[0], previous[0]),
+            near(c[1], previous[1]),
+            near(c[2], previous[2]),
+        ];
+        let d: f64 = (0..3).map(|k| (v[k] - previous[k]).abs()).sum();
+        if d < best_d {
+            best_d = d;
+            best = v;
+        }
+    }
+    best
+}
+
+/// Length unit of a BVH this project writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Units {
+    #[default]
+    Centimetres,
+    Metres,
+}
+
+impl Units {
+    pub fn per_metre(self) -> f64 {
+        match self {
+            Units::Centimetres => 100.0,
+            Units::Metres => 1.0,
+        }
+    }
+}
+
+/// Writes this project's 17-segment skeleton as BVH: joints named as the segments, Y up, the
+/// character facing `+Z` (so its right is `-X`), T-pose rest from the body model, root channels
+/// `Xposition Yposition Zposition Zrotation Xrotation Yrotation`, joints `Zrotation Xrotation
+/// Yrotation`. Angles are unwrapped from frame to frame.
+#[derive(Debug, Clone)]
+pub struct SkeletonBvh {
+    pub hierarchy: Bvh,
+    axes: BvhAxes,
+    units: Units,
+    previous: Option<Vec<f64>>,
+}
+
+/// Rotation channel order of every joint the skeleton writer emits.
+pub const SKELETON_ROTATION_ORDER: [Channel; 3] =
+    [Channel::Zrotation, Channel::Xrotation, Channel::Yrotation];
+
+impl SkeletonBvh {
+    /// The hierarchy for `body`, with no frames yet.
+    pub fn new(body: &crate::body::BodyModel, units: Units, frame_time: f64) -> SkeletonBvh {
+        let axes = BvhAxes::y_up_facing_z();
+        let to_file = |v: Vector3<f64>| axes.body_from_file.inverse() * v * units.per_metre();
+        let mut joints = Vec::with_capacity(SEGMENT_COUNT);
+        let mut first = 0;
+        for s in Segment::ALL {
+            let channels = if s.parent().is_none() {
+                vec![
+                    Channel::Xposition,
+                    Channel::Yposition,
+                    Channel::Zposition,
+                    Channel::Zrotation,
+                    Channel::Xrotation,
+                    Channel::Yrotation,
+                ]
+            } else {
+                SKELETON_ROTATION_ORDER.to_vec()
+            };
+            let n = channels.len();
+            joints.push(Joint {
+                name: s.name().to_owned(),
+                parent: s.parent().map(|p| p.index()),
+                offset: if s.parent().is_none() {
+                    Vector3::zeros()
+                } else {
+                    to_file(body.offset(s))
+                },
+                channels,
+                first_channel: first,
+                end_site: s.bone_child().is_none().then(|| to_file(body.tip(s))),
+            });
+            first += n;
+        }
+        SkeletonBvh {
+            hierarchy: Bvh {
+                joints,
+                frame_time,
+                frames: Vec::new(),
+            },
+            axes,
+            units,
+            previous: None,
+        }
+    }
+
+    /// The motion line of one skeleton pose: pelvis position (world ENU, metres) and every
+    /// segment's `world_from_segment`.
+    pub fn frame_values(
+        &mut self,
+        pelvis_position: &nalgebra::Point3<f64>,
+        world_from_segment: &[Rotation; SEGMENT_COUNT],
+    ) -> Vec<f64> {
+        let to_file = self.axes.body_from_file.inverse();
+        let p = to_file * pelvis_position.coords * self.units.per_metre();
+        let mut values = Vec::with_capacity(6 + 3 * (SEGMENT_COUNT - 1));
+        values.extend_from_slice(&[p.x, p.y, p.z]);
+        for s in Segment::ALL {
+            let local = match s.parent() {
+                None => world_from_segment[s.index()],
+                Some(par) => {
+                    world_from_segment[par.index()].inverse() * world_from_segment[s.index()]
+                }
+            };
+            let file = to_file * local * self.axes.body_from_file;
+            let e = euler_from_rotation(SKELETON_ROTATION_ORDER, &file).unwrap_or([0.0; 3]);
+            values.extend(e.iter().map(|a| a.to_degrees()));
+        }
+        if let Some(prev) = &self.previous {
+            for k in (3..values.len()).step_by(3) {
+                let u = unwrap_euler_deg(
+                    [values[k], values[k + 1], values[k + 2]],
+                    [prev[k], prev[k + 1], prev[k + 2]],
+                );
+                values[k..k + 3].copy_from_slice(&u);
+            }
+        }
+        self.previous = Some(values.clone());
+        values
+    }
+
+    /// Reads back the pose of a motion line written by [`SkeletonBvh::frame_values`] (or any
+    /// file with this hierarchy): pelvis position in metres and `world_from_segment`.
+    pub fn pose_of(
+        &self,
+        bvh: &Bvh,
+        frame: &[f64],
+    ) -> (nalgebra::Point3<f64>, [Rotation; SEGMENT_COUNT]) {
+        let (rot, pos) = bvh.forward_kinematics(frame);
+        let mut out = [Rotation::identity(); SEGMENT_COUNT];
+        for s in Segment::ALL {
+            if let Some(i) = bvh.joint_index(s.name()) {
+                out[s.index()] = self.axes.rotation_to_body(&rot[i]);
+            }
+        }
+        let root = pos.first().copied().unwrap_or_default();
+        let p = self.axes.to_body(&root) / self.units.per_metre();
+        (nalgebra::Point3::from(p), out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SMALL: &str = "HIERARCHY
+ROOT Hips
+{
+\tOFFSET 0 0 0
+\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+\tJOINT LeftUpLeg
+\t{
+\t\tOFFSET 10 0 0
+\t\tCHANNELS 3 Xrotation Yrotation Zrotation
+\t\tEnd Site
+\t\t{
+\t\t\tOFFSET 0 -40 0
+\t\t}
+\t}
+\tJOINT RightUpLeg
+\t{
+\t\tOFFSET -10 0 0
+\t\tCHANNELS 3 Zrotation Xrotation Yrotation
+\t\tEnd Site
+\t\t{
+\t\t\tOFFSET 0 -40 0
+\t\t}
+\t}
+}
+MOTION
+Frames: 2
+Frame Time: 0.033333
+0 90 0 0 0 0 0 0 0 0 0 0
+1 90 2 0 0 90 90 0 0 0 90 0
+";
+
+    #[test]
+    fn parses_and_writes_back() {
+        let b = Bvh::parse(SMALL).expect("parse");
+        assert_eq!(b.joints.len(), 3);
+        assert_eq!(b.channel_count(), 12);
+        assert_eq!(b.frames.len(), 2);
+        assert_eq!(b.joints[2].channels[0], Channel::Zrotation);
+        let again = Bvh::parse(&b.to_text()).expect("reparse");
+        assert_eq!(again.joints, b.joints);
+        assert_eq!(again.frames.len(), 2);
+        assert!((again.frame_time - 0.033333).abs() < 1e-9);
+    }
+
+    #[test]
+    fn channel_order_is_honoured() {
+        let b = Bvh::parse(SMALL).expect("parse");
+        let (rot, pos) = b.forward_kinematics(&b.frames[1]);
+        assert!((pos[0] - Vector3::new(1.0, 90.0, 2.0)).norm() < 1e-9);
+        // Root: Yrotation 90 after Z0 X0. LeftUpLeg: X90 then Y0 Z0, so the leg (-Y) turns
+        // about X to -Z in the hips frame, then the hips' Y90 turns -Z into -X.
+        let left_end = rot[1] * Vector3::new(0.0, -40.0, 0.0);
+        let expected = rot[0] * Vector3::new(0.0, 0.0, -40.0);
+        assert!(
+            (left_end - expected).norm() < 1e-9,
+            "{left_end} vs {expected}"
+        );
+        // RightUpLeg writes Z X Y: Z0, X90, Y0: the same leg rotation.
+        let right_end = rot[2] * Vector3::new(0.0, -40.0, 0.0);
+        assert!((right_end - expected).norm() < 1e-9);
+    }
+
+    #[test]
+    fn errors_say_what_and_where() {
+        let bad = SMALL.replace(
+            "Xrotation Yrotation Zrotation",
+            "Xrotation Yrotation Wrotation",
+        );
+        assert!(matches!(
+            Bvh::parse(&bad),
+            Err(BvhError::UnknownChannel { line: 9, .. })
+        ));
+        let short = SMALL.replace("Frames: 2", "Frames: 3");
+        assert!(matches!(
+            Bvh::parse(&short),
+            Err(BvhError::FrameCount { .. })
+        ));
+        assert!(Bvh::parse("").is_err());
+    }
+
+    #[test]
+    fn names_map_across_conventions() {
+        assert_eq!(
+            normalized_joint_name("mixamorig:LeftForeArm"),
+            "leftforearm"
+        );
+        let b = Bvh::parse(SMALL).expect("parse");
+        let map = map_segments_by_name(&b);
+        assert_eq!(map[Segment::Pelvis.index()], Some(0));
+        assert_eq!(map[Segment::LeftUpperLeg.index()], Some(1));
+        assert_eq!(map[Segment::RightUpperLeg.index()], Some(2));
+        // Left hip at +X, right at -X: right is -X, so the character faces +Z.
+        let axes = BvhAxes::detect(&b, &map);
+        let fwd = axes.body_from_file.inverse() * Vector3::y();
+        assert!((fwd - Vector3::z()).norm() < 1e-9, "{fwd}");
+    }
+
+    #[test]
+    fn euler_round_trips_in_every_order() {
+        use Channel::*;
+        let orders = [
+            [Xrotation, Yrotation, Zrotation],
+            [Xrotation, Zrotation, Yrotation],
+            [Yrotation, Xrotation, Zrotation],
+            [Yrotation, Zrotation, Xrotation],
+            [Zrotation, Xrotation, Yrotation],
+            [Zrotation, Yrotation, Xrotation],
+        ];
+        for order in orders {
+            for angles in [
+                [0.3, -0.7, 2.9],
+                [-2.0, 1.2, 0.1],
+                [0.0, 0.0, 0.0],
+                [3.0, -1.5, -3.0],
+            ] {
+                let r = rotation_from_euler(order, angles);
+                let back = euler_from_rotation(order, &r).expect("distinct axes");
+                let r2 = rotation_from_euler(order, back);
+                assert!(r.angle_to(&r2) < 1e-9, "{order:?} {angles:?} -> {back:?}");
+            }
+        }
+        assert!(
+            euler_from_rotation([Xrotation, Xrotation, Zrotation], &Rotation::identity()).is_none()
+        );
+    }
+
+    #[test]
+    fn unwrapping_keeps_angles_continuous() {
+        let u = unwrap_euler_deg([-179.0, 10.0, 5.0], [179.0, 10.0, 5.0]);
+        assert!((u[0] - 181.0).abs() < 1e-9, "{u:?}");
+        let order = SKELETON_ROTATION_ORDER;
+        let a = [170.0f64, 80.0, -30.0];
+        let alt = [a[0] + 180.0, 180.0 - a[1], a[2] + 180.0];
+        let r1 = rotation_from_euler(order, a.map(f64::to_radians));
+        let r2 = rotation_from_euler(order, alt.map(f64::to_radians));
+        assert!(
+            r1.angle_to(&r2) < 1e-9,
+            "the alternative triple is the same rotation"
+        );
+    }
+
+    #[test]
+    fn skeleton_bvh_reads_back_the_pose() {
+        use crate::body::{BodyModel, tpose_orientations};
+        use nalgebra::Point3;
+        let body = BodyModel::from_height(1.8);
+        let mut w = SkeletonBvh::new(&body, Units::Centimetres, 1.0 / 60.0);
+        let mut pose = tpose_orientations(0.7);
+        pose[Segment::LeftForearm.index()] = Rotation::from_euler_angles(0.3, -1.1, 2.0);
+        pose[Segment::Head.index()] = Rotation::from_euler_angles(-0.4, 0.2, 0.9);
+        let pelvis = Point3::new(0.5, -1.0, 0.95);
+        let line = w.frame_values(&pelvis, &pose);
+        let mut file = w.hierarchy.clone();
+        file.frames.push(line);
+        let text = file.to_text();
+        let parsed = Bvh::parse(&text).expect("parse");
+        assert_eq!(parsed.joints.len(), 17);
+        assert_eq!(parsed.frames.len(), 1);
+        let (p, back) = w.pose_of(&parsed, &parsed.frames[0]);
+        assert!((p - pelvis).norm() < 1e-5, "{p}");
+        for s in Segment::ALL {
+            assert!(back[s.index()].angle_to(&pose[s.index()]) < 1e-6, "{s}");
+        }
+        // Y up: the head is above the pelvis in file coordinates.
+        let rest = parsed.rest_positions();
+        let head = parsed.joint_index("Head").expect("head");
+        assert!(rest[head].y > 50.0);
+    }
+}

@@ -1,0 +1,262 @@
+//! `flextrack-sim`: parses flags and hands over to the library.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use flextrack_shared::body::Segment;
+use flextrack_shared::wire::{Decoder, Frame, FrameType};
+use flextrack_sim::node::Mode;
+use flextrack_sim::performer::Execution;
+use flextrack_sim::{List, Motion, SimConfig, Strapping, parse_node_at};
+use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+/// Emulated WitMotion JY901 + ESP-12S motion-capture nodes on loopback, worn by a virtual
+/// performer. Each node answers a one-byte UDP query with JY901 frames.
+#[derive(Parser, Debug)]
+#[command(version, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Cmd>,
+    #[command(flatten)]
+    sim: SimArgs,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Send one query byte to a node (real or emulated) and print the decoded frames.
+    Query {
+        /// Node address, e.g. 127.0.1.1:9250.
+        addr: SocketAddr,
+        /// Number of queries.
+        #[arg(long, default_value_t = 1)]
+        count: usize,
+        /// Seconds to wait for each reply.
+        #[arg(long, default_value_t = 0.5)]
+        timeout: f64,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct SimArgs {
+    /// Number of nodes.
+    #[arg(long, default_value_t = 17)]
+    nodes: usize,
+    /// Address of node 1; node k listens on the k-th address from here (loopback only).
+    #[arg(long, default_value = "127.0.1.1")]
+    base_addr: Ipv4Addr,
+    /// UDP port of every node.
+    #[arg(long, default_value_t = 9250)]
+    port: u16,
+    /// Segments that wear a node: full, upper, lower, or a list such as Pelvis,Head,LeftHand.
+    #[arg(long, default_value = "full")]
+    segments: List<Segment>,
+    /// Frames in every reply, in TYPE order: any of time, acc, gyro, angle, mag, quat.
+    #[arg(long, default_value = "quat")]
+    frames: List<FrameType>,
+    /// Motion: idle, walk, wave, calibrate, tpose, upper-limbs, left-leg, right-leg, arms-down,
+    /// or a BVH file to play back.
+    #[arg(long, default_value = "walk")]
+    motion: Motion,
+    /// Auto-send at this frequency (Hz) instead of answering queries.
+    #[arg(long)]
+    auto_send: Option<f64>,
+    /// Largest random delay after each auto-send period, milliseconds.
+    #[arg(long, default_value_t = 2.0)]
+    auto_jitter_ms: f64,
+    /// Where auto-sending nodes send (default: whoever last sent them a datagram).
+    #[arg(long)]
+    target: Option<SocketAddr>,
+    /// Seed of the hidden session (body, heading, placement, strapping); random if omitted.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Body height in metres (random 1.50-2.00 if omitted).
+    #[arg(long)]
+    height: Option<f64>,
+    /// Heading the subject faces, degrees counter-clockwise from north (random if omitted).
+    #[arg(long)]
+    heading: Option<f64>,
+    /// Strap every node aligned with its segment instead of at a random rotation.
+    #[arg(long)]
+    aligned: bool,
+    /// Orientation noise per axis, degrees.
+    #[arg(long, default_value_t = 0.2)]
+    noise_deg: f64,
+    /// Largest yaw drift of a node, degrees per minute.
+    #[arg(long, default_value_t = 0.5)]
+    drift_deg_per_min: f64,
+    /// Standard deviation of a gesture's shape from one execution to the next, degrees.
+    #[arg(long, default_value_t = 4.0)]
+    execution_sd_deg: f64,
+    /// NODE@SECONDS: node goes silent then (repeatable).
+    #[arg(long, value_parser = parse_node_at)]
+    drop: Vec<(usize, f64)>,
+    /// NODE@SECONDS: node appears then (repeatable; silent before unless dropped earlier).
+    #[arg(long, value_parser = parse_node_at)]
+    join: Vec<(usize, f64)>,
+    /// Write the hidden ground truth (placement, strapping) as JSON. For tests only.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Print no status line.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Some(Cmd::Query {
+            addr,
+            count,
+            timeout,
+        }) => query(addr, count, timeout),
+        None => run(cli.sim),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("flextrack-sim: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(a: SimArgs) -> anyhow::Result<()> {
+    let mode = match a.auto_send {
+        None => Mode::Query,
+        Some(hz) if hz > 0.0 && hz <= 1000.0 => Mode::AutoSend {
+            hz,
+            jitter: Duration::from_secs_f64(a.auto_jitter_ms.max(0.0) / 1000.0),
+            target: a.target,
+        },
+        Some(hz) => anyhow::bail!("--auto-send {hz}: the frequency must be in (0, 1000] Hz"),
+    };
+    if let Some(t) = a.target {
+        anyhow::ensure!(
+            t.ip().is_loopback(),
+            "--target {t}: the emulator only sends to loopback addresses"
+        );
+    }
+    anyhow::ensure!(
+        a.base_addr.is_loopback(),
+        "--base-addr {}: the emulator only listens on loopback addresses",
+        a.base_addr
+    );
+    let cfg = SimConfig {
+        nodes: a.nodes,
+        base_addr: a.base_addr,
+        port: a.port,
+        segments: a.segments.0,
+        frames: a.frames.0,
+        mode,
+        motion: a.motion,
+        seed: a.seed,
+        height_m: a.height,
+        heading_deg: a.heading,
+        strapping: if a.aligned {
+            Strapping::Aligned
+        } else {
+            Strapping::Random
+        },
+        noise_deg: a.noise_deg,
+        drift_deg_per_min: a.drift_deg_per_min,
+        execution: Execution {
+            shape_sd_deg: a.execution_sd_deg,
+            ..Execution::default()
+        },
+        drops: a.drop,
+        joins: a.join,
+        truth: a.truth,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::Relaxed))
+            .context("installing the Ctrl-C handler")?;
+    }
+    if let Some(d) = a.duration {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs_f64(d.max(0.0)));
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        });
+    }
+    let status = (!a.quiet).then_some(Duration::from_secs(1));
+    flextrack_sim::run(&cfg, &stop, status)
+}
+
+fn query(addr: SocketAddr, count: usize, timeout: f64) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        addr.ip().is_loopback(),
+        "{addr}: this tool only queries loopback addresses"
+    );
+    let socket = UdpSocket::bind("127.0.0.1:0").context("binding a local socket")?;
+    socket.set_read_timeout(Some(Duration::from_secs_f64(timeout.max(0.001))))?;
+    let mut decoder = Decoder::new();
+    let mut buf = [0u8; 1500];
+    for i in 0..count {
+        let sent = Instant::now();
+        socket
+            .send_to(&[0x00], addr)
+            .context("sending the query byte")?;
+        match socket.recv_from(&mut buf) {
+            Ok((n, from)) => {
+                let rtt = sent.elapsed();
+                let hex: Vec<String> = buf[..n].iter().map(|b| format!("{b:02X}")).collect();
+                println!(
+                    "reply {i} from {from}: {n} bytes in {:.0} us: {}",
+                    rtt.as_secs_f64() * 1e6,
+                    hex.join(" ")
+                );
+                for f in decoder.feed(&buf[..n]) {
+                    print_frame(&f);
+                }
+            }
+            Err(e) => println!("query {i}: no reply within {timeout} s ({e})"),
+        }
+    }
+    let s = decoder.stats();
+    println!(
+        "decoded {} frames, {} bad checksums, {} unknown types, {} bytes skipped",
+        s.frames, s.bad_checksum, s.unknown_type, s.skipped_bytes
+    );
+    Ok(())
+}
+
+fn print_frame(f: &Frame) {
+    if let Some(q) = f.as_quaternion_wxyz() {
+        println!(
+            "  0x59 quaternion  w {:+.4} x {:+.4} y {:+.4} z {:+.4}",
+            q[0], q[1], q[2], q[3]
+        );
+    } else if let Some(a) = f.as_acceleration_g() {
+        println!(
+            "  0x51 acceleration {:+.3} {:+.3} {:+.3} g",
+            a[0], a[1], a[2]
+        );
+    } else if let Some(w) = f.as_angular_velocity_dps() {
+        println!(
+            "  0x52 angular velocity {:+.1} {:+.1} {:+.1} deg/s",
+            w[0], w[1], w[2]
+        );
+    } else if let Some(e) = f.as_angle_deg() {
+        println!(
+            "  0x53 angle roll {:+.2} pitch {:+.2} yaw {:+.2} deg",
+            e[0], e[1], e[2]
+        );
+    } else {
+        println!("  0x{:02X} {:?}", f.frame_type() as u8, f);
+    }
+}

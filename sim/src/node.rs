@@ -1,0 +1,404 @@
+//! One virtual node: a JY901 strapped on a body segment behind an ESP-12S on its own UDP socket.
+//!
+//! Query mode (the paper's asynchronous query): every datagram that is not a command is
+//! answered with the frames the RSW register selects, computed from the performer's pose at that
+//! instant. Auto-send mode: the node sends the same frames at a fixed rate with a small random
+//! delay, to `--target` or else to whoever last sent it a datagram. Command datagrams
+//! (`FF AA REG DATAL DATAH`, one or several) are applied as the sensor does: writes need an
+//! unlock within the last 10 s, and a register read answers with a 0x5F frame.
+
+use crate::performer::Performer;
+use flextrack_shared::body::Segment;
+use flextrack_shared::math::{Rotation, euler_zyx, yaw_rotation};
+use flextrack_shared::wire::{self, Command, Frame, FrameType, OutputRate, Triple, reg};
+use nalgebra::Vector3;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use std::net::{SocketAddr, SocketAddrV4, UdpSocket};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How a node is worn and how its sensor errs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorModel {
+    pub segment: Segment,
+    /// How the board sits on the segment.
+    pub segment_from_sensor: Rotation,
+    /// Yaw drift of the sensor's world reference, rad/s.
+    pub drift_rad_per_s: f64,
+    /// Standard deviation of the orientation noise per axis, radians.
+    pub noise_rad: f64,
+}
+
+/// When a node is switched on and off (seconds since the emulator started).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Presence {
+    /// Sorted changes: at `t`, the node becomes present (`true`) or absent.
+    pub changes: Vec<(f64, bool)>,
+}
+
+impl Presence {
+    pub fn present_at(&self, t: f64) -> bool {
+        let mut present = !self.changes.first().is_some_and(|c| c.1);
+        for &(at, p) in &self.changes {
+            if at <= t {
+                present = p;
+            }
+        }
+        present
+    }
+}
+
+/// How a node sends.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Mode {
+    /// Answer every query datagram.
+    Query,
+    /// Send at `hz` with a random delay of up to `jitter` after every period.
+    AutoSend {
+        hz: f64,
+        jitter: Duration,
+        target: Option<SocketAddr>,
+    },
+}
+
+/// Counters of one node, readable while it runs.
+#[derive(Debug, Default)]
+pub struct NodeCounters {
+    pub queries: AtomicU64,
+    pub replies: AtomicU64,
+    pub commands: AtomicU64,
+    pub ignored_writes: AtomicU64,
+    pub sent_while_absent: AtomicU64,
+}
+
+/// The sensor readings of one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    pub world_from_sensor: Rotation,
+    pub acc_g: [f32; 3],
+    pub gyro_dps: [f32; 3],
+    pub euler_deg: [f32; 3],
+    pub temperature_c: f32,
+}
+
+/// A virtual node's fixed description.
+#[derive(Debug, Clone)]
+pub struct NodeSpec {
+    /// 1-based node number.
+    pub number: usize,
+    pub addr: SocketAddrV4,
+    pub model: SensorModel,
+    pub presence: Presence,
+}
+
+/// Register file and mutable state of a node.
+struct State {
+    regs: [u16; 0x80],
+    unlocked_until: Option<Instant>,
+    yaw_zero: f64,
+    last_peer: Option<SocketAddr>,
+    rng: ChaCha8Rng,
+}
+
+/// A running node.
+pub struct Node {
+    pub spec: NodeSpec,
+    performer: Arc<Performer>,
+    epoch: Instant,
+    state: Mutex<State>,
+    pub counters: NodeCounters,
+}
+
+const GRAVITY: f64 = 9.80665;
+const UNLOCK_WINDOW: Duration = Duration::from_secs(10);
+
+impl Node {
+    pub fn new(
+        spec: NodeSpec,
+        performer: Arc<Performer>,
+        epoch: Instant,
+        frames: &[FrameType],
+        rate: OutputRate,
+        rng: ChaCha8Rng,
+    ) -> Node {
+        let mut regs = [0u16; 0x80];
+        regs[reg::RSW as usize] = frames
+            .iter()
+            .filter_map(|t| t.rsw_bit())
+            .fold(0, |a, b| a | b);
+        regs[reg::RRATE as usize] = rate as u16;
+        regs[reg::BAUD as usize] = wire::Baud::B115200 as u16;
+        Node {
+            spec,
+            performer,
+            epoch,
+            state: Mutex::new(State {
+                regs,
+                unlocked_until: None,
+                yaw_zero: 0.0,
+                last_peer: None,
+                rng,
+            }),
+            counters: NodeCounters::default(),
+        }
+    }
+
+    fn now(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+
+    /// The sensor's readings at `t` seconds; acceleration and angular velocity (central
+    /// differences, six more poses) only when `derivatives` is set, zero otherwise.
+    pub fn reading_at(&self, t: f64, noise: Rotation, derivatives: bool) -> Reading {
+        let m = &self.spec.model;
+        let yaw_zero = lock(&self.state).yaw_zero;
+        let sensor_world = yaw_rotation(m.drift_rad_per_s * t - yaw_zero);
+        let orient = |t: f64| {
+            let pose = self.performer.sample(t);
+            sensor_world * pose.world_from_segment[m.segment.index()] * m.segment_from_sensor
+        };
+        let q = orient(t) * noise;
+        let (roll, pitch, yaw) = euler_zyx(&q);
+        let mut reading = Reading {
+            world_from_sensor: q,
+            acc_g: [0.0; 3],
+            gyro_dps: [0.0; 3],
+            euler_deg: [
+                roll.to_degrees() as f32,
+                pitch.to_degrees() as f32,
+                yaw.to_degrees() as f32,
+            ],
+            temperature_c: 31.5,
+        };
+        if !derivatives {
+            return reading;
+        }
+        // Angular velocity and specific force by central differences over 10 ms.
+        let dt = 0.01;
+        let (q0, q1) = (orient(t - dt), orient(t + dt));
+        let w_world = (q1 * q0.inverse()).scaled_axis() / (2.0 * dt);
+        let w_sensor = q.inverse() * w_world;
+        let pos = |t: f64| {
+            let pose = self.performer.sample(t);
+            let fk = self
+                .performer
+                .body
+                .forward_kinematics(&pose.pelvis_position, &pose.world_from_segment);
+            let s = m.segment.index();
+            nalgebra::center(&fk.origins[s], &fk.tips[s]).coords
+        };
+        let acc = (pos(t + dt) - 2.0 * pos(t) + pos(t - dt)) / (dt * dt);
+        let f_world = sensor_world * (acc + Vector3::new(0.0, 0.0, GRAVITY));
+        let f_sensor = q.inverse() * f_world / GRAVITY;
+        reading.acc_g = [f_sensor.x as f32, f_sensor.y as f32, f_sensor.z as f32];
+        reading.gyro_dps = w_sensor.map(|v| v.to_degrees() as f32).into();
+        reading
+    }
+
+    fn noise(&self) -> Rotation {
+        let sd = self.spec.model.noise_rad;
+        if sd <= 0.0 {
+            return Rotation::identity();
+        }
+        let mut st = lock(&self.state);
+        let Ok(n) = Normal::new(0.0, sd) else {
+            return Rotation::identity();
+        };
+        let v = Vector3::new(
+            n.sample(&mut st.rng),
+            n.sample(&mut st.rng),
+            n.sample(&mut st.rng),
+        );
+        Rotation::from_scaled_axis(v)
+    }
+
+    /// The frames of one reply, in TYPE order as the sensor streams them; at most 12 frames.
+    pub fn reply(&self, out: &mut Vec<u8>) {
+        out.clear();
+        let rsw = lock(&self.state).regs[reg::RSW as usize];
+        let derivative_bits = FrameType::Acceleration.rsw_bit().unwrap_or(0)
+            | FrameType::AngularVelocity.rsw_bit().unwrap_or(0);
+        let r = self.reading_at(self.now(), self.noise(), rsw & derivative_bits != 0);
+        for t in FrameType::ALL {
+            let Some(bit) = t.rsw_bit() else { continue };
+            if rsw & bit == 0 {
+                continue;
+            }
+            let f = match t {
+                FrameType::Acceleration => Frame::acceleration_g(r.acc_g, r.temperature_c),
+                FrameType::AngularVelocity => Frame::angular_velocity_dps(r.gyro_dps, 330),
+                FrameType::Angle => Frame::angle_deg(r.euler_deg, 0x4A26),
+                FrameType::Quaternion => Frame::quaternion_wxyz(
+                    flextrack_shared::math::quat_to_wxyz_f32(&r.world_from_sensor),
+                ),
+                FrameType::Magnetic => Frame::Magnetic(Triple {
+                    raw: [0, 0, 0],
+                    extra: (r.temperature_c * 100.0) as i16,
+                }),
+                FrameType::Time => Frame::Time(wire::Time {
+                    year: 26,
+                    month: 1,
+                    day: 1,
+                    hour: 0,
+                    minute: 0,
+                    second: 0,
+                    millis: 0,
+                }),
+                other => Frame::from_parts(other, &[0; 8]),
+            };
+            out.extend_from_slice(&f.encode());
+        }
+    }
+
+    /// Applies the commands of a datagram; returns the reply to send, if any (register reads).
+    pub fn apply_commands(&self, cmds: impl Iterator<Item = Command>, out: &mut Vec<u8>) {
+        out.clear();
+        for c in cmds {
+            self.counters.commands.fetch_add(1, Ordering::Relaxed);
+            if let Command::ReadRegister(addr) = c {
+                let values = self.read_registers(addr);
+                out.extend_from_slice(&Frame::RegisterRead(values.map(|v| v as i16)).encode());
+                continue;
+            }
+            let mut st = lock(&self.state);
+            let now = Instant::now();
+            if c == Command::Unlock {
+                st.unlocked_until = Some(now + UNLOCK_WINDOW);
+                continue;
+            }
+            if st.unlocked_until.is_none_or(|u| now >= u) {
+                self.counters.ignored_writes.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+            let bytes = c.encode();
+            let reg_addr = bytes[2] as usize;
+            let value = u16::from_le_bytes([bytes[3], bytes[4]]);
+            match c {
+                Command::Save | Command::Restart | Command::FactoryDefault => {}
+                Command::Calibrate(wire::CalibrationMode::YawZero) => {
+                    drop(st);
+                    let t = self.now();
+                    let r = self.reading_at(t, Rotation::identity(), false);
+                    let (_, _, yaw) = euler_zyx(&r.world_from_sensor);
+                    lock(&self.state).yaw_zero += yaw;
+                }
+                _ if reg_addr < 0x80 => st.regs[reg_addr] = value,
+                _ => {}
+            }
+        }
+    }
+
+    /// Four registers from `addr`, data registers filled from the current reading.
+    fn read_registers(&self, addr: u8) -> [u16; 4] {
+        let r = self.reading_at(self.now(), Rotation::identity(), true);
+        let st = lock(&self.state);
+        let mut regs = st.regs;
+        drop(st);
+        let put3 = |regs: &mut [u16; 0x80], at: u8, v: [f32; 3], range: f32| {
+            for (k, x) in v.iter().enumerate() {
+                regs[at as usize + k] = wire::to_fixed(*x, range) as u16;
+            }
+        };
+        put3(&mut regs, reg::AX, r.acc_g, wire::ACC_RANGE_G);
+        put3(&mut regs, reg::GX, r.gyro_dps, wire::GYRO_RANGE_DPS);
+        put3(&mut regs, reg::ROLL, r.euler_deg, wire::ANGLE_RANGE_DEG);
+        regs[reg::TEMP as usize] = (r.temperature_c * 100.0) as i16 as u16;
+        let q = flextrack_shared::math::quat_to_wxyz_f32(&r.world_from_sensor);
+        for (k, c) in q.iter().enumerate() {
+            regs[reg::Q0 as usize + k] = wire::to_fixed(*c, 1.0) as u16;
+        }
+        let mut out = [0u16; 4];
+        for (k, o) in out.iter_mut().enumerate() {
+            *o = regs.get(addr as usize + k).copied().unwrap_or(0);
+        }
+        out
+    }
+
+    fn present(&self) -> bool {
+        self.spec.presence.present_at(self.now())
+    }
+
+    /// Serves queries until `stop` is set.
+    pub fn serve(&self, socket: &UdpSocket, mode: Mode, stop: &AtomicBool) {
+        let _ = socket.set_read_timeout(Some(Duration::from_millis(20)));
+        let mut buf = [0u8; 1500];
+        let mut out = Vec::with_capacity(256);
+        let mut next_send = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            if let Mode::AutoSend { hz, jitter, target } = mode {
+                let now = Instant::now();
+                if now >= next_send {
+                    let rate = self.auto_rate(hz);
+                    next_send += Duration::from_secs_f64(1.0 / rate);
+                    if next_send < now {
+                        next_send = now;
+                    }
+                    let delay = {
+                        let mut st = lock(&self.state);
+                        let j = jitter.as_secs_f64();
+                        if j > 0.0 {
+                            st.rng.random_range(0.0..j)
+                        } else {
+                            0.0
+                        }
+                    };
+                    if delay > 0.0 {
+                        std::thread::sleep(Duration::from_secs_f64(delay));
+                    }
+                    let peer = target.or(lock(&self.state).last_peer);
+                    if let (Some(peer), true) = (peer, self.present()) {
+                        self.reply(&mut out);
+                        if socket.send_to(&out, peer).is_ok() {
+                            self.counters.replies.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                }
+                let wait = next_send.saturating_duration_since(Instant::now());
+                let _ = socket.set_read_timeout(Some(wait.max(Duration::from_micros(200))));
+            }
+            let (n, peer) = match socket.recv_from(&mut buf) {
+                Ok(x) => x,
+                Err(_) => continue,
+            };
+            if !self.present() {
+                self.counters
+                    .sent_while_absent
+                    .fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+            lock(&self.state).last_peer = Some(peer);
+            let datagram = &buf[..n];
+            if let Some(cmds) = Command::decode_all(datagram) {
+                self.apply_commands(cmds, &mut out);
+            } else {
+                self.counters.queries.fetch_add(1, Ordering::Relaxed);
+                if mode != Mode::Query {
+                    continue;
+                }
+                self.reply(&mut out);
+            }
+            if !out.is_empty() && socket.send_to(&out, peer).is_ok() {
+                self.counters.replies.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// The auto-send rate: the configured one, or RRATE once the host has written it.
+    fn auto_rate(&self, configured: f64) -> f64 {
+        let rrate = lock(&self.state).regs[reg::RRATE as usize];
+        let from_reg = OutputRate::from_value(rrate).and_then(OutputRate::hz);
+        from_reg.unwrap_or(configured).max(0.1)
+    }
+
+    /// Sets the RRATE register directly (the emulator's `--auto-send` start-up value).
+    pub fn set_rate_register(&self, value: u16) {
+        lock(&self.state).regs[reg::RRATE as usize] = value;
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}

@@ -1,0 +1,408 @@
+//! Body poses of the virtual performer and the calibration gestures.
+//!
+//! A [`BodyPose`] gives every segment's orientation in the *body frame*: the world frame of a
+//! subject who faces north (`x` right, `y` forward, `z` up). The performer turns it to its
+//! heading and places it in the world. Gestures follow the paper's section 3.2; their geometry is
+//! solved on the body model so that, for instance, the hands really meet in front.
+
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
+use flextrack_shared::math::Rotation;
+use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+use Segment::*;
+
+/// Orientation of every segment in the body frame (`body_from_segment`), identity in the T-pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BodyPose(pub [Rotation; SEGMENT_COUNT]);
+
+impl Default for BodyPose {
+    fn default() -> BodyPose {
+        BodyPose::tpose()
+    }
+}
+
+impl BodyPose {
+    pub fn tpose() -> BodyPose {
+        BodyPose([Rotation::identity(); SEGMENT_COUNT])
+    }
+
+    pub fn get(&self, s: Segment) -> Rotation {
+        self.0[s.index()]
+    }
+
+    pub fn set(&mut self, s: Segment, r: Rotation) {
+        self.0[s.index()] = r;
+    }
+
+    /// Joint rotations: each segment relative to its parent (`parent_from_segment`).
+    pub fn to_local(&self) -> [Rotation; SEGMENT_COUNT] {
+        let mut local = self.0;
+        for s in Segment::ALL {
+            if let Some(p) = s.parent() {
+                local[s.index()] = self.get(p).inverse() * self.get(s);
+            }
+        }
+        local
+    }
+
+    /// Inverse of [`BodyPose::to_local`].
+    pub fn from_local(local: &[Rotation; SEGMENT_COUNT]) -> BodyPose {
+        let mut pose = BodyPose(*local);
+        for s in Segment::ALL {
+            if let Some(p) = s.parent() {
+                pose.0[s.index()] = pose.get(p) * local[s.index()];
+            }
+        }
+        pose
+    }
+
+    /// Per-segment slerp, `t` in `[0, 1]`.
+    pub fn blend(&self, other: &BodyPose, t: f64) -> BodyPose {
+        let mut out = *self;
+        for i in 0..SEGMENT_COUNT {
+            out.0[i] = slerp(&self.0[i], &other.0[i], t);
+        }
+        out
+    }
+
+    /// The pose mirrored across the sagittal plane (`x -> -x`), left and right swapped.
+    pub fn mirrored(&self) -> BodyPose {
+        let mut out = *self;
+        for s in Segment::ALL {
+            out.0[s.mirror().index()] = mirror_rotation(&self.get(s));
+        }
+        out
+    }
+
+    /// Applies a joint-level perturbation: each joint rotation is followed by `delta[i]`
+    /// (children move with their parents, as a real joint error would carry them).
+    pub fn perturbed(&self, delta: &[Rotation; SEGMENT_COUNT]) -> BodyPose {
+        let mut local = self.to_local();
+        for i in 0..SEGMENT_COUNT {
+            local[i] *= delta[i];
+        }
+        BodyPose::from_local(&local)
+    }
+}
+
+/// Slerp that tolerates opposite quaternions and `t` outside `[0, 1]` (clamped).
+pub fn slerp(a: &Rotation, b: &Rotation, t: f64) -> Rotation {
+    let t = t.clamp(0.0, 1.0);
+    a.try_slerp(b, t, 1e-9)
+        .unwrap_or(if t < 0.5 { *a } else { *b })
+}
+
+/// Reflection of a rotation through the plane `x = 0`: `M R M` with `M = diag(-1, 1, 1)`.
+pub fn mirror_rotation(r: &Rotation) -> Rotation {
+    let q = r.quaternion();
+    UnitQuaternion::new_normalize(nalgebra::Quaternion::new(q.w, q.i, -q.j, -q.k))
+}
+
+/// The rotation that takes direction `d0` to `d` and, as far as it can, `u0` to `u` (the twist
+/// about the bone). `u0` must not be parallel to `d0`, nor `u` to `d`.
+pub fn aim(d0: Vector3<f64>, u0: Vector3<f64>, d: Vector3<f64>, u: Vector3<f64>) -> Rotation {
+    let frame = |d: Vector3<f64>, u: Vector3<f64>| {
+        let x = d.normalize();
+        let y = (u - x * x.dot(&u)).normalize();
+        let z = x.cross(&y);
+        Matrix3::from_columns(&[x, y, z])
+    };
+    let m = frame(d, u) * frame(d0, u0).transpose();
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
+}
+
+pub fn rot_x(deg: f64) -> Rotation {
+    Rotation::from_axis_angle(&Vector3::x_axis(), deg.to_radians())
+}
+
+pub fn rot_y(deg: f64) -> Rotation {
+    Rotation::from_axis_angle(&Vector3::y_axis(), deg.to_radians())
+}
+
+pub fn rot_z(deg: f64) -> Rotation {
+    Rotation::from_axis_angle(&Vector3::z_axis(), deg.to_radians())
+}
+
+/// Rotation about an arbitrary axis (need not be unit), degrees.
+pub fn rot_axis(axis: Vector3<f64>, deg: f64) -> Rotation {
+    Rotation::from_axis_angle(&Unit::new_normalize(axis), deg.to_radians())
+}
+
+/// The poses the calibration asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Gesture {
+    /// Upright, arms horizontal, thumbs forward (paper, Figure 5a).
+    TPose,
+    /// Head lowered, hands together in front, elbows at about 145 deg, upper limbs horizontal
+    /// (Figure 5b).
+    UpperLimbs,
+    /// Left thigh and foot horizontal, calf inward, leg turned out (Figure 5c).
+    LeftLeg,
+    /// The mirror of [`Gesture::LeftLeg`] (Figure 5d).
+    RightLeg,
+    /// Standing with the arms hanging: not a calibration pose, the rest between poses.
+    ArmsDown,
+}
+
+impl Gesture {
+    pub const ALL: [Gesture; 5] = [
+        Gesture::TPose,
+        Gesture::UpperLimbs,
+        Gesture::LeftLeg,
+        Gesture::RightLeg,
+        Gesture::ArmsDown,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Gesture::TPose => "t-pose",
+            Gesture::UpperLimbs => "upper-limbs",
+            Gesture::LeftLeg => "left-leg",
+            Gesture::RightLeg => "right-leg",
+            Gesture::ArmsDown => "arms-down",
+        }
+    }
+
+    /// What the subject is asked to do.
+    pub fn instruction(self) -> &'static str {
+        match self {
+            Gesture::TPose => {
+                "Stand upright, arms straight out to the sides and horizontal, thumbs forward."
+            }
+            Gesture::UpperLimbs => {
+                "Lower your head; bring your hands together in front of you, arms horizontal, \
+                 elbows slightly bent (about 145 degrees)."
+            }
+            Gesture::LeftLeg => {
+                "Lift your left leg: thigh horizontal and turned out, calf hanging inward, \
+                 foot horizontal. Arms stay out."
+            }
+            Gesture::RightLeg => {
+                "Lift your right leg: thigh horizontal and turned out, calf hanging inward, \
+                 foot horizontal. Arms stay out."
+            }
+            Gesture::ArmsDown => "Stand relaxed, arms hanging.",
+        }
+    }
+}
+
+impl fmt::Display for Gesture {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Gesture {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Gesture, String> {
+        Gesture::ALL
+            .into_iter()
+            .find(|g| g.name() == s)
+            .ok_or_else(|| format!("unknown gesture {s:?}"))
+    }
+}
+
+/// The nominal shape of a gesture: the few angles a subject varies from one execution to the next.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GestureShape {
+    /// Interior elbow angle of [`Gesture::UpperLimbs`], degrees.
+    pub elbow_deg: f64,
+    /// How far the head is lowered, degrees.
+    pub head_down_deg: f64,
+    /// Thigh turn-out of the leg gestures, degrees from straight ahead.
+    pub thigh_out_deg: f64,
+    /// Thigh elevation of the leg gestures (90 = horizontal), degrees.
+    pub hip_flexion_deg: f64,
+    /// Arm depression below horizontal in the arms-down pose, degrees.
+    pub arms_down_deg: f64,
+}
+
+impl Default for GestureShape {
+    fn default() -> GestureShape {
+        GestureShape {
+            elbow_deg: 145.0,
+            head_down_deg: 40.0,
+            thigh_out_deg: 45.0,
+            hip_flexion_deg: 90.0,
+            arms_down_deg: 80.0,
+        }
+    }
+}
+
+/// Rest (T-pose) bone direction of a segment in the body frame.
+fn rest_dir(body: &BodyModel, s: Segment) -> Vector3<f64> {
+    body.tip(s).normalize()
+}
+
+/// The body pose of `gesture` for a subject with `body`'s proportions.
+pub fn gesture_pose(gesture: Gesture, shape: &GestureShape, body: &BodyModel) -> BodyPose {
+    match gesture {
+        Gesture::TPose => BodyPose::tpose(),
+        Gesture::UpperLimbs => upper_limbs(shape, body),
+        Gesture::LeftLeg => left_leg(shape, body),
+        Gesture::RightLeg => left_leg(shape, body).mirrored(),
+        Gesture::ArmsDown => arms_down(shape.arms_down_deg),
+    }
+}
+
+/// Arms hanging by the sides, palms in (thumbs forward, as in the T-pose, rotated down).
+pub fn arms_down(depression_deg: f64) -> BodyPose {
+    let mut p = BodyPose::tpose();
+    for s in [LeftUpperArm, LeftForearm, LeftHand] {
+        p.set(s, rot_y(-depression_deg));
+    }
+    for s in [RightUpperArm, RightForearm, RightHand] {
+        p.set(s, rot_y(depression_deg));
+    }
+    p
+}
+
+fn upper_limbs(shape: &GestureShape, body: &BodyModel) -> BodyPose {
+    let mut p = BodyPose::tpose();
+    p.set(Sternum, rot_x(-5.0));
+    p.set(Head, rot_x(-5.0) * rot_x(-shape.head_down_deg));
+    // Clavicles protract a little when both hands reach forward.
+    let clavicle = rot_x(-5.0) * rot_z(-15.0);
+    p.set(LeftShoulder, clavicle);
+    let bend = 180.0 - shape.elbow_deg;
+    // Solve the upper arm's angle from straight ahead so that the wrists meet in front
+    // (palms touching: each wrist about 1.5% of body height off the midline).
+    let wrist_x = |beta_deg: f64| {
+        let mut q = p;
+        set_left_arm(&mut q, body, beta_deg, bend);
+        let pose = body.forward_kinematics(&nalgebra::Point3::origin(), &q.0);
+        pose.origins[LeftHand.index()].x
+    };
+    let target = -0.015 * body.height_m;
+    // wrist_x grows (towards the midline) as the arm turns inward (beta decreasing).
+    let (mut lo, mut hi) = (-60.0, 60.0);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if wrist_x(mid) > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    set_left_arm(&mut p, body, 0.5 * (lo + hi), bend);
+    let left = p;
+    // The right arm is the mirror of the left.
+    let mirrored = left.mirrored();
+    for s in [RightShoulder, RightUpperArm, RightForearm, RightHand] {
+        p.set(s, mirrored.get(s));
+    }
+    p
+}
+
+/// Left arm horizontal, upper arm `beta_deg` from straight ahead towards the left, forearm and
+/// hand `bend_deg` further inward with the palm turned to face the midline.
+fn set_left_arm(p: &mut BodyPose, body: &BodyModel, beta_deg: f64, bend_deg: f64) {
+    let b = beta_deg.to_radians();
+    let upper = Vector3::new(-b.sin(), b.cos(), 0.0);
+    let f = (beta_deg - bend_deg).to_radians();
+    let fore = Vector3::new(-f.sin(), f.cos(), 0.0);
+    let palm_in = Vector3::new(f.cos(), f.sin(), 0.0);
+    let d0 = rest_dir(body, LeftUpperArm);
+    // In the T-pose the palm faces down.
+    let down = -Vector3::z();
+    p.set(LeftUpperArm, aim(d0, down, upper, down));
+    p.set(LeftForearm, aim(d0, down, fore, palm_in));
+    p.set(LeftHand, aim(d0, down, fore, palm_in));
+}
+
+fn left_leg(shape: &GestureShape, body: &BodyModel) -> BodyPose {
+    let mut p = BodyPose::tpose();
+    let out = shape.thigh_out_deg.to_radians();
+    let up = (shape.hip_flexion_deg - 90.0).to_radians();
+    // Thigh forward and out to the left, horizontal at 90 deg of flexion.
+    let thigh = Vector3::new(-out.sin() * up.cos(), out.cos() * up.cos(), up.sin());
+    // Turned out: the kneecap faces up and outwards.
+    let thigh_front = Vector3::new(-0.4, 0.0, 1.0);
+    let rest_leg = rest_dir(body, LeftUpperLeg);
+    p.set(
+        LeftUpperLeg,
+        aim(rest_leg, Vector3::y(), thigh, thigh_front),
+    );
+    // Calf hangs down and inward, across the standing leg.
+    let calf = Vector3::new(0.55, 0.15, -0.82);
+    let shin_front = Vector3::new(-0.3, 1.0, 0.0);
+    p.set(
+        LeftLowerLeg,
+        aim(rest_dir(body, LeftLowerLeg), Vector3::y(), calf, shin_front),
+    );
+    // Foot horizontal, pointing inward, sole down.
+    p.set(LeftFoot, rot_z(-75.0));
+    // Arms stay out; the trunk leans slightly to keep balance.
+    p.set(Sternum, rot_y(-3.0));
+    p.set(Head, rot_y(-3.0));
+    for s in [
+        LeftShoulder,
+        LeftUpperArm,
+        LeftForearm,
+        LeftHand,
+        RightShoulder,
+        RightUpperArm,
+        RightForearm,
+        RightHand,
+    ] {
+        p.set(s, rot_y(-3.0));
+    }
+    p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flextrack_shared::math::angle_between;
+    use nalgebra::Point3;
+
+    #[test]
+    fn hands_meet_in_front_with_elbows_at_145() {
+        let body = BodyModel::from_height(1.75);
+        let p = gesture_pose(Gesture::UpperLimbs, &GestureShape::default(), &body);
+        let fk = body.forward_kinematics(&Point3::origin(), &p.0);
+        let lw = fk.origins[LeftHand.index()];
+        let rw = fk.origins[RightHand.index()];
+        assert!((lw - rw).norm() < 0.06, "wrists {lw} {rw}");
+        assert!(lw.y > 0.3, "in front: {lw}");
+        // Elbow interior angle.
+        let ua = p.get(LeftUpperArm) * Vector3::x();
+        let fa = p.get(LeftForearm) * Vector3::x();
+        let interior = 180.0 - ua.angle(&fa).to_degrees();
+        assert!((interior - 145.0).abs() < 0.5, "{interior}");
+        // Arms horizontal.
+        assert!(ua.z.abs() < 1e-9 && fa.z.abs() < 1e-9);
+    }
+
+    #[test]
+    fn leg_gestures_are_mirrors() {
+        let body = BodyModel::from_height(1.75);
+        let l = gesture_pose(Gesture::LeftLeg, &GestureShape::default(), &body);
+        let r = gesture_pose(Gesture::RightLeg, &GestureShape::default(), &body);
+        let fk = body.forward_kinematics(&Point3::origin(), &l.0);
+        let knee = fk.origins[LeftLowerLeg.index()];
+        let hip = fk.origins[LeftUpperLeg.index()];
+        assert!((knee.z - hip.z).abs() < 1e-9, "thigh horizontal");
+        assert!(knee.x < hip.x && knee.y > hip.y, "forward and out");
+        assert!(
+            angle_between(
+                &l.get(LeftUpperLeg),
+                &mirror_rotation(&r.get(RightUpperLeg))
+            ) < 1e-9
+        );
+    }
+
+    #[test]
+    fn local_and_body_frames_round_trip() {
+        let body = BodyModel::from_height(1.6);
+        let p = gesture_pose(Gesture::UpperLimbs, &GestureShape::default(), &body);
+        let back = BodyPose::from_local(&p.to_local());
+        for s in Segment::ALL {
+            assert!(angle_between(&p.get(s), &back.get(s)) < 1e-9);
+        }
+    }
+}
