@@ -206,6 +206,178 @@ impl SkeletonFrame {
     }
 }
 
+/// Kinds of [`TableEvent`].
+pub mod table_event {
+    /// A node answered a probe and entered the inquiry table.
+    pub const ADDED: u8 = 1;
+    /// A node was silent for longer than the stale time and left the table.
+    pub const REMOVED: u8 = 2;
+}
+
+/// A change of the inquiry table.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.TableEvent.v1")]
+pub struct TableEvent {
+    pub time_ns: u64,
+    pub addr: NodeAddr,
+    /// Nodes in the table after the change.
+    pub table_size: u32,
+    pub slot: u16,
+    /// [`table_event`].
+    pub kind: u8,
+    pub _pad: u8,
+}
+
+/// Per-node figures of one statistics period.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.NodeStats.v1")]
+pub struct NodeStats {
+    pub addr: NodeAddr,
+    /// Queries sent since the node joined.
+    pub queries: u64,
+    /// Replies (samples) received since the node joined.
+    pub replies: u64,
+    /// Frames from this node the decoder rejected since it joined.
+    pub rejected_frames: u64,
+    /// Samples per second over the last period.
+    pub rate_hz: f32,
+    /// Share of the period's queries that got no reply, 0..1.
+    pub loss: f32,
+    /// Median query-to-reply time of the period, µs.
+    pub rtt_p50_us: f32,
+    /// 99th percentile query-to-reply time of the period, µs.
+    pub rtt_p99_us: f32,
+    /// Time since the node's last reply, ms.
+    pub silent_ms: f32,
+    pub slot: u16,
+    /// Segment bound by the calibration in force, or 255.
+    pub segment: u8,
+    pub _pad: u8,
+}
+
+/// What the service measured over the last second.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.Statistics.v1")]
+pub struct Statistics {
+    pub time_ns: u64,
+    /// Length of the period these figures cover, ns.
+    pub period_ns: u64,
+    /// Datagrams from addresses not in the table (spoofed, stray, or probe answers).
+    pub unknown_sender: u64,
+    /// Datagrams that held no valid frame.
+    pub malformed: u64,
+    /// Node samples published since start.
+    pub published_samples: u64,
+    /// Skeleton frames published since start.
+    pub published_skeletons: u64,
+    /// Query-loop period: median, 99th percentile and maximum over the period, µs.
+    pub loop_period_p50_us: f32,
+    pub loop_period_p99_us: f32,
+    pub loop_period_max_us: f32,
+    /// Nominal loop period, µs (0 for strategies without a fixed period).
+    pub loop_interval_us: f32,
+    /// Id of the calibration in force, 0 when none.
+    pub calibration_id: u64,
+    pub count: u32,
+    /// Query strategy: 0 round-robin, 1 in-flight, 2 passive.
+    pub strategy: u32,
+    pub nodes: [NodeStats; MAX_NODES],
+}
+
+impl Default for Statistics {
+    fn default() -> Statistics {
+        Statistics::zeroed()
+    }
+}
+
+impl Statistics {
+    pub fn nodes(&self) -> &[NodeStats] {
+        &self.nodes[..(self.count as usize).min(MAX_NODES)]
+    }
+}
+
+/// One binding of a calibration request.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.Binding.v1")]
+pub struct Binding {
+    pub addr: NodeAddr,
+    /// `segment_from_sensor`, **w, x, y, z**.
+    pub segment_from_sensor_wxyz: [f32; 4],
+    /// [`Segment`] id.
+    pub segment: u8,
+    pub _pad: [u8; 3],
+}
+
+/// A calibration sent to the running service (request-response).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.CalibrationRequest.v1")]
+pub struct CalibrationRequest {
+    pub created_unix_ms: u64,
+    pub body_height_m: f32,
+    /// Direction the subject faced in the T-pose, degrees counter-clockwise from north.
+    pub heading_deg: f32,
+    pub count: u32,
+    /// Model id, UTF-8, zero padded.
+    pub model_id: [u8; 60],
+    pub bindings: [Binding; MAX_NODES],
+}
+
+impl Default for CalibrationRequest {
+    fn default() -> CalibrationRequest {
+        CalibrationRequest::zeroed()
+    }
+}
+
+/// The service's answer to a [`CalibrationRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.CalibrationResponse.v1")]
+pub struct CalibrationResponse {
+    /// Id the calibration got when accepted, 0 when rejected.
+    pub calibration_id: u64,
+    /// 1 accepted, 0 rejected.
+    pub accepted: u32,
+    /// Reason of a rejection (or a note), UTF-8, zero padded.
+    pub reason: [u8; 244],
+}
+
+impl Default for CalibrationResponse {
+    fn default() -> CalibrationResponse {
+        CalibrationResponse::zeroed()
+    }
+}
+
+impl CalibrationResponse {
+    pub fn new(accepted: bool, calibration_id: u64, reason: &str) -> CalibrationResponse {
+        let mut r = CalibrationResponse {
+            calibration_id,
+            accepted: u32::from(accepted),
+            ..CalibrationResponse::default()
+        };
+        // Cut at a character boundary that fits.
+        let mut n = reason.len().min(r.reason.len());
+        while !reason.is_char_boundary(n) {
+            n -= 1;
+        }
+        r.reason[..n].copy_from_slice(&reason.as_bytes()[..n]);
+        r
+    }
+
+    pub fn reason(&self) -> String {
+        let end = self
+            .reason
+            .iter()
+            .position(|&c| c == 0)
+            .unwrap_or(self.reason.len());
+        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+    }
+}
+
 /// Names of every iceoryx2 service flextrack opens, under one prefix so that parallel tests and
 /// several installations never cross-talk.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -4,10 +4,12 @@
 //! - [`math`]: quaternion math of the calibration (paper, section 3.1).
 //! - [`body`]: the 17 body segments, their tree, proportions and forward kinematics.
 //! - [`bvh`]: BVH files: parse, write, forward kinematics, joint-to-segment mapping.
+//! - [`calibration`]: the calibration file (JSON) and its checks.
 //! - [`frame`]: the shared-memory payloads and the topic names.
 
 pub mod body;
 pub mod bvh;
+pub mod calibration;
 pub mod frame;
 pub mod math;
 pub mod wire;

@@ -1,1 +1,360 @@
-pub fn x() {}
+//! `flextrack-ipc`: every iceoryx2 service flextrack uses, opened with one set of settings.
+//!
+//! iceoryx2 keeps the settings of whoever creates a service first and refuses openers that ask
+//! for more, so every process opens every service through the functions here. Each
+//! publish-subscribe topic has an event service of the same name: publishers `notify()` after
+//! sending, and a subscriber that wants to block waits on a [`Listener`] instead of spinning.
+//!
+//! Signal handling is left to the application (iceoryx2's own handler is disabled), so that a
+//! process can stop cleanly on SIGINT/SIGTERM whatever it is waiting on.
+
+use flextrack_shared::frame::{
+    CalibrationRequest, CalibrationResponse, NodeSamples, SkeletonFrame, Statistics, TableEvent,
+    Topics,
+};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{
+    event as event_factory, publish_subscribe, request_response,
+};
+use std::fmt::Debug;
+use std::time::Duration;
+
+pub use flextrack_shared::frame::Topics as TopicNames;
+pub use iceoryx2;
+
+/// The iceoryx2 service flavour: inter-process, ports used from the thread that made them.
+pub type Service = ipc::Service;
+pub type PubSub<T> = publish_subscribe::PortFactory<Service, T, ()>;
+pub type Pub<T> = Publisher<Service, T, ()>;
+pub type Sub<T> = Subscriber<Service, T, ()>;
+pub type Events = event_factory::PortFactory<Service>;
+pub type ReqResp =
+    request_response::PortFactory<Service, CalibrationRequest, (), CalibrationResponse, ()>;
+
+/// An iceoryx2 operation that failed, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: {what}: {detail}")]
+pub struct IpcError {
+    pub what: String,
+    pub detail: String,
+}
+
+fn err(what: impl Into<String>) -> impl FnOnce(&dyn Debug) -> IpcError {
+    let what = what.into();
+    move |e| IpcError {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// Publish-subscribe limits of one topic.
+#[derive(Debug, Clone, Copy)]
+pub struct Qos {
+    /// Samples a subscriber can hold before the oldest is overwritten.
+    pub buffer: usize,
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+    pub max_subscribers: usize,
+    pub max_publishers: usize,
+}
+
+/// Node samples: a subscriber that keeps up loses nothing; 512 batches is half a second of
+/// 1 kHz batches, enough for a scheduling hiccup of a recorder.
+pub const NODE_SAMPLES_QOS: Qos = Qos {
+    buffer: 512,
+    history: 0,
+    max_subscribers: 16,
+    max_publishers: 2,
+};
+pub const SKELETON_QOS: Qos = Qos {
+    buffer: 256,
+    history: 1,
+    max_subscribers: 16,
+    max_publishers: 2,
+};
+pub const TABLE_EVENTS_QOS: Qos = Qos {
+    buffer: 64,
+    history: 32,
+    max_subscribers: 16,
+    max_publishers: 2,
+};
+pub const STATISTICS_QOS: Qos = Qos {
+    buffer: 8,
+    history: 1,
+    max_subscribers: 16,
+    max_publishers: 2,
+};
+const MAX_NODES_PER_SERVICE: usize = 40;
+
+/// One process's (or thread's) handle on flextrack's iceoryx2 services.
+pub struct Ipc {
+    node: Node<Service>,
+    topics: Topics,
+}
+
+impl Ipc {
+    /// A node named `name` for the services under `topics`. Creating the node also removes what
+    /// dead processes left behind (a service killed with `kill -9`).
+    pub fn new(topics: &Topics, name: &str) -> Result<Ipc, IpcError> {
+        set_log_level_from_env_or(LogLevel::Error);
+        let node_name = NodeName::new(name).map_err(|e| err("node name")(&e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Service>()
+            .map_err(|e| err("creating the node")(&e))?;
+        let ipc = Ipc {
+            node,
+            topics: topics.clone(),
+        };
+        ipc.cleanup_dead_nodes();
+        Ok(ipc)
+    }
+
+    pub fn topics(&self) -> &Topics {
+        &self.topics
+    }
+
+    /// Removes the resources of dead processes; cheap, call it now and then.
+    pub fn cleanup_dead_nodes(&self) {
+        let _ = self.node.try_cleanup_dead_nodes();
+    }
+
+    fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+        ServiceName::new(name).map_err(|e| err(format!("service name {name:?}"))(&e))
+    }
+
+    fn pubsub<T: ZeroCopySend + Debug + 'static>(
+        &self,
+        name: &str,
+        q: Qos,
+    ) -> Result<PubSub<T>, IpcError> {
+        self.node
+            .service_builder(&Self::service_name(name)?)
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(q.buffer)
+            .history_size(q.history)
+            .max_subscribers(q.max_subscribers)
+            .max_publishers(q.max_publishers)
+            .max_nodes(MAX_NODES_PER_SERVICE)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| err(format!("opening {name}"))(&e))
+    }
+
+    fn events(&self, name: &str) -> Result<Events, IpcError> {
+        self.node
+            .service_builder(&Self::service_name(name)?)
+            .event()
+            .max_notifiers(8)
+            .max_listeners(32)
+            .max_nodes(MAX_NODES_PER_SERVICE)
+            .open_or_create()
+            .map_err(|e| err(format!("opening event {name}"))(&e))
+    }
+
+    fn publisher<T: ZeroCopySend + Debug + 'static>(
+        &self,
+        name: &str,
+        q: Qos,
+    ) -> Result<Publishing<T>, IpcError> {
+        let publisher = self
+            .pubsub::<T>(name, q)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err(format!("publisher on {name}"))(&e))?;
+        let notifier = self
+            .events(name)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err(format!("notifier on {name}"))(&e))?;
+        Ok(Publishing {
+            publisher,
+            notifier,
+        })
+    }
+
+    fn subscriber<T: ZeroCopySend + Debug + 'static>(
+        &self,
+        name: &str,
+        q: Qos,
+    ) -> Result<Subscribing<T>, IpcError> {
+        let subscriber = self
+            .pubsub::<T>(name, q)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err(format!("subscriber on {name}"))(&e))?;
+        let listener = self
+            .events(name)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err(format!("listener on {name}"))(&e))?;
+        Ok(Subscribing {
+            subscriber,
+            listener,
+        })
+    }
+
+    pub fn node_samples_publisher(&self) -> Result<Publishing<NodeSamples>, IpcError> {
+        self.publisher(&self.topics.node_samples(), NODE_SAMPLES_QOS)
+    }
+
+    pub fn node_samples_subscriber(&self) -> Result<Subscribing<NodeSamples>, IpcError> {
+        self.subscriber(&self.topics.node_samples(), NODE_SAMPLES_QOS)
+    }
+
+    pub fn skeleton_publisher(&self) -> Result<Publishing<SkeletonFrame>, IpcError> {
+        self.publisher(&self.topics.skeleton(), SKELETON_QOS)
+    }
+
+    pub fn skeleton_subscriber(&self) -> Result<Subscribing<SkeletonFrame>, IpcError> {
+        self.subscriber(&self.topics.skeleton(), SKELETON_QOS)
+    }
+
+    pub fn table_events_publisher(&self) -> Result<Publishing<TableEvent>, IpcError> {
+        self.publisher(&self.topics.table_events(), TABLE_EVENTS_QOS)
+    }
+
+    pub fn table_events_subscriber(&self) -> Result<Subscribing<TableEvent>, IpcError> {
+        self.subscriber(&self.topics.table_events(), TABLE_EVENTS_QOS)
+    }
+
+    pub fn statistics_publisher(&self) -> Result<Publishing<Statistics>, IpcError> {
+        self.publisher(&self.topics.statistics(), STATISTICS_QOS)
+    }
+
+    pub fn statistics_subscriber(&self) -> Result<Subscribing<Statistics>, IpcError> {
+        self.subscriber(&self.topics.statistics(), STATISTICS_QOS)
+    }
+
+    fn calibration_service(&self) -> Result<ReqResp, IpcError> {
+        let name = self.topics.calibration();
+        self.node
+            .service_builder(&Self::service_name(&name)?)
+            .request_response::<CalibrationRequest, CalibrationResponse>()
+            .max_servers(2)
+            .max_clients(8)
+            .max_nodes(MAX_NODES_PER_SERVICE)
+            .open_or_create()
+            .map_err(|e| err(format!("opening {name}"))(&e))
+    }
+
+    /// The service side of the calibration request-response.
+    pub fn calibration_server(
+        &self,
+    ) -> Result<
+        iceoryx2::port::server::Server<Service, CalibrationRequest, (), CalibrationResponse, ()>,
+        IpcError,
+    > {
+        self.calibration_service()?
+            .server_builder()
+            .create()
+            .map_err(|e| err("calibration server")(&e))
+    }
+
+    /// Sends a calibration to the running service and waits up to `timeout` for its answer.
+    /// `Ok(None)` when no service answered.
+    pub fn send_calibration(
+        &self,
+        req: &CalibrationRequest,
+        timeout: Duration,
+    ) -> Result<Option<CalibrationResponse>, IpcError> {
+        let client = self
+            .calibration_service()?
+            .client_builder()
+            .create()
+            .map_err(|e| err("calibration client")(&e))?;
+        let pending = client
+            .send_copy(*req)
+            .map_err(|e| err("sending the calibration")(&e))?;
+        let end = std::time::Instant::now() + timeout;
+        while std::time::Instant::now() < end {
+            if let Some(r) = pending
+                .receive()
+                .map_err(|e| err("receiving the answer")(&e))?
+            {
+                return Ok(Some(*r));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        Ok(None)
+    }
+}
+
+/// A publisher with the notifier that wakes listeners.
+pub struct Publishing<T: ZeroCopySend + Debug + 'static> {
+    pub publisher: Pub<T>,
+    pub notifier: Notifier<Service>,
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Publishing<T> {
+    /// Copies `value` into shared memory, sends it, wakes listeners. Never blocks: a full
+    /// subscriber buffer loses its oldest sample.
+    pub fn send_copy(&self, value: T) -> Result<(), IpcError> {
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| err("send")(&e))?;
+        let _ = self.notifier.notify();
+        Ok(())
+    }
+
+    /// Loans a sample, lets `fill` write it in place, sends it and wakes listeners.
+    pub fn send_with(&self, fill: impl FnOnce(&mut T)) -> Result<(), IpcError>
+    where
+        T: bytemuck::Zeroable,
+    {
+        let sample = self.publisher.loan_uninit().map_err(|e| err("loan")(&e))?;
+        let mut sample = sample.write_payload(T::zeroed());
+        fill(sample.payload_mut());
+        sample.send().map_err(|e| err("send")(&e))?;
+        let _ = self.notifier.notify();
+        Ok(())
+    }
+}
+
+/// A subscriber with the listener to block on.
+pub struct Subscribing<T: ZeroCopySend + Debug + 'static> {
+    pub subscriber: Sub<T>,
+    pub listener: Listener<Service>,
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Subscribing<T> {
+    /// The next sample, if one is waiting.
+    pub fn try_receive(&self) -> Result<Option<T>, IpcError> {
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(|e| err("receive")(&e))?
+            .map(|s| *s))
+    }
+
+    /// Blocks up to `timeout` for a publisher's notification (returns early when one arrives).
+    pub fn wait(&self, timeout: Duration) {
+        let _ = self.listener.timed_wait(|_| {}, timeout);
+    }
+
+    /// Waits up to `timeout` and returns every sample waiting then, in order.
+    pub fn receive_all(&self, timeout: Duration, out: &mut Vec<T>) -> Result<(), IpcError> {
+        if !self.subscriber.has_samples().unwrap_or(false) {
+            self.wait(timeout);
+        }
+        while let Some(s) = self.try_receive()? {
+            out.push(s);
+        }
+        Ok(())
+    }
+}
+
+/// Topic names for a test or an installation: `flextrack` unless `FLEXTRACK_TOPICS` says
+/// otherwise, or `--topics` on a command line.
+pub fn default_topics() -> Topics {
+    std::env::var("FLEXTRACK_TOPICS")
+        .ok()
+        .filter(|s| !s.is_empty())
+        .map(|s| Topics::new(&s))
+        .unwrap_or_default()
+}

@@ -1,0 +1,301 @@
+//! `flextrack-dump`: subscribe to one flextrack topic and print it, one row per sample.
+//!
+//! This is the template for every client: open [`Ipc`], make a subscriber, wait on its
+//! listener, drain, write. Nothing here can slow the service: a client that stops reading
+//! only loses its own oldest samples.
+
+use anyhow::Context;
+use flextrack_ipc::Ipc;
+use flextrack_shared::body::Segment;
+use flextrack_shared::frame::{
+    NodeSample, SkeletonFrame, Statistics, TableEvent, Topics, sample_flags,
+};
+use serde_json::json;
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Topic {
+    /// Node samples, one row per sample.
+    Nodes,
+    /// Skeleton frames, one row per segment.
+    Skeleton,
+    /// Service statistics (1 Hz), one row per node.
+    Stats,
+    /// Inquiry-table changes.
+    Events,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    Csv,
+    Json,
+}
+
+pub struct DumpConfig {
+    pub topics: Topics,
+    pub topic: Topic,
+    pub format: Format,
+    /// Stop after this many rows' samples (node samples, frames, periods, events).
+    pub count: Option<u64>,
+    pub duration: Option<Duration>,
+}
+
+/// What a run printed.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Summary {
+    pub samples: u64,
+    /// Node samples missing according to the per-node sequence numbers.
+    pub sequence_gaps: u64,
+}
+
+fn opt(flag: bool, v: f32) -> String {
+    if flag { format!("{v}") } else { String::new() }
+}
+
+pub fn node_csv_header() -> &'static str {
+    "receive_time_ns,node,sequence,w,x,y,z,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps,roll_deg,pitch_deg,yaw_deg,rtt_us,flags"
+}
+
+pub fn node_csv(s: &NodeSample) -> String {
+    let q = s.has(sample_flags::HAS_QUATERNION);
+    let a = s.has(sample_flags::HAS_ACCELERATION);
+    let g = s.has(sample_flags::HAS_ANGULAR_VELOCITY);
+    let e = s.has(sample_flags::HAS_EULER);
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        s.receive_time_ns,
+        s.addr,
+        s.sequence,
+        opt(q, s.quat_wxyz[0]),
+        opt(q, s.quat_wxyz[1]),
+        opt(q, s.quat_wxyz[2]),
+        opt(q, s.quat_wxyz[3]),
+        opt(a, s.acc_g[0]),
+        opt(a, s.acc_g[1]),
+        opt(a, s.acc_g[2]),
+        opt(g, s.gyro_dps[0]),
+        opt(g, s.gyro_dps[1]),
+        opt(g, s.gyro_dps[2]),
+        opt(e, s.euler_deg[0]),
+        opt(e, s.euler_deg[1]),
+        opt(e, s.euler_deg[2]),
+        s.rtt_us,
+        s.flags
+    )
+}
+
+pub fn node_json(s: &NodeSample) -> serde_json::Value {
+    let mut v = json!({
+        "receive_time_ns": s.receive_time_ns,
+        "node": s.addr.to_string(),
+        "sequence": s.sequence,
+        "rtt_us": s.rtt_us,
+        "flags": s.flags,
+    });
+    if s.has(sample_flags::HAS_QUATERNION) {
+        v["wxyz"] = json!(s.quat_wxyz);
+    }
+    if s.has(sample_flags::HAS_ACCELERATION) {
+        v["acc_g"] = json!(s.acc_g);
+    }
+    if s.has(sample_flags::HAS_ANGULAR_VELOCITY) {
+        v["gyro_dps"] = json!(s.gyro_dps);
+    }
+    if s.has(sample_flags::HAS_EULER) {
+        v["euler_deg"] = json!(s.euler_deg);
+    }
+    v
+}
+
+fn skeleton_rows(f: &SkeletonFrame, format: Format, out: &mut dyn Write) -> std::io::Result<()> {
+    for seg in Segment::ALL {
+        let p = f.segment(seg);
+        let q = p.orientation_wxyz;
+        let x = p.position_m;
+        match format {
+            Format::Csv => writeln!(
+                out,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                f.time_ns,
+                f.frame,
+                seg,
+                q[0],
+                q[1],
+                q[2],
+                q[3],
+                x[0],
+                x[1],
+                x[2],
+                p.valid,
+                p.source,
+                p.data_age_us
+            )?,
+            Format::Json => writeln!(
+                out,
+                "{}",
+                json!({"time_ns": f.time_ns, "frame": f.frame, "segment": seg.name(), "wxyz": q,
+                       "position_m": x, "valid": p.valid == 1, "source": p.source.to_string(),
+                       "data_age_us": p.data_age_us})
+            )?,
+        }
+    }
+    Ok(())
+}
+
+fn stats_rows(s: &Statistics, format: Format, out: &mut dyn Write) -> std::io::Result<()> {
+    for n in s.nodes() {
+        let seg = Segment::from_id(n.segment).map_or("", |s| s.name());
+        match format {
+            Format::Csv => writeln!(
+                out,
+                "{},{},{},{:.1},{:.4},{:.0},{:.0},{},{},{},{:.0},{:.0},{:.0},{},{}",
+                s.time_ns,
+                n.addr,
+                seg,
+                n.rate_hz,
+                n.loss,
+                n.rtt_p50_us,
+                n.rtt_p99_us,
+                n.rejected_frames,
+                n.queries,
+                n.replies,
+                s.loop_period_p50_us,
+                s.loop_period_p99_us,
+                s.loop_period_max_us,
+                s.unknown_sender,
+                s.malformed
+            )?,
+            Format::Json => writeln!(
+                out,
+                "{}",
+                json!({"time_ns": s.time_ns, "node": n.addr.to_string(), "segment": seg,
+                       "rate_hz": n.rate_hz, "loss": n.loss, "rtt_p50_us": n.rtt_p50_us,
+                       "rtt_p99_us": n.rtt_p99_us, "rejected_frames": n.rejected_frames,
+                       "queries": n.queries, "replies": n.replies,
+                       "loop_period_p50_us": s.loop_period_p50_us,
+                       "loop_period_p99_us": s.loop_period_p99_us,
+                       "loop_period_max_us": s.loop_period_max_us,
+                       "unknown_sender": s.unknown_sender, "malformed": s.malformed})
+            )?,
+        }
+    }
+    Ok(())
+}
+
+fn event_row(e: &TableEvent, format: Format, out: &mut dyn Write) -> std::io::Result<()> {
+    let kind = match e.kind {
+        flextrack_shared::frame::table_event::ADDED => "added",
+        flextrack_shared::frame::table_event::REMOVED => "removed",
+        _ => "unknown",
+    };
+    match format {
+        Format::Csv => writeln!(
+            out,
+            "{},{},{},{},{}",
+            e.time_ns, kind, e.addr, e.slot, e.table_size
+        ),
+        Format::Json => writeln!(
+            out,
+            "{}",
+            json!({"time_ns": e.time_ns, "event": kind, "node": e.addr.to_string(),
+                   "slot": e.slot, "table_size": e.table_size})
+        ),
+    }
+}
+
+fn header(topic: Topic) -> &'static str {
+    match topic {
+        Topic::Nodes => node_csv_header(),
+        Topic::Skeleton => "time_ns,frame,segment,w,x,y,z,px_m,py_m,pz_m,valid,source,data_age_us",
+        Topic::Stats => {
+            "time_ns,node,segment,rate_hz,loss,rtt_p50_us,rtt_p99_us,rejected_frames,queries,replies,loop_p50_us,loop_p99_us,loop_max_us,unknown_sender,malformed"
+        }
+        Topic::Events => "time_ns,event,node,slot,table_size",
+    }
+}
+
+/// Prints until `stop`, the count or the duration. A closed stdout (`| head`) ends the run
+/// normally.
+pub fn run(cfg: &DumpConfig, stop: &AtomicBool, out: &mut impl Write) -> anyhow::Result<Summary> {
+    let ipc = Ipc::new(&cfg.topics, "flextrack-dump").context("opening iceoryx2")?;
+    let end = cfg.duration.map(|d| Instant::now() + d);
+    let limit = cfg.count.unwrap_or(u64::MAX);
+    let mut summary = Summary::default();
+    let mut last_seq = std::collections::HashMap::new();
+    if cfg.format == Format::Csv && writeln!(out, "{}", header(cfg.topic)).is_err() {
+        return Ok(summary);
+    }
+    macro_rules! drain {
+        ($sub:expr, $each:expr) => {{
+            let sub = $sub;
+            while !stop.load(Ordering::Relaxed)
+                && summary.samples < limit
+                && end.is_none_or(|e| Instant::now() < e)
+            {
+                sub.wait(Duration::from_millis(50));
+                while let Some(v) = sub.try_receive()? {
+                    let r: std::io::Result<()> = $each(&v, &mut summary, &mut *out);
+                    if r.is_err() {
+                        return Ok(summary);
+                    }
+                    if summary.samples >= limit {
+                        break;
+                    }
+                }
+                if out.flush().is_err() {
+                    return Ok(summary);
+                }
+            }
+        }};
+    }
+    match cfg.topic {
+        Topic::Nodes => drain!(
+            ipc.node_samples_subscriber()?,
+            |b: &flextrack_shared::frame::NodeSamples,
+             sm: &mut Summary,
+             o: &mut dyn Write|
+             -> std::io::Result<()> {
+                for s in b.as_slice() {
+                    if sm.samples >= limit {
+                        break;
+                    }
+                    if let Some(prev) = last_seq.insert(s.addr, s.sequence)
+                        && s.sequence > prev + 1
+                    {
+                        sm.sequence_gaps += s.sequence - prev - 1;
+                    }
+                    sm.samples += 1;
+                    match cfg.format {
+                        Format::Csv => writeln!(o, "{}", node_csv(s))?,
+                        Format::Json => writeln!(o, "{}", node_json(s))?,
+                    }
+                }
+                Ok(())
+            }
+        ),
+        Topic::Skeleton => drain!(
+            ipc.skeleton_subscriber()?,
+            |f: &SkeletonFrame, sm: &mut Summary, o: &mut dyn Write| {
+                sm.samples += 1;
+                skeleton_rows(f, cfg.format, o)
+            }
+        ),
+        Topic::Stats => drain!(
+            ipc.statistics_subscriber()?,
+            |s: &Statistics, sm: &mut Summary, o: &mut dyn Write| {
+                sm.samples += 1;
+                stats_rows(s, cfg.format, o)
+            }
+        ),
+        Topic::Events => drain!(
+            ipc.table_events_subscriber()?,
+            |e: &TableEvent, sm: &mut Summary, o: &mut dyn Write| {
+                sm.samples += 1;
+                event_row(e, cfg.format, o)
+            }
+        ),
+    }
+    Ok(summary)
+}

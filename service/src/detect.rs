@@ -1,0 +1,221 @@
+//! Device detection (paper, section 2.2): once a second, probe every address of the scan range
+//! and every static node with one query byte from the service's socket; a node enters the
+//! inquiry table when it answers a probe with a valid frame, and leaves it when it has been
+//! silent for longer than the stale time. Changes are logged and published as table events.
+//!
+//! Answers to probes arrive at the query loop (same socket); the loop reports senders it does
+//! not know that sent valid frames, and detection accepts only those it probed recently: a
+//! stray or spoofed sender is counted by the loop and never added.
+
+use crate::table::{Table, pack, unpack};
+use flextrack_ipc::{IpcError, Publishing};
+use flextrack_shared::frame::{TableEvent, table_event};
+use std::collections::HashMap;
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// An IPv4 range `a.b.c.d/len`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Subnet {
+    pub base: Ipv4Addr,
+    pub prefix: u8,
+}
+
+impl std::str::FromStr for Subnet {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Subnet, String> {
+        let (ip, len) = s.split_once('/').unwrap_or((s, "32"));
+        let base: Ipv4Addr = ip
+            .parse()
+            .map_err(|_| format!("{s:?}: {ip:?} is not an IPv4 address"))?;
+        let prefix: u8 = len
+            .parse()
+            .ok()
+            .filter(|p| (16..=32).contains(p))
+            .ok_or_else(|| format!("{s:?}: the prefix length must be 16..32"))?;
+        Ok(Subnet { base, prefix })
+    }
+}
+
+impl Subnet {
+    /// Host addresses of the range (network and broadcast addresses left out for /24 and
+    /// larger ranges).
+    pub fn hosts(&self) -> Vec<Ipv4Addr> {
+        let mask = if self.prefix == 0 {
+            0
+        } else {
+            u32::MAX << (32 - u32::from(self.prefix))
+        };
+        let net = u32::from(self.base) & mask;
+        let size = 1u64 << (32 - u32::from(self.prefix));
+        let (first, last) = if size > 2 {
+            (1, size - 2)
+        } else {
+            (0, size - 1)
+        };
+        (first..=last)
+            .map(|k| Ipv4Addr::from(net + k as u32))
+            .collect()
+    }
+}
+
+pub struct DetectConfig {
+    pub scan: Vec<Subnet>,
+    pub port: u16,
+    pub static_nodes: Vec<SocketAddrV4>,
+    pub stale_after: Duration,
+    pub probe_every: Duration,
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Runs detection until `stop` is set.
+pub fn run(
+    cfg: &DetectConfig,
+    socket: &UdpSocket,
+    table: &Table,
+    events: Publishing<TableEvent>,
+    stop: &AtomicBool,
+) -> Result<(), IpcError> {
+    let mut targets: Vec<SocketAddrV4> = cfg
+        .scan
+        .iter()
+        .flat_map(|s| s.hosts())
+        .map(|ip| SocketAddrV4::new(ip, cfg.port))
+        .collect();
+    for n in &cfg.static_nodes {
+        if !targets.contains(n) {
+            targets.push(*n);
+        }
+    }
+    tracing::info!(
+        "detection: probing {} addresses every {:?}, stale after {:?}",
+        targets.len(),
+        cfg.probe_every,
+        cfg.stale_after
+    );
+    let mut probed: HashMap<u64, Instant> = HashMap::new();
+    let mut next_probe = Instant::now();
+    let mut rejected_unprobed = 0u64;
+    let mut last_warn = Instant::now() - Duration::from_secs(60);
+    while !stop.load(Ordering::Relaxed) {
+        let now = Instant::now();
+        if now >= next_probe {
+            next_probe += cfg.probe_every;
+            if next_probe < now {
+                next_probe = now + cfg.probe_every;
+            }
+            for t in &targets {
+                if table.find(*t).is_some() {
+                    continue;
+                }
+                if socket.send_to(&[0u8], SocketAddr::V4(*t)).is_ok() {
+                    probed.insert(pack(*t), now);
+                }
+            }
+            probed.retain(|_, at| now.duration_since(*at) < Duration::from_secs(5));
+        }
+        // Answers to probes.
+        while let Some(c) = table.candidates.pop() {
+            let addr = unpack(c);
+            let recently = probed
+                .get(&c)
+                .is_some_and(|at| now.duration_since(*at) < cfg.probe_every * 2);
+            if !recently {
+                rejected_unprobed += 1;
+                continue;
+            }
+            if table.find(addr).is_some() {
+                continue;
+            }
+            match table.add(addr) {
+                Some(slot) => {
+                    let size = table.active_count();
+                    tracing::info!("node {addr} joined (slot {slot}, {size} in the table)");
+                    publish(&events, addr, slot, table_event::ADDED, size);
+                }
+                None => {
+                    if last_warn.elapsed() > Duration::from_secs(10) {
+                        tracing::warn!("node {addr} answered but the table is full");
+                        last_warn = Instant::now();
+                    }
+                }
+            }
+        }
+        if rejected_unprobed > 0 && last_warn.elapsed() > Duration::from_secs(10) {
+            tracing::warn!(
+                "{rejected_unprobed} datagrams with valid frames from senders that were never probed (not added)"
+            );
+            rejected_unprobed = 0;
+            last_warn = Instant::now();
+        }
+        // Stale nodes.
+        let now_ns = table.now_ns();
+        let stale_ns = cfg.stale_after.as_nanos() as u64;
+        for (slot, s) in table.slots.iter().enumerate() {
+            if !s.is_active() {
+                continue;
+            }
+            let seen = s.last_seen_ns.load(Ordering::Relaxed);
+            if now_ns.saturating_sub(seen) > stale_ns {
+                let addr = s.addr();
+                table.remove(slot);
+                let size = table.active_count();
+                tracing::info!(
+                    "node {addr} left: silent for more than {:?} ({size} in the table)",
+                    cfg.stale_after
+                );
+                publish(&events, addr, slot, table_event::REMOVED, size);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+fn publish(
+    events: &Publishing<TableEvent>,
+    addr: SocketAddrV4,
+    slot: usize,
+    kind: u8,
+    size: usize,
+) {
+    let e = TableEvent {
+        time_ns: unix_ns(),
+        addr: addr.into(),
+        table_size: size as u32,
+        slot: slot as u16,
+        kind,
+        _pad: 0,
+    };
+    if let Err(err) = events.send_copy(e) {
+        tracing::warn!("publishing a table event: {err}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn subnets_list_their_hosts() {
+        let s: Subnet = "127.0.1.0/24".parse().expect("subnet");
+        let h = s.hosts();
+        assert_eq!(h.len(), 254);
+        assert_eq!(h[0], Ipv4Addr::new(127, 0, 1, 1));
+        assert_eq!(h[253], Ipv4Addr::new(127, 0, 1, 254));
+        let one: Subnet = "127.0.0.9".parse().expect("host");
+        assert_eq!(one.hosts(), vec![Ipv4Addr::new(127, 0, 0, 9)]);
+        assert!(
+            "127.0.0.0/8".parse::<Subnet>().is_err(),
+            "too large to probe every second"
+        );
+        assert!("nonsense/24".parse::<Subnet>().is_err());
+    }
+}

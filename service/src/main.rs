@@ -1,0 +1,119 @@
+//! `flextrack-service`: parses flags and hands over to the library.
+
+use anyhow::Context;
+use clap::Parser;
+use flextrack_service::detect::Subnet;
+use flextrack_service::query::Strategy;
+use flextrack_service::{ServiceConfig, run};
+use flextrack_shared::frame::Topics;
+use std::net::SocketAddrV4;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// The flextrack acquisition service: finds nodes, queries them, and publishes node samples,
+/// skeleton frames and statistics over iceoryx2 shared memory. Stop with Ctrl-C or SIGTERM.
+#[derive(Parser, Debug)]
+#[command(version)]
+struct Cli {
+    /// Address range to probe for nodes once a second (repeatable).
+    #[arg(long, default_value = "127.0.1.0/24")]
+    scan: Vec<Subnet>,
+    /// UDP port of the nodes.
+    #[arg(long, default_value_t = 9250)]
+    port: u16,
+    /// A node outside the scan range, ADDR:PORT (repeatable).
+    #[arg(long)]
+    node: Vec<SocketAddrV4>,
+    /// Remove a node silent for longer than this (e.g. 1s, 500ms).
+    #[arg(long, default_value = "1s", value_parser = parse_duration)]
+    stale_after: Duration,
+    /// Query strategy.
+    #[arg(long, value_enum, default_value_t = Strategy::RoundRobin)]
+    strategy: Strategy,
+    /// Round robin: time between query bytes; other strategies: publishing period.
+    #[arg(long, default_value = "1ms", value_parser = parse_duration)]
+    interval: Duration,
+    /// In-flight: shortest wait for a reply before asking again.
+    #[arg(long, default_value = "2ms", value_parser = parse_duration)]
+    reply_timeout: Duration,
+    /// Local address of the service's UDP socket (auto-sending nodes send here).
+    #[arg(long, default_value = "127.0.0.1:0")]
+    bind: SocketAddrV4,
+    /// Calibration file to load at start (as written by flextrack-calib).
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Prefix of the iceoryx2 service names (default: $FLEXTRACK_TOPICS or "flextrack").
+    #[arg(long)]
+    topics: Option<String>,
+    /// Log a statistics summary every this many seconds (0: never).
+    #[arg(long, default_value_t = 10)]
+    log_every: u32,
+}
+
+fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let (num, unit) = s
+        .find(|c: char| c.is_ascii_alphabetic())
+        .map_or((s, "s"), |i| (&s[..i], &s[i..]));
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?}: expected a duration such as 1ms, 500us, 2s"))?;
+    let secs = match unit {
+        "s" => v,
+        "ms" => v / 1e3,
+        "us" | "µs" => v / 1e6,
+        _ => return Err(format!("{s:?}: unknown unit {unit:?} (use s, ms or us)")),
+    };
+    if !(secs > 0.0 && secs < 3600.0) {
+        return Err(format!("{s:?}: must be positive and under an hour"));
+    }
+    Ok(Duration::from_secs_f64(secs))
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match main_with(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("flextrack-service: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn main_with(cli: Cli) -> anyhow::Result<()> {
+    let topics = cli
+        .topics
+        .map(|t| Topics::new(&t))
+        .unwrap_or_else(flextrack_ipc::default_topics);
+    let cfg = ServiceConfig {
+        topics,
+        bind: cli.bind,
+        scan: cli.scan,
+        port: cli.port,
+        static_nodes: cli.node,
+        stale_after: cli.stale_after,
+        strategy: cli.strategy,
+        interval: cli.interval,
+        reply_timeout: cli.reply_timeout,
+        calibration: cli.calibration,
+        log_every_s: cli.log_every,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    run(&cfg, stop)
+}

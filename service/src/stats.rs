@@ -1,0 +1,164 @@
+//! Statistics at 1 Hz: per-node receive rate, loss, round-trip time and rejected frames, and
+//! the query loop's period jitter, published over iceoryx2 and logged every few seconds.
+
+use crate::table::{self, HISTOGRAM_US, RTT_RING, Table};
+use flextrack_ipc::{IpcError, Publishing};
+use flextrack_shared::frame::{MAX_NODES, NodeStats, Statistics};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Segment bound to each slot by the calibration in force (255: none), kept by the control
+/// thread for the statistics.
+pub type SlotSegments = Arc<[AtomicU8; MAX_NODES]>;
+
+pub fn no_segments() -> SlotSegments {
+    Arc::new(std::array::from_fn(|_| AtomicU8::new(255)))
+}
+
+pub struct StatsConfig {
+    pub period: Duration,
+    pub strategy: u32,
+    pub interval: Duration,
+    /// Log a summary every this many periods (0: never).
+    pub log_every: u32,
+}
+
+#[derive(Clone, Copy, Default)]
+struct Prev {
+    generation: u32,
+    queries: u64,
+    replies: u64,
+}
+
+pub fn run(
+    cfg: &StatsConfig,
+    table: &Table,
+    segments: &SlotSegments,
+    out: Publishing<Statistics>,
+    stop: &AtomicBool,
+) -> Result<(), IpcError> {
+    let mut prev = [Prev::default(); MAX_NODES];
+    let mut prev_hist = vec![0u64; HISTOGRAM_US + 1];
+    let mut last = Instant::now();
+    let mut next = last + cfg.period;
+    let mut periods = 0u32;
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(20));
+        let now = Instant::now();
+        if now < next {
+            continue;
+        }
+        next += cfg.period;
+        let dt = now.duration_since(last).as_secs_f64();
+        last = now;
+        let hist = table.periods.snapshot();
+        let delta: Vec<u64> = hist
+            .iter()
+            .zip(&prev_hist)
+            .map(|(a, b)| a.saturating_sub(*b))
+            .collect();
+        prev_hist = hist;
+        let max_us = table.periods.max_us.swap(0, Ordering::Relaxed);
+        let mut s = Statistics {
+            time_ns: SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64),
+            period_ns: (dt * 1e9) as u64,
+            unknown_sender: table.counters.unknown_sender.load(Ordering::Relaxed),
+            malformed: table.counters.malformed.load(Ordering::Relaxed),
+            published_samples: table.counters.published_samples.load(Ordering::Relaxed),
+            published_skeletons: table.counters.published_skeletons.load(Ordering::Relaxed),
+            loop_period_p50_us: table::percentile(&delta, 0.5).unwrap_or(0.0) as f32,
+            loop_period_p99_us: table::percentile(&delta, 0.99).unwrap_or(0.0) as f32,
+            loop_period_max_us: max_us as f32,
+            loop_interval_us: cfg.interval.as_secs_f64() as f32 * 1e6,
+            calibration_id: table.counters.calibration_id.load(Ordering::Relaxed),
+            strategy: cfg.strategy,
+            ..Statistics::default()
+        };
+        let now_ns = table.now_ns();
+        let mut n = 0;
+        for (i, slot) in table.slots.iter().enumerate() {
+            if !slot.is_active() {
+                continue;
+            }
+            let generation = slot.generation.load(Ordering::Acquire);
+            let queries = slot.queries.load(Ordering::Relaxed);
+            let replies = slot.replies.load(Ordering::Relaxed);
+            let p = if prev[i].generation == generation {
+                prev[i]
+            } else {
+                Prev {
+                    generation,
+                    ..Prev::default()
+                }
+            };
+            prev[i] = Prev {
+                generation,
+                queries,
+                replies,
+            };
+            let dq = queries.saturating_sub(p.queries);
+            let dr = replies.saturating_sub(p.replies);
+            let count = slot.rtt_count.load(Ordering::Relaxed).min(RTT_RING);
+            let mut rtts: Vec<u32> = slot.rtt_us[..count]
+                .iter()
+                .map(|r| r.load(Ordering::Relaxed))
+                .collect();
+            rtts.sort_unstable();
+            let pick = |q: f64| -> f32 {
+                if rtts.is_empty() {
+                    0.0
+                } else {
+                    rtts[((q * (rtts.len() - 1) as f64).round() as usize).min(rtts.len() - 1)]
+                        as f32
+                }
+            };
+            s.nodes[n] = NodeStats {
+                addr: slot.node_addr(),
+                queries,
+                replies,
+                rejected_frames: slot.rejected_frames.load(Ordering::Relaxed),
+                rate_hz: (dr as f64 / dt) as f32,
+                loss: if dq > 0 {
+                    (1.0 - dr as f64 / dq as f64).max(0.0) as f32
+                } else {
+                    0.0
+                },
+                rtt_p50_us: pick(0.5),
+                rtt_p99_us: pick(0.99),
+                silent_ms: now_ns.saturating_sub(slot.last_seen_ns.load(Ordering::Relaxed)) as f32
+                    / 1e6,
+                slot: i as u16,
+                segment: segments[i].load(Ordering::Relaxed),
+                _pad: 0,
+            };
+            n += 1;
+        }
+        s.count = n as u32;
+        if let Err(e) = out.send_copy(s) {
+            tracing::warn!("publishing statistics: {e}");
+        }
+        periods += 1;
+        if cfg.log_every > 0 && periods.is_multiple_of(cfg.log_every) {
+            let rates: Vec<f32> = s.nodes().iter().map(|n| n.rate_hz).collect();
+            let mean = if rates.is_empty() {
+                0.0
+            } else {
+                rates.iter().sum::<f32>() / rates.len() as f32
+            };
+            tracing::info!(
+                "{} nodes, {:.1} Hz per node, loop period p50 {:.0} us p99 {:.0} us max {:.0} us, {} unknown senders, {} malformed",
+                s.count,
+                mean,
+                s.loop_period_p50_us,
+                s.loop_period_p99_us,
+                s.loop_period_max_us,
+                s.unknown_sender,
+                s.malformed
+            );
+        }
+    }
+    Ok(())
+}

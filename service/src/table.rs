@@ -1,0 +1,316 @@
+//! The inquiry table (paper, Figure 3): one slot per node, shared without locks between the
+//! detection thread (adds and removes nodes), the query loop (queries them, writes counters and
+//! the latest sample) and the statistics thread (reads counters).
+//!
+//! Ownership rules: only detection writes `state`, `addr` and `generation`, and only while the
+//! slot is free (when adding) or by freeing it; only the query loop writes the counters and the
+//! latest sample. Every change of membership bumps `version`, so the loop re-reads the slots
+//! only when something changed.
+
+use flextrack_shared::frame::{MAX_NODES, NodeAddr};
+use std::net::{Ipv4Addr, SocketAddrV4};
+use std::sync::atomic::{AtomicU8, AtomicU32, AtomicU64, AtomicUsize, Ordering};
+use std::time::Instant;
+
+pub const FREE: u8 = 0;
+pub const ACTIVE: u8 = 1;
+
+/// Recent round-trip times kept per slot for the statistics.
+pub const RTT_RING: usize = 128;
+
+/// An IPv4 socket address packed in a `u64`: `ip << 16 | port`.
+pub fn pack(a: SocketAddrV4) -> u64 {
+    (u64::from(u32::from(*a.ip())) << 16) | u64::from(a.port())
+}
+
+pub fn unpack(v: u64) -> SocketAddrV4 {
+    SocketAddrV4::new(Ipv4Addr::from((v >> 16) as u32), (v & 0xFFFF) as u16)
+}
+
+/// One entry of the inquiry table.
+pub struct Slot {
+    pub state: AtomicU8,
+    /// Bumped every time the slot is given to a node, so the loop restarts its sequence.
+    pub generation: AtomicU32,
+    pub addr: AtomicU64,
+    pub queries: AtomicU64,
+    pub replies: AtomicU64,
+    pub rejected_frames: AtomicU64,
+    /// Nanoseconds since the table's epoch of the last reply (or of joining).
+    pub last_seen_ns: AtomicU64,
+    pub rtt_us: [AtomicU32; RTT_RING],
+    pub rtt_count: AtomicUsize,
+    /// Latest quaternion (w, x, y, z) as `f32` bits.
+    pub latest_wxyz: [AtomicU32; 4],
+}
+
+impl Default for Slot {
+    fn default() -> Slot {
+        Slot {
+            state: AtomicU8::new(FREE),
+            generation: AtomicU32::new(0),
+            addr: AtomicU64::new(0),
+            queries: AtomicU64::new(0),
+            replies: AtomicU64::new(0),
+            rejected_frames: AtomicU64::new(0),
+            last_seen_ns: AtomicU64::new(0),
+            rtt_us: std::array::from_fn(|_| AtomicU32::new(0)),
+            rtt_count: AtomicUsize::new(0),
+            latest_wxyz: std::array::from_fn(|_| AtomicU32::new(0)),
+        }
+    }
+}
+
+impl Slot {
+    pub fn addr(&self) -> SocketAddrV4 {
+        unpack(self.addr.load(Ordering::Acquire))
+    }
+
+    pub fn node_addr(&self) -> NodeAddr {
+        NodeAddr::from(self.addr())
+    }
+
+    pub fn is_active(&self) -> bool {
+        self.state.load(Ordering::Acquire) == ACTIVE
+    }
+
+    /// Query loop: record a round-trip time.
+    pub fn push_rtt(&self, us: u32) {
+        let i = self.rtt_count.fetch_add(1, Ordering::Relaxed);
+        self.rtt_us[i % RTT_RING].store(us, Ordering::Relaxed);
+    }
+}
+
+/// Counters of the whole service, written by the query loop.
+#[derive(Default)]
+pub struct ServiceCounters {
+    pub unknown_sender: AtomicU64,
+    pub malformed: AtomicU64,
+    pub published_samples: AtomicU64,
+    pub published_skeletons: AtomicU64,
+    pub publish_errors: AtomicU64,
+    pub calibration_id: AtomicU64,
+}
+
+/// Period histogram of the query loop: bucket `i` counts periods of `i` µs, the last bucket
+/// everything longer. The loop increments; the statistics thread reads differences.
+pub struct PeriodHistogram {
+    pub buckets: Box<[AtomicU64]>,
+    pub max_us: AtomicU64,
+}
+
+pub const HISTOGRAM_US: usize = 20_000;
+
+impl Default for PeriodHistogram {
+    fn default() -> PeriodHistogram {
+        PeriodHistogram {
+            buckets: (0..=HISTOGRAM_US).map(|_| AtomicU64::new(0)).collect(),
+            max_us: AtomicU64::new(0),
+        }
+    }
+}
+
+impl PeriodHistogram {
+    pub fn record(&self, us: u64) {
+        let i = (us as usize).min(HISTOGRAM_US);
+        self.buckets[i].fetch_add(1, Ordering::Relaxed);
+        self.max_us.fetch_max(us, Ordering::Relaxed);
+    }
+
+    pub fn snapshot(&self) -> Vec<u64> {
+        self.buckets
+            .iter()
+            .map(|b| b.load(Ordering::Relaxed))
+            .collect()
+    }
+}
+
+/// Percentile (0..1) of a histogram given as counts per µs bucket.
+pub fn percentile(counts: &[u64], p: f64) -> Option<f64> {
+    let total: u64 = counts.iter().sum();
+    if total == 0 {
+        return None;
+    }
+    let rank = ((p * total as f64).ceil() as u64).clamp(1, total);
+    let mut seen = 0;
+    for (i, c) in counts.iter().enumerate() {
+        seen += c;
+        if seen >= rank {
+            return Some(i as f64);
+        }
+    }
+    Some((counts.len() - 1) as f64)
+}
+
+/// Single-producer single-consumer ring of packed addresses: the query loop reports senders
+/// that are not in the table but sent valid frames; detection decides whether they are nodes it
+/// probed.
+pub struct CandidateRing {
+    items: [AtomicU64; 256],
+    head: AtomicUsize,
+    tail: AtomicUsize,
+}
+
+impl Default for CandidateRing {
+    fn default() -> CandidateRing {
+        CandidateRing {
+            items: std::array::from_fn(|_| AtomicU64::new(0)),
+            head: AtomicUsize::new(0),
+            tail: AtomicUsize::new(0),
+        }
+    }
+}
+
+impl CandidateRing {
+    /// Producer (query loop). Drops the item when full.
+    pub fn push(&self, v: u64) -> bool {
+        let head = self.head.load(Ordering::Relaxed);
+        let tail = self.tail.load(Ordering::Acquire);
+        if head.wrapping_sub(tail) >= self.items.len() {
+            return false;
+        }
+        self.items[head % self.items.len()].store(v, Ordering::Relaxed);
+        self.head.store(head.wrapping_add(1), Ordering::Release);
+        true
+    }
+
+    /// Consumer (detection).
+    pub fn pop(&self) -> Option<u64> {
+        let tail = self.tail.load(Ordering::Relaxed);
+        let head = self.head.load(Ordering::Acquire);
+        if tail == head {
+            return None;
+        }
+        let v = self.items[tail % self.items.len()].load(Ordering::Relaxed);
+        self.tail.store(tail.wrapping_add(1), Ordering::Release);
+        Some(v)
+    }
+}
+
+/// The inquiry table and what the threads of the service share.
+pub struct Table {
+    pub slots: [Slot; MAX_NODES],
+    /// Bumped on every add or remove.
+    pub version: AtomicU64,
+    pub epoch: Instant,
+    pub counters: ServiceCounters,
+    pub periods: PeriodHistogram,
+    pub candidates: CandidateRing,
+}
+
+impl Default for Table {
+    fn default() -> Table {
+        Table::new()
+    }
+}
+
+impl Table {
+    pub fn new() -> Table {
+        Table {
+            slots: std::array::from_fn(|_| Slot::default()),
+            version: AtomicU64::new(0),
+            epoch: Instant::now(),
+            counters: ServiceCounters::default(),
+            periods: PeriodHistogram::default(),
+            candidates: CandidateRing::default(),
+        }
+    }
+
+    pub fn now_ns(&self) -> u64 {
+        self.epoch.elapsed().as_nanos() as u64
+    }
+
+    /// The slot of an active node.
+    pub fn find(&self, addr: SocketAddrV4) -> Option<usize> {
+        let p = pack(addr);
+        self.slots
+            .iter()
+            .position(|s| s.is_active() && s.addr.load(Ordering::Acquire) == p)
+    }
+
+    pub fn active_count(&self) -> usize {
+        self.slots.iter().filter(|s| s.is_active()).count()
+    }
+
+    /// Detection: puts a node in a free slot; `None` when the table is full.
+    pub fn add(&self, addr: SocketAddrV4) -> Option<usize> {
+        if let Some(i) = self.find(addr) {
+            return Some(i);
+        }
+        let i = self.slots.iter().position(|s| !s.is_active())?;
+        let s = &self.slots[i];
+        s.addr.store(pack(addr), Ordering::Release);
+        s.queries.store(0, Ordering::Relaxed);
+        s.replies.store(0, Ordering::Relaxed);
+        s.rejected_frames.store(0, Ordering::Relaxed);
+        s.rtt_count.store(0, Ordering::Relaxed);
+        s.last_seen_ns.store(self.now_ns(), Ordering::Relaxed);
+        s.generation.fetch_add(1, Ordering::AcqRel);
+        s.state.store(ACTIVE, Ordering::Release);
+        self.version.fetch_add(1, Ordering::AcqRel);
+        Some(i)
+    }
+
+    /// Detection: frees a slot.
+    pub fn remove(&self, i: usize) {
+        self.slots[i].state.store(FREE, Ordering::Release);
+        self.version.fetch_add(1, Ordering::AcqRel);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn addresses_pack_and_unpack() {
+        let a: SocketAddrV4 = "127.0.1.17:9250".parse().expect("addr");
+        assert_eq!(unpack(pack(a)), a);
+    }
+
+    #[test]
+    fn add_find_remove() {
+        let t = Table::new();
+        let a: SocketAddrV4 = "127.0.1.1:9250".parse().expect("addr");
+        let b: SocketAddrV4 = "127.0.1.2:9250".parse().expect("addr");
+        let ia = t.add(a).expect("room");
+        let ib = t.add(b).expect("room");
+        assert_ne!(ia, ib);
+        assert_eq!(t.add(a), Some(ia), "adding twice is a no-op");
+        assert_eq!(t.find(b), Some(ib));
+        t.remove(ia);
+        assert_eq!(t.find(a), None);
+        assert_eq!(t.active_count(), 1);
+        let gen_before = t.slots[ia].generation.load(Ordering::Relaxed);
+        assert_eq!(t.add(a), Some(ia), "a free slot is reused");
+        assert_eq!(
+            t.slots[ia].generation.load(Ordering::Relaxed),
+            gen_before + 1
+        );
+    }
+
+    #[test]
+    fn ring_is_fifo_and_bounded() {
+        let r = CandidateRing::default();
+        for i in 0..256 {
+            assert!(r.push(i));
+        }
+        assert!(!r.push(999));
+        for i in 0..256 {
+            assert_eq!(r.pop(), Some(i));
+        }
+        assert_eq!(r.pop(), None);
+    }
+
+    #[test]
+    fn percentiles_of_a_histogram() {
+        let mut h = vec![0u64; 10];
+        h[1] = 50;
+        h[2] = 49;
+        h[9] = 1;
+        assert_eq!(percentile(&h, 0.5), Some(1.0));
+        assert_eq!(percentile(&h, 0.99), Some(2.0));
+        assert_eq!(percentile(&h, 1.0), Some(9.0));
+        assert_eq!(percentile(&[0; 4], 0.5), None);
+    }
+}
