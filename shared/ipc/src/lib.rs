@@ -99,9 +99,13 @@ pub struct Ipc {
 impl Ipc {
     /// A node named `name` for the services under `topics`. Creating the node also removes what
     /// dead processes left behind (a service killed with `kill -9`).
+    /// The node's name is `name@prefix`, so that the nodes of one installation (or one test)
+    /// can be told apart from the others.
     pub fn new(topics: &Topics, name: &str) -> Result<Ipc, IpcError> {
         set_log_level_from_env_or(LogLevel::Error);
-        let node_name = NodeName::new(name).map_err(|e| err("node name")(&e))?;
+        let mut full = format!("{name}@{}", topics.prefix());
+        full.truncate(iceoryx2::constants::MAX_NODE_NAME_LENGTH);
+        let node_name = NodeName::new(&full).map_err(|e| err("node name")(&e))?;
         let node = NodeBuilder::new()
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -283,6 +287,30 @@ impl Ipc {
         }
         Ok(None)
     }
+}
+
+/// Names of the iceoryx2 nodes on this machine whose name ends with `@prefix`, and whether
+/// each is alive (false: dead, waiting for cleanup).
+pub fn nodes_of(topics: &Topics) -> Result<Vec<(String, bool)>, IpcError> {
+    use iceoryx2::node::NodeView;
+    let suffix = format!("@{}", topics.prefix());
+    let mut out = Vec::new();
+    Node::<Service>::list(Config::global_config(), |state| {
+        let (details, alive) = match &state {
+            NodeState::Alive(v) => (v.details().clone(), true),
+            NodeState::Dead(v) => (v.details().clone(), false),
+            _ => (None, false),
+        };
+        if let Some(d) = details {
+            let name = d.name().to_string();
+            if name.ends_with(&suffix) {
+                out.push((name, alive));
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| err("listing nodes")(&e))?;
+    Ok(out)
 }
 
 /// A publisher with the notifier that wakes listeners.

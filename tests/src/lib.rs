@@ -1,0 +1,232 @@
+//! Helpers for the end-to-end tests: unique loopback addresses and iceoryx2 names per test,
+//! an emulator plus service started in-process, and child processes that are always killed.
+//!
+//! Every test gets its own `/24` of loopback addresses for its nodes, its own port, and its own
+//! topic prefix, so that tests run in parallel without cross-talk.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use flextrack_service::ServiceConfig;
+use flextrack_service::detect::Subnet;
+use flextrack_shared::frame::Topics;
+use flextrack_sim::{Emulator, SimConfig};
+use std::net::{Ipv4Addr, SocketAddrV4};
+use std::path::PathBuf;
+use std::process::{Child, Command};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Names and addresses no other test of this run uses.
+#[derive(Debug, Clone)]
+pub struct Unique {
+    pub topics: Topics,
+    /// First node address (`127.A.B.1`); the scan range is its `/24`.
+    pub base: Ipv4Addr,
+    pub port: u16,
+    /// Address for the service's socket, outside the scan range.
+    pub service_addr: SocketAddrV4,
+}
+
+pub fn unique(tag: &str) -> Unique {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    let pid = std::process::id();
+    let a = 110 + (pid % 100) as u8;
+    let b = (n % 128) as u8;
+    let port = 30000 + (pid % 20000) as u16;
+    Unique {
+        topics: Topics::new(&format!("ft-{tag}-{pid}-{n}")),
+        base: Ipv4Addr::new(127, a, b, 1),
+        port,
+        service_addr: SocketAddrV4::new(Ipv4Addr::new(127, a, b + 128, 1), port),
+    }
+}
+
+impl Unique {
+    pub fn sim(&self, nodes: usize) -> SimConfig {
+        SimConfig {
+            nodes,
+            base_addr: self.base,
+            port: self.port,
+            ..SimConfig::default()
+        }
+    }
+
+    pub fn service(&self) -> ServiceConfig {
+        let o = self.base.octets();
+        ServiceConfig {
+            topics: self.topics.clone(),
+            bind: self.service_addr,
+            scan: vec![Subnet {
+                base: Ipv4Addr::new(o[0], o[1], o[2], 0),
+                prefix: 24,
+            }],
+            port: self.port,
+            log_every_s: 0,
+            ..ServiceConfig::default()
+        }
+    }
+
+    /// Command-line flags that give a service process the same configuration.
+    pub fn service_args(&self) -> Vec<String> {
+        let o = self.base.octets();
+        vec![
+            "--topics".into(),
+            self.topics.prefix().into(),
+            "--bind".into(),
+            self.service_addr.to_string(),
+            "--scan".into(),
+            format!("{}.{}.{}.0/24", o[0], o[1], o[2]),
+            "--port".into(),
+            self.port.to_string(),
+            "--log-every".into(),
+            "0".into(),
+        ]
+    }
+}
+
+/// The service running in a thread of the test; stopped and joined on drop.
+pub struct InProcessService {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+impl InProcessService {
+    pub fn start(cfg: ServiceConfig) -> InProcessService {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::spawn(move || flextrack_service::run(&cfg, s));
+        InProcessService {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops the service and returns how it ended.
+    pub fn stop(mut self) -> anyhow::Result<()> {
+        self.stop_inner()
+    }
+
+    fn stop_inner(&mut self) -> anyhow::Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take() {
+            Some(t) => t
+                .join()
+                .map_err(|_| anyhow::anyhow!("service thread panicked"))?,
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for InProcessService {
+    fn drop(&mut self) {
+        let _ = self.stop_inner();
+    }
+}
+
+/// Emulator and service, both in-process.
+pub struct Rig {
+    pub unique: Unique,
+    pub emulator: Emulator,
+    pub service: InProcessService,
+}
+
+impl Rig {
+    pub fn start(tag: &str, nodes: usize, sim: impl FnOnce(&mut SimConfig)) -> Rig {
+        let unique = unique(tag);
+        let mut cfg = unique.sim(nodes);
+        sim(&mut cfg);
+        let emulator = Emulator::start(&cfg).expect("emulator");
+        let service = InProcessService::start(unique.service());
+        Rig {
+            unique,
+            emulator,
+            service,
+        }
+    }
+}
+
+/// A child process killed (SIGKILL) and reaped on drop, whatever the test did.
+pub struct ChildGuard(pub Option<Child>);
+
+impl ChildGuard {
+    pub fn spawn(cmd: &mut Command) -> ChildGuard {
+        ChildGuard(Some(cmd.spawn().expect("spawning a child process")))
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.0.as_ref().map_or(0, Child::id)
+    }
+
+    /// Sends a signal by name (`TERM`, `INT`, `KILL`, `STOP`, `CONT`) with kill(1).
+    pub fn signal(&self, sig: &str) {
+        let _ = Command::new("kill")
+            .arg(format!("-{sig}"))
+            .arg(self.pid().to_string())
+            .status();
+    }
+
+    /// Waits up to `timeout` for the process to exit.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Some(c) = self.0.as_mut()
+                && let Ok(Some(status)) = c.try_wait()
+            {
+                self.0 = None;
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Path of a workspace binary built by `cargo test --workspace` (next to the test executable's
+/// `deps/` folder).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(|d| {
+            if d.ends_with("deps") {
+                d.parent()
+            } else {
+                Some(d)
+            }
+        })
+        .expect("target directory")
+        .to_path_buf();
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh)",
+        path.display()
+    );
+    path
+}
+
+/// Polls `f` every 10 ms until it returns `Some` or `timeout` passes.
+pub fn eventually<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let end = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() >= end {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}

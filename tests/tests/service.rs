@@ -1,0 +1,433 @@
+//! The acquisition service with emulated nodes on loopback (issue 3).
+//!
+//! - `detects_every_node`: 17 nodes enter the table within 2 s.
+//! - `stale_nodes_leave_and_come_back`: a dropped node leaves within stale-after + 1 s and is
+//!   back within 2 s of rejoining.
+//! - `garbage_and_unknown_senders_are_counted_never_published`.
+//! - `a_subscriber_receives_every_sample_in_order`.
+//! - `a_stopped_subscriber_does_not_slow_another`: one dump process under SIGSTOP.
+//! - `calibration_over_request_response_drives_the_skeleton`: rejected with a reason, accepted,
+//!   then skeleton frames that match the performer.
+//! - `restart_after_kill_minus_9_reaches_running_clients`.
+//! - `sigterm_stops_cleanly`.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use flextrack_ipc::Ipc;
+use flextrack_shared::body::Segment;
+use flextrack_shared::calibration::{Calibration, FORMAT, NodeBinding};
+use flextrack_shared::frame::{NodeAddr, NodeSample, Statistics, TableEvent, table_event};
+use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
+use flextrack_shared::wire::Frame;
+use flextrack_sim::Motion;
+use flextrack_tests::{ChildGuard, Rig, bin, eventually, unique};
+use std::collections::{HashMap, HashSet};
+use std::net::{SocketAddrV4, UdpSocket};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn events(ipc: &Ipc, timeout: Duration, until: impl Fn(&[TableEvent]) -> bool) -> Vec<TableEvent> {
+    let sub = ipc.table_events_subscriber().unwrap();
+    let mut got = Vec::new();
+    let end = Instant::now() + timeout;
+    while Instant::now() < end && !until(&got) {
+        sub.receive_all(Duration::from_millis(20), &mut got)
+            .unwrap();
+    }
+    got
+}
+
+fn latest_stats(ipc: &Ipc, timeout: Duration) -> Option<Statistics> {
+    let sub = ipc.statistics_subscriber().unwrap();
+    let mut got = Vec::new();
+    let end = Instant::now() + timeout;
+    while Instant::now() < end && got.is_empty() {
+        sub.receive_all(Duration::from_millis(50), &mut got)
+            .unwrap();
+    }
+    got.pop()
+}
+
+#[test]
+fn detects_every_node() {
+    let start = Instant::now();
+    let rig = Rig::start("detect", 17, |_| {});
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    let got = events(&ipc, Duration::from_secs(2), |e| {
+        e.iter().filter(|e| e.kind == table_event::ADDED).count() >= 17
+    });
+    let added: HashSet<String> = got
+        .iter()
+        .filter(|e| e.kind == table_event::ADDED)
+        .map(|e| e.addr.to_string())
+        .collect();
+    let expected: HashSet<String> = rig
+        .emulator
+        .truth
+        .nodes
+        .iter()
+        .map(|n| n.address.clone())
+        .collect();
+    assert_eq!(added, expected, "all 17 nodes within 2 s");
+    assert!(start.elapsed() < Duration::from_secs(3));
+}
+
+#[test]
+fn stale_nodes_leave_and_come_back() {
+    // Node 3 is silent from 1.5 s to 4.0 s.
+    let rig = Rig::start("stale", 4, |c| {
+        c.drops = vec![(3, 1.5)];
+        c.joins = vec![(3, 4.0)];
+    });
+    let node3 = rig.emulator.truth.nodes[2].address.clone();
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    let got = events(&ipc, Duration::from_secs(7), |e| {
+        e.iter()
+            .filter(|e| e.addr.to_string() == node3 && e.kind == table_event::ADDED)
+            .count()
+            >= 2
+    });
+    let at = |e: &TableEvent| {
+        rig.emulator.epoch.elapsed().as_secs_f64() - {
+            let now_ns = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos() as u64;
+            (now_ns - e.time_ns) as f64 / 1e9
+        }
+    };
+    let mine: Vec<(u8, f64)> = got
+        .iter()
+        .filter(|e| e.addr.to_string() == node3)
+        .map(|e| (e.kind, at(e)))
+        .collect();
+    assert_eq!(
+        mine.iter().map(|m| m.0).collect::<Vec<_>>(),
+        [table_event::ADDED, table_event::REMOVED, table_event::ADDED],
+        "{mine:?}"
+    );
+    // Removed within stale-after (1 s) + 1 s of going silent; back within 2 s of rejoining.
+    assert!(mine[1].1 > 1.5 && mine[1].1 < 1.5 + 1.0 + 1.0, "{mine:?}");
+    assert!(mine[2].1 > 4.0 && mine[2].1 < 4.0 + 2.0, "{mine:?}");
+    // The others never left.
+    assert_eq!(
+        got.iter()
+            .filter(|e| e.kind == table_event::REMOVED)
+            .count(),
+        1
+    );
+}
+
+#[test]
+fn garbage_and_unknown_senders_are_counted_never_published() {
+    let rig = Rig::start("spoof", 3, |_| {});
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    let samples = ipc.node_samples_subscriber().unwrap();
+    let nodes: HashSet<NodeAddr> = rig
+        .emulator
+        .nodes
+        .iter()
+        .map(|n| NodeAddr::from(n.spec.addr))
+        .collect();
+    // Wait until the table is complete.
+    events(&ipc, Duration::from_secs(2), |e| e.len() >= 3);
+    let before = latest_stats(&ipc, Duration::from_secs(2)).expect("statistics");
+
+    // A sender inside the scan range but never probed (another port), with valid frames, and
+    // one sending garbage.
+    let o = rig.unique.base.octets();
+    let spoofer = UdpSocket::bind(SocketAddrV4::new(
+        [o[0], o[1], o[2], 200].into(),
+        rig.unique.port + 1,
+    ))
+    .unwrap();
+    let garbage = UdpSocket::bind(SocketAddrV4::new([o[0], o[1], o[2], 201].into(), 0)).unwrap();
+    let frame = Frame::quaternion_wxyz([1.0, 0.0, 0.0, 0.0]).encode();
+    for i in 0..50u8 {
+        spoofer.send_to(&frame, rig.unique.service_addr).unwrap();
+        garbage
+            .send_to(&[0xAB, i, 0x55, 0x59, 1, 2, 3], rig.unique.service_addr)
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let after = latest_stats(&ipc, Duration::from_secs(2)).expect("statistics");
+    assert!(
+        after.unknown_sender >= before.unknown_sender + 100,
+        "{} -> {}",
+        before.unknown_sender,
+        after.unknown_sender
+    );
+    assert!(
+        after.malformed >= before.malformed + 50,
+        "{} -> {}",
+        before.malformed,
+        after.malformed
+    );
+    assert_eq!(after.count, 3, "the spoofer was not added to the table");
+    let mut batches = Vec::new();
+    while let Some(b) = samples.try_receive().unwrap() {
+        batches.push(b);
+    }
+    assert!(!batches.is_empty());
+    for b in &batches {
+        for s in b.as_slice() {
+            assert!(
+                nodes.contains(&s.addr),
+                "published a sample from {}",
+                s.addr
+            );
+        }
+    }
+}
+
+#[test]
+fn a_subscriber_receives_every_sample_in_order() {
+    let rig = Rig::start("order", 17, |c| {
+        c.frames = flextrack_sim::parse_frames("acc,gyro,angle,quat").unwrap();
+    });
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    let sub = ipc.node_samples_subscriber().unwrap();
+    let mut batches = Vec::new();
+    let end = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < end {
+        sub.receive_all(Duration::from_millis(20), &mut batches)
+            .unwrap();
+    }
+    let mut per_node: HashMap<NodeAddr, Vec<NodeSample>> = HashMap::new();
+    let mut last_batch = None;
+    for b in &batches {
+        if let Some(l) = last_batch {
+            assert_eq!(b.batch, l + 1, "batches arrive without gaps");
+        }
+        last_batch = Some(b.batch);
+        for s in b.as_slice() {
+            per_node.entry(s.addr).or_default().push(*s);
+        }
+    }
+    assert_eq!(per_node.len(), 17);
+    let mut total = 0;
+    for (addr, samples) in &per_node {
+        total += samples.len();
+        for w in samples.windows(2) {
+            assert_eq!(
+                w[1].sequence,
+                w[0].sequence + 1,
+                "{addr}: every sample, in order"
+            );
+            assert!(w[1].receive_time_ns >= w[0].receive_time_ns);
+        }
+        let s = samples[0];
+        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_QUATERNION));
+        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_ACCELERATION));
+        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_ANGULAR_VELOCITY));
+        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_EULER));
+        let norm: f32 = s.quat_wxyz.iter().map(|c| c * c).sum();
+        assert!((norm - 1.0).abs() < 0.01);
+    }
+    assert!(total > 1000, "{total} samples in 3 s");
+}
+
+#[test]
+fn a_stopped_subscriber_does_not_slow_another() {
+    let rig = Rig::start("sigstop", 17, |_| {});
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    let sub = ipc.node_samples_subscriber().unwrap();
+    let other = ChildGuard::spawn(
+        Command::new(bin("flextrack-dump"))
+            .args(["nodes", "--topics", rig.unique.topics.prefix()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    let rate = |secs: f64| {
+        let mut batches = Vec::new();
+        // Drop what is buffered, then count for `secs`.
+        while sub.try_receive().unwrap().is_some() {}
+        let end = Instant::now() + Duration::from_secs_f64(secs);
+        while Instant::now() < end {
+            sub.receive_all(Duration::from_millis(20), &mut batches)
+                .unwrap();
+        }
+        batches.iter().map(|b| b.count as f64).sum::<f64>() / secs
+    };
+    let running = rate(2.0);
+    other.signal("STOP");
+    // Let the stopped subscriber's buffer fill up first.
+    std::thread::sleep(Duration::from_millis(1000));
+    let stopped = rate(2.0);
+    other.signal("CONT");
+    assert!(running > 500.0, "{running} samples/s");
+    let change = (stopped - running).abs() / running;
+    assert!(
+        change < 0.05,
+        "running {running:.0}/s, with a stopped subscriber {stopped:.0}/s"
+    );
+}
+
+fn truth_calibration(rig: &Rig) -> Calibration {
+    Calibration {
+        format: FORMAT.into(),
+        created_unix_ms: 1,
+        body_height_m: rig.emulator.truth.body_height_m,
+        heading_deg: rig.emulator.truth.heading_deg,
+        model_id: "truth".into(),
+        bindings: rig
+            .emulator
+            .truth
+            .nodes
+            .iter()
+            .map(|n| NodeBinding {
+                node: n.address.clone(),
+                segment: n.segment,
+                segment_from_sensor: n.strapping_wxyz,
+            })
+            .collect(),
+    }
+}
+
+#[test]
+fn calibration_over_request_response_drives_the_skeleton() {
+    let rig = Rig::start("calib", 17, |c| {
+        c.motion = Motion::Walk;
+        c.noise_deg = 0.0;
+        c.drift_deg_per_min = 0.0;
+    });
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    events(&ipc, Duration::from_secs(2), |e| e.len() >= 17);
+    let good = truth_calibration(&rig);
+
+    // A calibration that binds one segment twice is rejected, with the reason.
+    let mut bad = good.clone();
+    bad.bindings[1].segment = bad.bindings[0].segment;
+    let mut req = good.to_request().unwrap();
+    req.bindings[1].segment = req.bindings[0].segment;
+    let answer = eventually(Duration::from_secs(3), || {
+        ipc.send_calibration(&req, Duration::from_millis(500))
+            .unwrap()
+    })
+    .expect("the service answers");
+    assert_eq!(answer.accepted, 0);
+    assert!(
+        answer.reason().contains("bound to two nodes"),
+        "{}",
+        answer.reason()
+    );
+
+    let answer = ipc
+        .send_calibration(&good.to_request().unwrap(), Duration::from_secs(2))
+        .unwrap()
+        .expect("answer");
+    assert_eq!(answer.accepted, 1, "{}", answer.reason());
+    assert!(answer.calibration_id > 0);
+
+    // Skeleton frames now follow the performer.
+    let sub = ipc.skeleton_subscriber().unwrap();
+    let mut frames = Vec::new();
+    let end = Instant::now() + Duration::from_secs(1);
+    while Instant::now() < end {
+        sub.receive_all(Duration::from_millis(20), &mut frames)
+            .unwrap();
+    }
+    let frames: Vec<_> = frames
+        .into_iter()
+        .filter(|f| f.calibration_id == answer.calibration_id)
+        .collect();
+    assert!(frames.len() > 20, "{} skeleton frames", frames.len());
+    let f = frames.last().unwrap();
+    let t_frame = rig.emulator.now()
+        - (std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64
+            - f.time_ns) as f64
+            / 1e9;
+    for seg in Segment::ALL {
+        let p = f.segment(seg);
+        assert_eq!(p.valid, 1, "{seg}");
+        let age = p.data_age_us as f64 / 1e6;
+        let truth = rig
+            .emulator
+            .performer
+            .sample(t_frame - age)
+            .world_from_segment[seg.index()];
+        let got = quat_from_wxyz_f32(p.orientation_wxyz);
+        let err = angle_between(&got, &truth).to_degrees();
+        assert!(err < 3.0, "{seg}: {err:.2} deg from the performer");
+    }
+    // Forward kinematics: the head is above the pelvis, by about the trunk length.
+    let head = f.segment(Segment::Head).position_m;
+    let pelvis = f.segment(Segment::Pelvis).position_m;
+    assert!(head[2] > pelvis[2] + 0.2);
+}
+
+#[test]
+fn restart_after_kill_minus_9_reaches_running_clients() {
+    let u = unique("restart");
+    let _emu = flextrack_sim::Emulator::start(&u.sim(2)).unwrap();
+    let ipc = Ipc::new(&u.topics, "test").unwrap();
+    let sub = ipc.node_samples_subscriber().unwrap();
+    let service = || {
+        ChildGuard::spawn(
+            Command::new(bin("flextrack-service"))
+                .args(u.service_args())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null()),
+        )
+    };
+    let receives = |what: &str| {
+        let got = eventually(Duration::from_secs(5), || {
+            let mut v = Vec::new();
+            sub.receive_all(Duration::from_millis(50), &mut v).unwrap();
+            (!v.is_empty()).then_some(v.len())
+        });
+        assert!(got.is_some(), "no samples {what}");
+    };
+    let first = service();
+    receives("from the first service");
+    first.signal("KILL");
+    let mut first = first;
+    assert!(first.wait_timeout(Duration::from_secs(2)).is_some());
+    // Drain, and make sure nothing arrives while no service runs.
+    std::thread::sleep(Duration::from_millis(200));
+    while sub.try_receive().unwrap().is_some() {}
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(sub.try_receive().unwrap().is_none());
+    let _second = service();
+    receives("from the restarted service, on the same subscriber");
+    // The dead instance's nodes were cleaned up.
+    let dead = flextrack_ipc::nodes_of(&u.topics)
+        .unwrap()
+        .into_iter()
+        .filter(|(_, alive)| !alive)
+        .count();
+    assert_eq!(dead, 0);
+}
+
+#[test]
+fn sigterm_stops_cleanly() {
+    let u = unique("sigterm");
+    let _emu = flextrack_sim::Emulator::start(&u.sim(2)).unwrap();
+    let mut svc = ChildGuard::spawn(
+        Command::new(bin("flextrack-service"))
+            .args(u.service_args())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let up = eventually(Duration::from_secs(5), || {
+        let n = flextrack_ipc::nodes_of(&u.topics).unwrap();
+        (n.iter()
+            .filter(|(name, alive)| *alive && name.starts_with("flextrack-service"))
+            .count()
+            >= 4)
+            .then_some(())
+    });
+    assert!(up.is_some(), "service nodes up");
+    svc.signal("TERM");
+    let status = svc
+        .wait_timeout(Duration::from_secs(5))
+        .expect("exits on SIGTERM");
+    assert!(status.success(), "{status:?}");
+    let left = flextrack_ipc::nodes_of(&u.topics).unwrap();
+    assert!(left.is_empty(), "iceoryx2 nodes left behind: {left:?}");
+}
