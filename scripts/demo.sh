@@ -1,20 +1,28 @@
 #!/usr/bin/env bash
 # The main job (README): 17 emulated nodes worn by a virtual performer who goes through the
-# calibration poses and then walks; a client queries them and prints the decoded frames.
+# calibration poses and then walks, the acquisition service polling them, and a client printing
+# what the service publishes. Ctrl-C stops everything.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-cargo build --release --locked -p flextrack-sim
-sim=target/release/flextrack-sim
-seconds=${DEMO_SECONDS:-20}
+cargo build --release --locked -p flextrack-sim -p flextrack-service -p flextrack-dump
+bin=target/release
+seconds=${DEMO_SECONDS:-30}
+pids=()
+cleanup() {
+    for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+    wait 2>/dev/null || true
+}
+trap cleanup EXIT INT TERM
 
-"$sim" --nodes 17 --motion calibrate --duration "$seconds" &
-sim_pid=$!
-trap 'kill "$sim_pid" 2>/dev/null || true; wait "$sim_pid" 2>/dev/null || true' EXIT INT TERM
-sleep 1
-for n in 1 9 17; do
-    "$sim" query "127.0.1.$n:9250" --count 2
-done
-echo "demo: the emulator keeps running for ${seconds} s; query it with any UDP tool, e.g."
-echo "      printf '\\x00' | nc -u -w1 127.0.1.1 9250 | xxd"
-wait "$sim_pid"
+"$bin/flextrack-sim" --nodes 17 --motion calibrate --quiet --duration "$seconds" &
+pids+=($!)
+"$bin/flextrack-service" --log-every 5 &
+pids+=($!)
+sleep 2
+echo "demo: first node samples (CSV):"
+"$bin/flextrack-dump" nodes --count 5
+echo "demo: service statistics, one line per node:"
+"$bin/flextrack-dump" stats --count 1
+echo "demo: running for ${seconds} s; try: $bin/flextrack-dump nodes --format json | head"
+wait "${pids[0]}"

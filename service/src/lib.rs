@@ -43,6 +43,7 @@ pub struct ServiceConfig {
     pub strategy: Strategy,
     pub interval: Duration,
     pub reply_timeout: Duration,
+    pub min_query_gap: Duration,
     pub calibration: Option<PathBuf>,
     /// Log a statistics summary every this many seconds (0: never).
     pub log_every_s: u32,
@@ -63,6 +64,7 @@ impl Default for ServiceConfig {
             strategy: Strategy::RoundRobin,
             interval: Duration::from_millis(1),
             reply_timeout: Duration::from_millis(2),
+            min_query_gap: Duration::from_millis(1),
             calibration: None,
             log_every_s: 10,
         }
@@ -155,6 +157,7 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             strategy: cfg.strategy,
             interval: cfg.interval,
             reply_timeout: cfg.reply_timeout,
+            min_query_gap: cfg.min_query_gap,
         };
         threads.push(spawn(
             "query loop",

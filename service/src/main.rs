@@ -39,6 +39,10 @@ struct Cli {
     /// In-flight: shortest wait for a reply before asking again.
     #[arg(long, default_value = "2ms", value_parser = parse_duration)]
     reply_timeout: Duration,
+    /// In-flight: shortest time between two queries to one node (1ms: the JY901's fastest
+    /// output rate).
+    #[arg(long, default_value = "1ms", value_parser = parse_duration)]
+    min_query_gap: Duration,
     /// Local address of the service's UDP socket (auto-sending nodes send here).
     #[arg(long, default_value = "127.0.0.1:0")]
     bind: SocketAddrV4,
@@ -106,6 +110,7 @@ fn main_with(cli: Cli) -> anyhow::Result<()> {
         strategy: cli.strategy,
         interval: cli.interval,
         reply_timeout: cli.reply_timeout,
+        min_query_gap: cli.min_query_gap,
         calibration: cli.calibration,
         log_every_s: cli.log_every,
     };

@@ -68,6 +68,9 @@ pub struct LoopConfig {
     pub interval: Duration,
     /// In-flight: shortest time to wait for a reply before asking again.
     pub reply_timeout: Duration,
+    /// In-flight: shortest time between two queries to one node (the sensor's output period:
+    /// asking faster only returns the same data again).
+    pub min_query_gap: Duration,
 }
 
 #[derive(Clone, Copy)]
@@ -83,6 +86,7 @@ struct LocalSlot {
     generation: u32,
     sequence: u64,
     sent_at: Option<Instant>,
+    last_query: Option<Instant>,
     decoder: Decoder,
     latest: Option<Latest>,
     rtt_ewma_us: f64,
@@ -99,6 +103,7 @@ impl LocalSlot {
             generation: 0,
             sequence: 0,
             sent_at: None,
+            last_query: None,
             decoder: Decoder::new(),
             latest: None,
             rtt_ewma_us: 0.0,
@@ -203,7 +208,7 @@ impl<'a> QueryLoop<'a> {
                 // Far behind (the machine stalled): start again from now instead of bursting.
                 next = now + period;
             }
-            self.receive_until(next);
+            self.receive_until(next, true);
             self.flush();
         }
     }
@@ -220,15 +225,20 @@ impl<'a> QueryLoop<'a> {
                     continue;
                 }
                 let timeout = self.reply_timeout(i);
+                let gap_over = self.slots[i]
+                    .last_query
+                    .is_none_or(|t| now >= t + self.cfg.min_query_gap);
                 let due = match self.slots[i].sent_at {
-                    None => true,
+                    None => gap_over,
                     Some(t) => now >= t + timeout,
                 };
                 if due {
                     self.query(i);
                 }
-                if let Some(t) = self.slots[i].sent_at {
-                    deadline = deadline.min(t + timeout);
+                match (self.slots[i].sent_at, self.slots[i].last_query) {
+                    (Some(t), _) => deadline = deadline.min(t + timeout),
+                    (None, Some(t)) => deadline = deadline.min(t + self.cfg.min_query_gap),
+                    (None, None) => {}
                 }
             }
             // Wait for the first reply (then re-query at once) or the first deadline.
@@ -250,7 +260,7 @@ impl<'a> QueryLoop<'a> {
         let mut next = Instant::now() + period;
         while !stop.load(Ordering::Relaxed) {
             self.poll_control();
-            self.receive_until(next);
+            self.receive_until(next, false);
             self.record_tick();
             next += period;
             if Instant::now() > next + period * 10 {
@@ -280,7 +290,9 @@ impl<'a> QueryLoop<'a> {
         let s = &mut self.slots[i];
         let to = table::unpack(s.addr);
         if self.socket.send_to(&[0u8], SocketAddr::V4(to)).is_ok() {
-            s.sent_at = Some(Instant::now());
+            let now = Instant::now();
+            s.sent_at = Some(now);
+            s.last_query = Some(now);
             self.table.slots[i].queries.fetch_add(1, Ordering::Relaxed);
         }
         tracing::trace!(slot = i, "query");
@@ -303,6 +315,7 @@ impl<'a> QueryLoop<'a> {
                     local.node_addr = NodeAddr::from(table::unpack(local.addr));
                     local.sequence = 0;
                     local.sent_at = None;
+                    local.last_query = None;
                     local.decoder.reset();
                     local.latest = None;
                     local.rtt_ewma_us = 0.0;
@@ -336,16 +349,23 @@ impl<'a> QueryLoop<'a> {
         }
     }
 
-    /// Receives and handles datagrams until `deadline`.
-    fn receive_until(&mut self, deadline: Instant) {
+    /// Receives and handles datagrams until `deadline`; with `publish_each`, every datagram's
+    /// samples are published at once (round robin: one reply per tick, so no reason to hold it).
+    fn receive_until(&mut self, deadline: Instant, publish_each: bool) {
         loop {
             let now = Instant::now();
             if now >= deadline {
                 // Drain what is already there without waiting.
-                while self.receive_one(None) {}
+                while self.receive_one(None) {
+                    if publish_each {
+                        self.flush();
+                    }
+                }
                 return;
             }
-            self.receive_one(Some(deadline - now));
+            if self.receive_one(Some(deadline - now)) && publish_each {
+                self.flush();
+            }
         }
     }
 

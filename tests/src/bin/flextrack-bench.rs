@@ -1,0 +1,335 @@
+//! `flextrack-bench`: the figures of the system, each subcommand a table on stdout
+//! (`--json FILE` writes them too). Everything runs on loopback with the emulator.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use flextrack_ipc::Ipc;
+use flextrack_service::query::Strategy;
+use flextrack_shared::calibration::{Calibration, FORMAT, NodeBinding};
+use flextrack_shared::frame::NodeAddr;
+use flextrack_tests::{ChildGuard, InProcessService, bin, unique};
+use serde_json::json;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+#[derive(Parser)]
+#[command(about = "flextrack benchmarks: acquisition rates, latency, loop jitter")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+    /// Also write every figure as JSON.
+    #[arg(long, global = true)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Per-node receive rate, loss and Jain's fairness index per strategy and node count.
+    Acquisition {
+        #[arg(long, default_value = "1,2,4,8,12,17,24,32", value_delimiter = ',')]
+        nodes: Vec<usize>,
+        #[arg(long, default_value = "round-robin,in-flight", value_delimiter = ',')]
+        strategies: Vec<String>,
+        /// Measuring window per row, seconds (after 1.5 s of warm-up).
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+    },
+    /// Node reply received -> sample (and skeleton frame) visible to a subscriber.
+    Latency {
+        #[arg(long, default_value_t = 17)]
+        nodes: usize,
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+    },
+    /// Query-loop period jitter and service CPU per sample, idle and with a stopped subscriber.
+    Loop {
+        #[arg(long, default_value_t = 17)]
+        nodes: usize,
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+    },
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn strategy(name: &str) -> anyhow::Result<Strategy> {
+    match name {
+        "round-robin" => Ok(Strategy::RoundRobin),
+        "in-flight" => Ok(Strategy::InFlight),
+        "passive" => Ok(Strategy::Passive),
+        other => anyhow::bail!("unknown strategy {other:?}"),
+    }
+}
+
+fn jain(x: &[f64]) -> f64 {
+    let s: f64 = x.iter().sum();
+    let s2: f64 = x.iter().map(|v| v * v).sum();
+    if s2 == 0.0 {
+        0.0
+    } else {
+        s * s / (x.len() as f64 * s2)
+    }
+}
+
+fn pct(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((p * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
+}
+
+fn acquisition(
+    nodes: &[usize],
+    strategies: &[String],
+    seconds: f64,
+) -> anyhow::Result<serde_json::Value> {
+    println!("acquisition on loopback (no channel model), {seconds} s per row");
+    println!(
+        "{:>5}  {:<12} {:>12} {:>8} {:>7} {:>10}",
+        "nodes", "strategy", "per_node_hz", "loss", "jain", "total_hz"
+    );
+    let mut rows = Vec::new();
+    for name in strategies {
+        let strat = strategy(name)?;
+        for &n in nodes {
+            let u = unique("bench-acq");
+            let emu = flextrack_sim::Emulator::start(&u.sim(n))?;
+            let mut cfg = u.service();
+            cfg.strategy = strat;
+            let svc = InProcessService::start(cfg);
+            let ipc = Ipc::new(&u.topics, "bench")?;
+            let sub = ipc.node_samples_subscriber()?;
+            let stats = ipc.statistics_subscriber()?;
+            std::thread::sleep(Duration::from_millis(1500));
+            while sub.try_receive()?.is_some() {}
+            let mut per: HashMap<NodeAddr, u64> = emu
+                .nodes
+                .iter()
+                .map(|x| (NodeAddr::from(x.spec.addr), 0))
+                .collect();
+            let start = Instant::now();
+            let mut batches = Vec::new();
+            while start.elapsed().as_secs_f64() < seconds {
+                batches.clear();
+                sub.receive_all(Duration::from_millis(20), &mut batches)?;
+                for b in &batches {
+                    for s in b.as_slice() {
+                        *per.entry(s.addr).or_default() += 1;
+                    }
+                }
+            }
+            let dt = start.elapsed().as_secs_f64();
+            let rates: Vec<f64> = per.values().map(|c| *c as f64 / dt).collect();
+            let mean = rates.iter().sum::<f64>() / rates.len().max(1) as f64;
+            let mut last = Vec::new();
+            stats.receive_all(Duration::from_millis(1200), &mut last)?;
+            let loss = last.last().map_or(f64::NAN, |s| {
+                let ns = s.nodes();
+                ns.iter().map(|n| f64::from(n.loss)).sum::<f64>() / ns.len().max(1) as f64
+            });
+            let j = jain(&rates);
+            println!(
+                "{n:>5}  {name:<12} {mean:>12.1} {loss:>8.4} {j:>7.4} {:>10.0}",
+                mean * n as f64
+            );
+            rows.push(
+                json!({"nodes": n, "strategy": name, "channel": "none", "per_node_hz": mean,
+                             "loss": loss, "jain": j, "total_hz": mean * n as f64}),
+            );
+            drop(svc);
+            emu.stop();
+        }
+    }
+    Ok(json!({"acquisition": rows}))
+}
+
+fn truth_calibration(emu: &flextrack_sim::Emulator) -> Calibration {
+    Calibration {
+        format: FORMAT.into(),
+        created_unix_ms: 1,
+        body_height_m: emu.truth.body_height_m,
+        heading_deg: emu.truth.heading_deg,
+        model_id: "truth".into(),
+        bindings: emu
+            .truth
+            .nodes
+            .iter()
+            .map(|n| NodeBinding {
+                node: n.address.clone(),
+                segment: n.segment,
+                segment_from_sensor: n.strapping_wxyz,
+            })
+            .collect(),
+    }
+}
+
+fn latency(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
+    println!(
+        "latency: node reply received by the service -> visible to a subscriber in another thread"
+    );
+    println!(
+        "{:<10} {:<10} {:>9} {:>9} {:>9} {:>8}",
+        "topic", "wakeup", "p50_us", "p99_us", "max_us", "samples"
+    );
+    let mut rows = Vec::new();
+    for mode in ["busy-poll", "waitset"] {
+        let u = unique("bench-lat");
+        let emu = flextrack_sim::Emulator::start(&u.sim(nodes))?;
+        let svc = InProcessService::start(u.service());
+        let ipc = Ipc::new(&u.topics, "bench")?;
+        std::thread::sleep(Duration::from_millis(1500));
+        let cal = truth_calibration(&emu);
+        ipc.send_calibration(&cal.to_request()?, Duration::from_secs(2))?
+            .context("the service did not answer the calibration")?;
+        let sub = ipc.node_samples_subscriber()?;
+        let skel = ipc.skeleton_subscriber()?;
+        let (mut lat_s, mut lat_k) = (Vec::new(), Vec::new());
+        let start = Instant::now();
+        while start.elapsed().as_secs_f64() < seconds {
+            if mode == "waitset" {
+                sub.wait(Duration::from_millis(5));
+            }
+            while let Some(b) = sub.try_receive()? {
+                let t = now_ns();
+                for s in b.as_slice() {
+                    lat_s.push(t.saturating_sub(s.receive_time_ns) as f64 / 1e3);
+                }
+            }
+            while let Some(f) = skel.try_receive()? {
+                let t = now_ns();
+                // Skeleton age: from the newest node sample it contains.
+                let newest = f
+                    .segments
+                    .iter()
+                    .filter(|p| p.valid == 1)
+                    .map(|p| p.data_age_us)
+                    .min()
+                    .unwrap_or(0);
+                lat_k.push(t.saturating_sub(f.time_ns) as f64 / 1e3 + f64::from(newest));
+            }
+        }
+        for (topic, v) in [("samples", &mut lat_s), ("skeleton", &mut lat_k)] {
+            v.sort_by(f64::total_cmp);
+            let (p50, p99, max) = (
+                pct(v, 0.5),
+                pct(v, 0.99),
+                v.last().copied().unwrap_or(f64::NAN),
+            );
+            println!(
+                "{topic:<10} {mode:<10} {p50:>9.1} {p99:>9.1} {max:>9.1} {:>8}",
+                v.len()
+            );
+            rows.push(json!({"topic": topic, "wakeup": mode, "p50_us": p50, "p99_us": p99, "max_us": max, "samples": v.len()}));
+        }
+        drop(svc);
+        emu.stop();
+    }
+    Ok(json!({"latency": rows}))
+}
+
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = s.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
+}
+
+fn loop_bench(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
+    println!("query loop (round-robin, 1 ms), service as its own process, {nodes} nodes");
+    println!(
+        "{:<28} {:>8} {:>8} {:>8} {:>14} {:>10}",
+        "condition", "p50_us", "p99_us", "max_us", "cpu_us/sample", "samples/s"
+    );
+    let u = unique("bench-loop");
+    let emu = flextrack_sim::Emulator::start(&u.sim(nodes))?;
+    let svc = ChildGuard::spawn(
+        Command::new(bin("flextrack-service"))
+            .args(u.service_args())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let ipc = Ipc::new(&u.topics, "bench")?;
+    let stats = ipc.statistics_subscriber()?;
+    std::thread::sleep(Duration::from_millis(2000));
+    let hz = 100.0; // USER_HZ of /proc/<pid>/stat
+    let mut rows = Vec::new();
+    let mut measure = |label: &str| -> anyhow::Result<()> {
+        while stats.try_receive()?.is_some() {}
+        let t0 = cpu_ticks(svc.pid()).unwrap_or(0);
+        let mut got = Vec::new();
+        let start = Instant::now();
+        while start.elapsed().as_secs_f64() < seconds {
+            stats.receive_all(Duration::from_millis(100), &mut got)?;
+        }
+        let t1 = cpu_ticks(svc.pid()).unwrap_or(0);
+        let n = got.len().max(1) as f64;
+        let p50 = got
+            .iter()
+            .map(|s| f64::from(s.loop_period_p50_us))
+            .sum::<f64>()
+            / n;
+        let p99 = got
+            .iter()
+            .map(|s| f64::from(s.loop_period_p99_us))
+            .fold(0.0, f64::max);
+        let max = got
+            .iter()
+            .map(|s| f64::from(s.loop_period_max_us))
+            .fold(0.0, f64::max);
+        let rate = got
+            .iter()
+            .map(|s| s.nodes().iter().map(|x| f64::from(x.rate_hz)).sum::<f64>())
+            .sum::<f64>()
+            / n;
+        let cpu_us = (t1 - t0) as f64 / hz * 1e6;
+        let per_sample = cpu_us / (rate * start.elapsed().as_secs_f64()).max(1.0);
+        println!("{label:<28} {p50:>8.0} {p99:>8.0} {max:>8.0} {per_sample:>14.2} {rate:>10.0}");
+        rows.push(
+            json!({"condition": label, "p50_us": p50, "p99_us": p99, "max_us": max,
+                         "cpu_us_per_sample": per_sample, "samples_per_s": rate}),
+        );
+        Ok(())
+    };
+    measure("no other subscriber")?;
+    let dump = ChildGuard::spawn(
+        Command::new(bin("flextrack-dump"))
+            .args(["nodes", "--topics", u.topics.prefix()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    measure("dump subscriber running")?;
+    dump.signal("STOP");
+    measure("dump subscriber SIGSTOPped")?;
+    dump.signal("CONT");
+    drop(dump);
+    drop(svc);
+    emu.stop();
+    Ok(json!({"loop": rows}))
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let v = match cli.cmd {
+        Cmd::Acquisition {
+            nodes,
+            strategies,
+            seconds,
+        } => acquisition(&nodes, &strategies, seconds)?,
+        Cmd::Latency { nodes, seconds } => latency(nodes, seconds)?,
+        Cmd::Loop { nodes, seconds } => loop_bench(nodes, seconds)?,
+    };
+    if let Some(path) = cli.json {
+        std::fs::write(&path, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
