@@ -59,7 +59,7 @@ impl std::str::FromStr for Motion {
             g => Motion::Hold(g.parse().map_err(|_| {
                 format!(
                     "unknown motion {g:?}: use idle, walk, wave, calibrate, tpose, upper-limbs, \
-                     left-leg, right-leg, arms-down or a .bvh file"
+                     left-leg, right-leg, bow, arms-down or a .bvh file"
                 )
             })?),
         })
@@ -175,8 +175,9 @@ pub fn node_address(base: Ipv4Addr, port: u16, number: usize) -> anyhow::Result<
     Ok(SocketAddrV4::new(Ipv4Addr::from(ip), port))
 }
 
-/// Draws the hidden session from the seed.
-fn draw_session(cfg: &SimConfig, seed: u64) -> anyhow::Result<(BodyModel, f64, Vec<NodeSpec>)> {
+/// Draws the hidden session from the seed: body, heading (radians), and every node with its
+/// segment, strapping, drift and presence.
+pub fn draw_session(cfg: &SimConfig, seed: u64) -> anyhow::Result<(BodyModel, f64, Vec<NodeSpec>)> {
     if cfg.nodes == 0 {
         bail!("--nodes must be at least 1");
     }
@@ -375,7 +376,12 @@ fn script_motion(p: &Performer, motion: &Motion, body: &BodyModel) -> anyhow::Re
         Motion::Calibrate => {
             script_calibration(
                 p,
-                &[Gesture::UpperLimbs, Gesture::LeftLeg, Gesture::RightLeg],
+                &[
+                    Gesture::UpperLimbs,
+                    Gesture::LeftLeg,
+                    Gesture::RightLeg,
+                    Gesture::Bow,
+                ],
                 1.0,
             );
         }

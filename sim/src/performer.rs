@@ -155,6 +155,7 @@ impl Performer {
             thigh_out_deg: base.thigh_out_deg + n(&mut rng, e.shape_sd_deg),
             hip_flexion_deg: base.hip_flexion_deg + n(&mut rng, e.shape_sd_deg),
             arms_down_deg: base.arms_down_deg + n(&mut rng, e.shape_sd_deg),
+            bow_deg: base.bow_deg + n(&mut rng, e.shape_sd_deg),
         };
         let mut joint_error = [Rotation::identity(); SEGMENT_COUNT];
         for j in joint_error.iter_mut() {

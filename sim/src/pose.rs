@@ -145,16 +145,37 @@ pub enum Gesture {
     RightLeg,
     /// Standing with the arms hanging: not a calibration pose, the rest between poses.
     ArmsDown,
+    /// Bow forward from the waist about 50 deg, back rounded, arms hanging: the extra gesture
+    /// that separates the pelvis node from the sternum node (in the paper's four gestures both
+    /// stay still).
+    Bow,
 }
 
 impl Gesture {
-    pub const ALL: [Gesture; 5] = [
+    pub const ALL: [Gesture; 6] = [
         Gesture::TPose,
         Gesture::UpperLimbs,
         Gesture::LeftLeg,
         Gesture::RightLeg,
         Gesture::ArmsDown,
+        Gesture::Bow,
     ];
+
+    /// Stable id, used in shared memory (calibration prompts).
+    pub fn id(self) -> u8 {
+        match self {
+            Gesture::TPose => 0,
+            Gesture::UpperLimbs => 1,
+            Gesture::LeftLeg => 2,
+            Gesture::RightLeg => 3,
+            Gesture::ArmsDown => 4,
+            Gesture::Bow => 5,
+        }
+    }
+
+    pub fn from_id(id: u8) -> Option<Gesture> {
+        Gesture::ALL.into_iter().find(|g| g.id() == id)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -163,6 +184,7 @@ impl Gesture {
             Gesture::LeftLeg => "left-leg",
             Gesture::RightLeg => "right-leg",
             Gesture::ArmsDown => "arms-down",
+            Gesture::Bow => "bow",
         }
     }
 
@@ -173,8 +195,9 @@ impl Gesture {
                 "Stand upright, arms straight out to the sides and horizontal, thumbs forward."
             }
             Gesture::UpperLimbs => {
-                "Lower your head; bring your hands together in front of you, arms horizontal, \
-                 elbows slightly bent (about 145 degrees)."
+                "Lower your head; bring your hands together in front of you, palms pressed \
+                 together, fingers forward; arms horizontal, elbows slightly bent (about 145 \
+                 degrees)."
             }
             Gesture::LeftLeg => {
                 "Lift your left leg: thigh horizontal and turned out, calf hanging inward, \
@@ -185,6 +208,9 @@ impl Gesture {
                  foot horizontal. Arms stay out."
             }
             Gesture::ArmsDown => "Stand relaxed, arms hanging.",
+            Gesture::Bow => {
+                "Bow forward from the waist, about 50 degrees, back rounded, arms hanging loose."
+            }
         }
     }
 }
@@ -219,6 +245,8 @@ pub struct GestureShape {
     pub hip_flexion_deg: f64,
     /// Arm depression below horizontal in the arms-down pose, degrees.
     pub arms_down_deg: f64,
+    /// Trunk (sternum) flexion of the bow, degrees.
+    pub bow_deg: f64,
 }
 
 impl Default for GestureShape {
@@ -229,6 +257,7 @@ impl Default for GestureShape {
             thigh_out_deg: 45.0,
             hip_flexion_deg: 90.0,
             arms_down_deg: 80.0,
+            bow_deg: 50.0,
         }
     }
 }
@@ -246,6 +275,7 @@ pub fn gesture_pose(gesture: Gesture, shape: &GestureShape, body: &BodyModel) ->
         Gesture::LeftLeg => left_leg(shape, body),
         Gesture::RightLeg => left_leg(shape, body).mirrored(),
         Gesture::ArmsDown => arms_down(shape.arms_down_deg),
+        Gesture::Bow => bow(shape),
     }
 }
 
@@ -265,8 +295,8 @@ fn upper_limbs(shape: &GestureShape, body: &BodyModel) -> BodyPose {
     let mut p = BodyPose::tpose();
     p.set(Sternum, rot_x(-5.0));
     p.set(Head, rot_x(-5.0) * rot_x(-shape.head_down_deg));
-    // Clavicles protract a little when both hands reach forward.
-    let clavicle = rot_x(-5.0) * rot_z(-15.0);
+    // Clavicles protract when both hands reach forward.
+    let clavicle = rot_x(-5.0) * rot_z(-25.0);
     p.set(LeftShoulder, clavicle);
     let bend = 180.0 - shape.elbow_deg;
     // Solve the upper arm's angle from straight ahead so that the wrists meet in front
@@ -298,6 +328,27 @@ fn upper_limbs(shape: &GestureShape, body: &BodyModel) -> BodyPose {
     p
 }
 
+/// Bowing: the pelvis tips forward a quarter of the way, the rounded back the rest; the head
+/// follows the chest; the arms hang straight down; the legs stay upright.
+fn bow(shape: &GestureShape) -> BodyPose {
+    let mut p = BodyPose::tpose();
+    let trunk = rot_x(-shape.bow_deg);
+    let pelvis = rot_x(-shape.bow_deg / 4.0);
+    p.set(Pelvis, pelvis);
+    p.set(Sternum, trunk);
+    p.set(Head, trunk * rot_x(15.0));
+    p.set(LeftShoulder, trunk * rot_z(-10.0));
+    p.set(RightShoulder, trunk * rot_z(10.0));
+    // Arms hang plumb: thumbs forward, so the T-pose arm turns 90 deg about the forward axis.
+    for s in [LeftUpperArm, LeftForearm, LeftHand] {
+        p.set(s, rot_y(-88.0));
+    }
+    for s in [RightUpperArm, RightForearm, RightHand] {
+        p.set(s, rot_y(88.0));
+    }
+    p
+}
+
 /// Left arm horizontal, upper arm `beta_deg` from straight ahead towards the left, forearm and
 /// hand `bend_deg` further inward with the palm turned to face the midline.
 fn set_left_arm(p: &mut BodyPose, body: &BodyModel, beta_deg: f64, bend_deg: f64) {
@@ -310,8 +361,15 @@ fn set_left_arm(p: &mut BodyPose, body: &BodyModel, beta_deg: f64, bend_deg: f64
     // In the T-pose the palm faces down.
     let down = -Vector3::z();
     p.set(LeftUpperArm, aim(d0, down, upper, down));
-    p.set(LeftForearm, aim(d0, down, fore, palm_in));
-    p.set(LeftHand, aim(d0, down, fore, palm_in));
+    // The forearm's twist grows from elbow to wrist: a node strapped mid-forearm turns about
+    // half as far as the hand (45 of the 90 deg from palms-down to palms-facing).
+    p.set(
+        LeftForearm,
+        aim(d0, down, fore, (palm_in + down).normalize()),
+    );
+    // Palms pressed together, fingers pointing straight ahead: the wrist bends the hand out of
+    // the forearm's line.
+    p.set(LeftHand, aim(d0, down, Vector3::y(), Vector3::x()));
 }
 
 fn left_leg(shape: &GestureShape, body: &BodyModel) -> BodyPose {
@@ -328,14 +386,14 @@ fn left_leg(shape: &GestureShape, body: &BodyModel) -> BodyPose {
         aim(rest_leg, Vector3::y(), thigh, thigh_front),
     );
     // Calf hangs down and inward, across the standing leg.
-    let calf = Vector3::new(0.55, 0.15, -0.82);
+    let calf = Vector3::new(0.7, 0.15, -0.7);
     let shin_front = Vector3::new(-0.3, 1.0, 0.0);
     p.set(
         LeftLowerLeg,
         aim(rest_dir(body, LeftLowerLeg), Vector3::y(), calf, shin_front),
     );
-    // Foot horizontal, pointing inward, sole down.
-    p.set(LeftFoot, rot_z(-75.0));
+    // Foot roughly horizontal, pointing inward, the ankle relaxed (toes drop, sole turns in).
+    p.set(LeftFoot, rot_z(-75.0) * rot_x(-20.0) * rot_y(20.0));
     // Arms stay out; the trunk leans slightly to keep balance.
     p.set(Sternum, rot_y(-3.0));
     p.set(Head, rot_y(-3.0));

@@ -1,0 +1,148 @@
+//! From captured poses to calibration features (paper, section 3.1), with the subject's turn
+//! between the T-pose and a gesture compensated.
+//!
+//! A capture is the mean `world_from_sensor` of every node over a still hold. For each gesture,
+//! `Q_T = Q_C ⊗ Q_P*` per node. If the subject turned by ψ about the vertical between the two
+//! captures, every node's `Q_T` is multiplied on the left by `Rz(ψ)`; the nodes that did not
+//! move in the gesture then show a pure yaw of ψ. The turn is the consensus of the pure-yaw
+//! nodes (most of them agree; the few limbs whose gesture is a pure yaw, such as the upper arms
+//! in the upper-limb gesture, come in left/right pairs far from it), and `Rz(-ψ)` undoes it.
+
+use flextrack_shared::math::{
+    Feature, Rotation, rotation_vector, transform_quaternion, yaw_rotation,
+};
+use flextrack_sim::pose::Gesture;
+use std::f64::consts::{PI, TAU};
+
+/// The orientations of all nodes in one held pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Capture {
+    pub pose: Gesture,
+    /// Mean `world_from_sensor` per node, in node order.
+    pub world_from_sensor: Vec<Rotation>,
+    /// Largest angle (degrees) any node strayed from its mean during the hold.
+    pub max_deviation_deg: f64,
+}
+
+/// The mean of rotations (sign-aligned quaternion average, fine for a still hold).
+pub fn mean_rotation(qs: &[Rotation]) -> Rotation {
+    let Some(first) = qs.first() else {
+        return Rotation::identity();
+    };
+    let r = first.quaternion().coords;
+    let mut sum = nalgebra::Vector4::zeros();
+    for q in qs {
+        let c = q.quaternion().coords;
+        sum += if c.dot(&r) < 0.0 { -c } else { c };
+    }
+    Rotation::from_quaternion(nalgebra::Quaternion::from(sum))
+}
+
+/// Largest angle (degrees) between the mean and any rotation of a hold.
+pub fn max_deviation_deg(qs: &[Rotation], mean: &Rotation) -> f64 {
+    qs.iter()
+        .map(|q| q.angle_to(mean).to_degrees())
+        .fold(0.0, f64::max)
+}
+
+/// Radial feature below which a node's `Q_T` counts as a pure yaw (about 14 degrees of tilt:
+/// a still limb of a subject is rarely held exactly as in the T-pose).
+const PURE_YAW_RADIAL: f64 = 0.06;
+/// Width of the window (radians) in which pure-yaw nodes agree on the turn.
+const TURN_WINDOW: f64 = 0.30;
+
+fn wrap(a: f64) -> f64 {
+    (a + PI).rem_euclid(TAU) - PI
+}
+
+/// The subject's turn ψ (radians) between the T-pose and a gesture, from the nodes' transform
+/// quaternions: the densest window of pure-yaw nodes, its median. Zero when no node is a pure
+/// yaw.
+pub fn estimate_turn(q_t: &[Rotation]) -> f64 {
+    let yaws: Vec<f64> = q_t
+        .iter()
+        .map(Feature::of_transform)
+        .filter(|f| f.radial_sq < PURE_YAW_RADIAL)
+        .map(|f| f.rz)
+        .collect();
+    let mut best: Option<(usize, f64, f64)> = None;
+    for &y in &yaws {
+        let mut group: Vec<f64> = yaws
+            .iter()
+            .map(|&o| wrap(o - y))
+            .filter(|d| d.abs() <= TURN_WINDOW / 2.0)
+            .collect();
+        group.sort_by(f64::total_cmp);
+        let median = wrap(y + group[group.len() / 2]);
+        let spread = group.last().copied().unwrap_or(0.0) - group.first().copied().unwrap_or(0.0);
+        // Most nodes wins; among equals the tighter group, then the smaller turn.
+        let better = match best {
+            None => true,
+            Some((n, sp, m)) => {
+                group.len() > n
+                    || (group.len() == n
+                        && (spread < sp - 1e-9
+                            || ((spread - sp).abs() <= 1e-9 && median.abs() < m.abs())))
+            }
+        };
+        if better {
+            best = Some((group.len(), spread, median));
+        }
+    }
+    best.map_or(0.0, |b| b.2)
+}
+
+/// The transform quaternions of one gesture with the turn taken out, and the turn.
+pub fn compensated_transforms(tpose: &Capture, gesture: &Capture) -> (Vec<Rotation>, f64) {
+    let q_t: Vec<Rotation> = tpose
+        .world_from_sensor
+        .iter()
+        .zip(&gesture.world_from_sensor)
+        .map(|(p, c)| transform_quaternion(p, c))
+        .collect();
+    let turn = estimate_turn(&q_t);
+    let undo = yaw_rotation(-turn);
+    (q_t.iter().map(|q| undo * q).collect(), turn)
+}
+
+/// Every node's feature in one gesture (turn compensated).
+pub fn features(tpose: &Capture, gesture: &Capture) -> (Vec<Feature>, f64) {
+    let (q_t, turn) = compensated_transforms(tpose, gesture);
+    (q_t.iter().map(Feature::of_transform).collect(), turn)
+}
+
+/// Horizontal part of a rotation vector.
+pub fn horizontal(r: &Rotation) -> [f64; 2] {
+    let v = rotation_vector(r);
+    [v.x, v.y]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flextrack_sim::pose::rot_x;
+
+    #[test]
+    fn a_turn_is_found_and_undone() {
+        let still = vec![Rotation::identity(); 8];
+        let mut q_t: Vec<Rotation> = still.iter().map(|q| yaw_rotation(0.4) * q).collect();
+        // A limb pair with pure yaw, far from the turn, and a tilted head.
+        q_t.push(yaw_rotation(0.4 + 1.5));
+        q_t.push(yaw_rotation(0.4 - 1.5));
+        q_t.push(yaw_rotation(0.4) * rot_x(-40.0));
+        assert!((estimate_turn(&q_t) - 0.4).abs() < 1e-9);
+        assert_eq!(
+            estimate_turn(&[rot_x(30.0)]),
+            0.0,
+            "nothing pure-yaw: no turn"
+        );
+    }
+
+    #[test]
+    fn mean_of_a_hold() {
+        let qs = [rot_x(1.0), rot_x(-1.0), rot_x(0.0)];
+        let m = mean_rotation(&qs);
+        assert!(m.angle_to(&Rotation::identity()) < 1e-9);
+        assert!((max_deviation_deg(&qs, &m) - 1.0).abs() < 1e-9);
+    }
+}

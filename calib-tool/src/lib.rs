@@ -1,0 +1,16 @@
+//! `flextrack-calib`: the calibration of the paper's section 3, which makes nodes
+//! interchangeable: the subject holds a T-pose and a few gestures; every node's transform
+//! quaternion `Q_T = Q_C ⊗ Q_P*` gives a 2-D feature per gesture; a linear SVM model decides
+//! which node sits on which segment; the poses also give each node's strapping rotation.
+//!
+//! - [`features`]: captures, transform quaternions, turn compensation.
+//! - [`model`]: the gestures' classes and the model's dividing lines.
+//! - [`train`], [`evaluate`], [`session`]: virtual subjects for training and evaluation.
+//! - [`classify`]: scores, assignment, trust, strapping.
+
+pub mod classify;
+pub mod evaluate;
+pub mod features;
+pub mod model;
+pub mod session;
+pub mod train;

@@ -1,0 +1,198 @@
+//! The SVM model: in every gesture's feature plane (abscissa `Rx² + Ry²`, ordinate `Rz`), one
+//! straight dividing line per pair of classes that gesture tells apart, trained by linfa-svm with
+//! the linear kernel (paper, section 3.3, equations 6-9).
+//!
+//! Which segments a gesture tells apart (its classes):
+//! - upper limbs: Head, each arm segment, each shoulder, and "Still" (trunk and legs);
+//! - left leg: the three left-leg segments and "Still" (everything else); right leg likewise;
+//! - bow (this project's extra gesture): Pelvis and Sternum, which every other gesture leaves
+//!   still; other segments are not judged in it.
+//!
+//! A node belongs to a segment when, in every gesture that judges that segment, it lies on the
+//! segment's class side of each of that class's lines: the class regions are convex and cannot
+//! overlap, so a point belongs to one class at most, as with the paper's lines. The score of a
+//! node for a segment is the smallest signed distance to those lines (negative: outside).
+
+use flextrack_shared::body::Segment;
+use flextrack_shared::math::Feature;
+use flextrack_sim::pose::Gesture;
+use serde::{Deserialize, Serialize};
+
+use Segment::*;
+
+/// The gestures of the calibration, after the T-pose, in the order they are asked for.
+pub const GESTURES: [Gesture; 4] = [
+    Gesture::UpperLimbs,
+    Gesture::LeftLeg,
+    Gesture::RightLeg,
+    Gesture::Bow,
+];
+
+/// The class of `s` in `g`'s plane, or `None` when `g` does not judge `s`.
+pub fn class_of(g: Gesture, s: Segment) -> Option<&'static str> {
+    match g {
+        Gesture::UpperLimbs => Some(match s {
+            Pelvis | Sternum | LeftUpperLeg | LeftLowerLeg | LeftFoot | RightUpperLeg
+            | RightLowerLeg | RightFoot => "Still",
+            other => other.name(),
+        }),
+        Gesture::LeftLeg => Some(match s {
+            LeftUpperLeg | LeftLowerLeg | LeftFoot => s.name(),
+            _ => "Still",
+        }),
+        Gesture::RightLeg => Some(match s {
+            RightUpperLeg | RightLowerLeg | RightFoot => s.name(),
+            _ => "Still",
+        }),
+        Gesture::Bow => match s {
+            Pelvis | Sternum => Some(s.name()),
+            _ => None,
+        },
+        Gesture::TPose | Gesture::ArmsDown => None,
+    }
+}
+
+/// The classes of `g` that some segment of `declared` falls in.
+pub fn classes(g: Gesture, declared: &[Segment]) -> Vec<&'static str> {
+    let mut out: Vec<&'static str> = Vec::new();
+    for s in declared {
+        if let Some(c) = class_of(g, *s)
+            && !out.contains(&c)
+        {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// The gestures a set of segments needs: those in which two declared segments fall in different
+/// classes.
+pub fn gestures_for(declared: &[Segment]) -> Vec<Gesture> {
+    GESTURES
+        .into_iter()
+        .filter(|g| classes(*g, declared).len() >= 2)
+        .collect()
+}
+
+/// One dividing line: `w · x - rho > 0` on the side of class `a`, `< 0` on the side of `b`,
+/// written as the paper's Table 2 does: `y = k x + b` (`k`, `b` absent for a vertical line).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Line {
+    pub gesture: Gesture,
+    pub a: String,
+    pub b: String,
+    pub w: [f64; 2],
+    pub rho: f64,
+    pub k: Option<f64>,
+    #[serde(rename = "b_intercept")]
+    pub intercept: Option<f64>,
+    /// Smallest distance of a training point to the line.
+    pub training_margin: f64,
+}
+
+impl Line {
+    pub fn new(
+        gesture: Gesture,
+        a: &str,
+        b: &str,
+        w: [f64; 2],
+        rho: f64,
+        training_margin: f64,
+    ) -> Line {
+        let (k, intercept) = if w[1].abs() > 1e-12 {
+            (Some(-w[0] / w[1]), Some(rho / w[1]))
+        } else {
+            (None, None)
+        };
+        Line {
+            gesture,
+            a: a.to_owned(),
+            b: b.to_owned(),
+            w,
+            rho,
+            k,
+            intercept,
+            training_margin,
+        }
+    }
+
+    /// Signed distance of `x` from the line, positive on `a`'s side.
+    pub fn distance(&self, x: [f64; 2]) -> f64 {
+        let n = (self.w[0] * self.w[0] + self.w[1] * self.w[1]).sqrt();
+        if n < 1e-12 {
+            return 0.0;
+        }
+        (self.w[0] * x[0] + self.w[1] * x[1] - self.rho) / n
+    }
+
+    /// Distance towards `class` (which must be `a` or `b`).
+    pub fn distance_towards(&self, class: &str, x: [f64; 2]) -> f64 {
+        if class == self.a {
+            self.distance(x)
+        } else {
+            -self.distance(x)
+        }
+    }
+}
+
+/// The trained model, as saved to JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Model {
+    pub format: String,
+    pub id: String,
+    pub kernel: String,
+    pub seed: u64,
+    pub sessions: usize,
+    /// The assignment must beat every swap of two nodes by this much (feature units), or the
+    /// gesture that tells them apart is asked for again.
+    pub margin_threshold: f64,
+    /// How far outside its segment's class region a node may lie (feature units) before the
+    /// gesture is asked for again.
+    pub outside_tolerance: f64,
+    pub lines: Vec<Line>,
+}
+
+pub const MODEL_FORMAT: &str = "flextrack-calib-model/1";
+
+/// The model shipped with the tool (trained with `flextrack-calib train --seed 1`).
+pub const DEFAULT_MODEL_JSON: &str = include_str!("../models/default.json");
+
+impl Model {
+    pub fn default_model() -> Result<Model, serde_json::Error> {
+        serde_json::from_str(DEFAULT_MODEL_JSON)
+    }
+
+    /// The line of `g` between classes `c` and `d`, if trained.
+    pub fn line(&self, g: Gesture, c: &str, d: &str) -> Option<&Line> {
+        self.lines
+            .iter()
+            .find(|l| l.gesture == g && ((l.a == c && l.b == d) || (l.a == d && l.b == c)))
+    }
+
+    /// Score of a node (its features per gesture) for segment `s` among `declared`, and the
+    /// gesture whose line limits it. `+inf` when no gesture judges `s` (nothing to tell apart).
+    pub fn score(
+        &self,
+        features: &[(Gesture, Feature)],
+        s: Segment,
+        declared: &[Segment],
+    ) -> (f64, Option<Gesture>) {
+        let mut best = (f64::INFINITY, None);
+        for (g, f) in features {
+            let Some(c) = class_of(*g, s) else { continue };
+            for d in classes(*g, declared) {
+                if d == c {
+                    continue;
+                }
+                let Some(line) = self.line(*g, c, d) else {
+                    continue;
+                };
+                let m = line.distance_towards(c, f.as_array());
+                if m < best.0 {
+                    best = (m, Some(*g));
+                }
+            }
+        }
+        best
+    }
+}
