@@ -7,10 +7,12 @@
 //! - [`model`]: the gestures' classes and the model's dividing lines.
 //! - [`train`], [`evaluate`], [`session`]: virtual subjects for training and evaluation.
 //! - [`classify`]: scores, assignment, trust, strapping.
+//! - [`live`]: the guided procedure against a running service.
 
 pub mod classify;
 pub mod evaluate;
 pub mod features;
+pub mod live;
 pub mod model;
 pub mod session;
 pub mod train;

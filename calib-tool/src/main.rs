@@ -7,7 +7,7 @@ use flextrack_calib::model::Model;
 use flextrack_calib::session::Conditions;
 use flextrack_calib::train::train;
 use flextrack_shared::body::Segment;
-use std::io::Write;
+use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -22,6 +22,35 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Guide the subject through the T-pose and gestures, bind nodes to segments, write the
+    /// calibration and send it to the running service.
+    Run {
+        /// Segments worn, one node each: full, upper, lower, or a list such as
+        /// Pelvis,Sternum,Head.
+        #[arg(long, default_value = "full")]
+        segments: flextrack_sim::List<Segment>,
+        /// The subject's body height, metres (segment lengths scale with it).
+        #[arg(long, default_value_t = 1.75)]
+        height: f64,
+        /// Where to write the calibration.
+        #[arg(long, default_value = "calibration.json")]
+        out: PathBuf,
+        /// Model file (default: the model shipped with the tool).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// No keyboard: start as soon as the nodes stream.
+        #[arg(long)]
+        auto: bool,
+        /// Only write the file; do not send it to the service.
+        #[arg(long)]
+        no_send: bool,
+        /// Seconds every node must be still for a pose to be captured.
+        #[arg(long, default_value_t = 0.4)]
+        hold: f64,
+        /// Prefix of the iceoryx2 service names (default: $FLEXTRACK_TOPICS or "flextrack").
+        #[arg(long)]
+        topics: Option<String>,
+    },
     /// Train the SVM model on virtual calibration sessions and save it as JSON.
     Train {
         #[arg(long, default_value_t = 1)]
@@ -103,6 +132,66 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
+        Cmd::Run {
+            segments,
+            height,
+            out,
+            model,
+            auto,
+            no_send,
+            hold,
+            topics,
+        } => {
+            anyhow::ensure!(
+                (0.5..=2.5).contains(&height),
+                "--height {height}: expected metres, 0.5 to 2.5"
+            );
+            anyhow::ensure!(
+                hold > 0.05 && hold < 10.0,
+                "--hold {hold}: expected seconds, 0.05 to 10"
+            );
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            {
+                let stop = stop.clone();
+                ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::Relaxed))
+                    .context("installing the Ctrl-C handler")?;
+            }
+            let cfg = flextrack_calib::live::RunConfig {
+                topics: topics
+                    .map(|t| flextrack_shared::frame::Topics::new(&t))
+                    .unwrap_or_else(flextrack_ipc::default_topics),
+                segments: segments.0,
+                model: load_model(model.as_ref())?,
+                body_height_m: height,
+                out,
+                send: !no_send,
+                auto,
+                hold: std::time::Duration::from_secs_f64(hold),
+                still_deg: 1.5,
+                moved_deg: 10.0,
+                pose_timeout: std::time::Duration::from_secs(60),
+                wait_nodes: std::time::Duration::from_secs(20),
+                max_attempts: 3,
+            };
+            let r = flextrack_calib::live::run(&cfg, &stop)?;
+            println!(
+                "calibration {} bindings in {:.1} s ({} repeats){}",
+                r.calibration.bindings.len(),
+                r.wall_time.as_secs_f64(),
+                r.repeats,
+                match r.accepted {
+                    Some(true) => ", accepted by the service".to_owned(),
+                    Some(false) => format!(
+                        ", REJECTED by the service: {}",
+                        r.service_answer.unwrap_or_default()
+                    ),
+                    None => String::new(),
+                }
+            );
+            if r.accepted == Some(false) {
+                anyhow::bail!("the service rejected the calibration");
+            }
+        }
         Cmd::Train {
             seed,
             sessions,

@@ -378,6 +378,45 @@ impl CalibrationResponse {
     }
 }
 
+/// States of a [`CalibrationPrompt`].
+pub mod prompt_state {
+    /// The subject is asked to take the pose.
+    pub const WAITING: u8 = 1;
+    /// The subject holds still in the pose; `progress` grows to 1.
+    pub const HOLDING: u8 = 2;
+    /// The pose was captured.
+    pub const CAPTURED: u8 = 3;
+    /// The calibration is finished (accepted or written).
+    pub const DONE: u8 = 4;
+    /// The calibration gave up.
+    pub const FAILED: u8 = 5;
+}
+
+/// What the calibration tool is waiting for, published whenever it changes (so that a virtual
+/// performer, or a display, can follow).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.CalibrationPrompt.v1")]
+pub struct CalibrationPrompt {
+    /// Increases with every prompt.
+    pub seq: u64,
+    pub time_ns: u64,
+    /// Hold progress, 0..1.
+    pub progress: f32,
+    /// Pose index in the procedure and number of poses.
+    pub step: u16,
+    pub steps: u16,
+    /// Pose id (`flextrack_sim::pose::Gesture::id`: 0 T-pose, 1 upper limbs, 2 left leg,
+    /// 3 right leg, 4 arms down, 5 bow).
+    pub pose: u8,
+    /// [`prompt_state`].
+    pub state: u8,
+    /// 1 for the first time a pose is asked for, 2 and more for repeats.
+    pub attempt: u8,
+    pub _pad: u8,
+    pub _reserved: u32,
+}
+
 /// Names of every iceoryx2 service flextrack opens, under one prefix so that parallel tests and
 /// several installations never cross-talk.
 #[derive(Debug, Clone, PartialEq, Eq)]

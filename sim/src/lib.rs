@@ -6,6 +6,7 @@
 //! hidden session is available as [`Truth`] for tests and benchmarks only.
 
 pub mod clip;
+pub mod follow;
 pub mod node;
 pub mod performer;
 pub mod pose;
@@ -342,6 +343,36 @@ impl Emulator {
         })
     }
 
+    /// Makes the performer follow the calibration tool's prompts on `topics` (in a thread that
+    /// ends with the emulator).
+    pub fn follow_prompts(
+        &mut self,
+        topics: &flextrack_shared::frame::Topics,
+        reactions: follow::Reactions,
+    ) -> anyhow::Result<()> {
+        let (topics, performer, epoch, stop, seed) = (
+            topics.clone(),
+            self.performer.clone(),
+            self.epoch,
+            self.stop.clone(),
+            self.truth.seed,
+        );
+        // Open the subscription before returning, so that no prompt is missed.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let t = std::thread::Builder::new()
+            .name("follow-prompts".into())
+            .spawn(move || {
+                let r = follow::follow(&topics, performer, epoch, reactions, seed, &stop, Some(tx));
+                if let Err(e) = r {
+                    tracing::error!("following prompts: {e}");
+                }
+            })
+            .context("spawning the prompt follower")?;
+        let _ = rx.recv_timeout(Duration::from_secs(5));
+        self.threads.push(t);
+        Ok(())
+    }
+
     /// Seconds since the nodes started.
     pub fn now(&self) -> f64 {
         self.epoch.elapsed().as_secs_f64()
@@ -490,8 +521,20 @@ pub fn bone_direction(
 }
 
 /// Runs the emulator until `stop` is set, printing a status line every `status` interval.
-pub fn run(cfg: &SimConfig, stop: &AtomicBool, status: Option<Duration>) -> anyhow::Result<()> {
-    let emu = Emulator::start(cfg)?;
+pub fn run(
+    cfg: &SimConfig,
+    stop: &AtomicBool,
+    status: Option<Duration>,
+    follow_prompts: Option<&flextrack_shared::frame::Topics>,
+) -> anyhow::Result<()> {
+    let mut emu = Emulator::start(cfg)?;
+    if let Some(topics) = follow_prompts {
+        emu.follow_prompts(topics, follow::Reactions::default())?;
+        eprintln!(
+            "flextrack-sim: the performer follows the calibration prompts on {}",
+            topics.calibration_prompts()
+        );
+    }
     let first = emu
         .nodes
         .first()

@@ -57,10 +57,10 @@ struct SimArgs {
     /// Frames in every reply, in TYPE order: any of time, acc, gyro, angle, mag, quat.
     #[arg(long, default_value = "quat")]
     frames: List<FrameType>,
-    /// Motion: idle, walk, wave, calibrate, tpose, upper-limbs, left-leg, right-leg, arms-down,
-    /// or a BVH file to play back.
-    #[arg(long, default_value = "walk")]
-    motion: Motion,
+    /// Motion: idle, walk, wave, calibrate, tpose, upper-limbs, left-leg, right-leg, bow,
+    /// arms-down, or a BVH file to play back [default: walk, or idle with --follow-prompts].
+    #[arg(long)]
+    motion: Option<Motion>,
     /// Auto-send at this frequency (Hz) instead of answering queries.
     #[arg(long)]
     auto_send: Option<f64>,
@@ -103,6 +103,13 @@ struct SimArgs {
     /// Stop after this many seconds.
     #[arg(long)]
     duration: Option<f64>,
+    /// The performer obeys flextrack-calib's prompts (reaction 0.5-1.5 s, then the pose).
+    #[arg(long)]
+    follow_prompts: bool,
+    /// Prefix of the iceoryx2 service names, for --follow-prompts (default: $FLEXTRACK_TOPICS
+    /// or "flextrack").
+    #[arg(long)]
+    topics: Option<String>,
     /// Print no status line.
     #[arg(long)]
     quiet: bool,
@@ -161,7 +168,11 @@ fn run(a: SimArgs) -> anyhow::Result<()> {
         segments: a.segments.0,
         frames: a.frames.0,
         mode,
-        motion: a.motion,
+        motion: a.motion.unwrap_or(if a.follow_prompts {
+            Motion::Idle
+        } else {
+            Motion::Walk
+        }),
         seed: a.seed,
         height_m: a.height,
         heading_deg: a.heading,
@@ -194,7 +205,11 @@ fn run(a: SimArgs) -> anyhow::Result<()> {
         });
     }
     let status = (!a.quiet).then_some(Duration::from_secs(1));
-    flextrack_sim::run(&cfg, &stop, status)
+    let topics = a
+        .topics
+        .map(|t| flextrack_shared::frame::Topics::new(&t))
+        .unwrap_or_else(flextrack_ipc::default_topics);
+    flextrack_sim::run(&cfg, &stop, status, a.follow_prompts.then_some(&topics))
 }
 
 fn query(addr: SocketAddr, count: usize, timeout: f64) -> anyhow::Result<()> {

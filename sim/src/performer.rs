@@ -34,11 +34,12 @@ pub struct WorldPose {
 #[derive(Debug, Clone)]
 #[allow(clippy::large_enum_variant)] // a handful per session; boxing buys nothing
 pub enum Activity {
-    /// Hold a gesture, with this execution's own shape and joint errors, swaying slightly.
+    /// Hold a gesture, with this execution's own shape and joint errors (`pose`, computed once),
+    /// swaying slightly.
     Hold {
         gesture: Gesture,
         shape: GestureShape,
-        joint_error: [Rotation; SEGMENT_COUNT],
+        pose: BodyPose,
         sway_phase: f64,
     },
     /// Stand with arms hanging, swaying and looking around.
@@ -164,10 +165,11 @@ impl Performer {
                 *j = rot_axis(axis, n(&mut rng, e.joint_sd_deg));
             }
         }
+        let pose = gesture_pose(gesture, &shape, &self.body).perturbed(&joint_error);
         Activity::Hold {
             gesture,
             shape,
-            joint_error,
+            pose,
             sway_phase: rng.random_range(0.0..TAU),
         }
     }
@@ -251,14 +253,8 @@ impl Performer {
         };
         match &step.activity {
             Activity::Hold {
-                gesture,
-                shape,
-                joint_error,
-                sway_phase,
-            } => {
-                let pose = gesture_pose(*gesture, shape, &self.body).perturbed(joint_error);
-                still(sway(&pose, tl, *sway_phase, self.execution.sway_deg))
-            }
+                pose, sway_phase, ..
+            } => still(sway(pose, tl, *sway_phase, self.execution.sway_deg)),
             Activity::Idle => still(idle(tl)),
             Activity::Wave => still(wave(tl)),
             Activity::Walk => walk(tl, standing),

@@ -9,8 +9,8 @@
 //! process can stop cleanly on SIGINT/SIGTERM whatever it is waiting on.
 
 use flextrack_shared::frame::{
-    CalibrationRequest, CalibrationResponse, NodeSamples, SkeletonFrame, Statistics, TableEvent,
-    Topics,
+    CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeSamples, SkeletonFrame,
+    Statistics, TableEvent, Topics,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -86,6 +86,12 @@ pub const STATISTICS_QOS: Qos = Qos {
     buffer: 8,
     history: 1,
     max_subscribers: 16,
+    max_publishers: 2,
+};
+pub const PROMPTS_QOS: Qos = Qos {
+    buffer: 16,
+    history: 1,
+    max_subscribers: 8,
     max_publishers: 2,
 };
 const MAX_NODES_PER_SERVICE: usize = 40;
@@ -233,6 +239,14 @@ impl Ipc {
 
     pub fn statistics_subscriber(&self) -> Result<Subscribing<Statistics>, IpcError> {
         self.subscriber(&self.topics.statistics(), STATISTICS_QOS)
+    }
+
+    pub fn prompts_publisher(&self) -> Result<Publishing<CalibrationPrompt>, IpcError> {
+        self.publisher(&self.topics.calibration_prompts(), PROMPTS_QOS)
+    }
+
+    pub fn prompts_subscriber(&self) -> Result<Subscribing<CalibrationPrompt>, IpcError> {
+        self.subscriber(&self.topics.calibration_prompts(), PROMPTS_QOS)
     }
 
     fn calibration_service(&self) -> Result<ReqResp, IpcError> {

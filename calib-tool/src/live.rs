@@ -1,0 +1,506 @@
+//! `flextrack-calib run`: the guided procedure against a running service.
+//!
+//! 1. Listen to the node samples until the declared number of nodes is streaming.
+//! 2. For the T-pose and each gesture: publish the prompt, show the instruction, wait until the
+//!    subject has moved and then every node has been still for the hold time (stillness
+//!    detection, not a timer), capture the mean orientation of every node.
+//! 3. Classify. A gesture the model does not trust is asked for again (up to three times).
+//! 4. Write the calibration file atomically, send it to the service, print the answer.
+
+use crate::classify::{NodeResult, Outcome, classify};
+use crate::features::{Capture, max_deviation_deg, mean_rotation};
+use crate::model::{Model, gestures_for};
+use anyhow::{Context, bail};
+use flextrack_ipc::{Ipc, Publishing};
+use flextrack_shared::body::{BodyModel, Segment};
+use flextrack_shared::calibration::{Calibration, FORMAT, NodeBinding};
+use flextrack_shared::frame::{
+    CalibrationPrompt, NodeAddr, NodeSamples, Topics, prompt_state, sample_flags,
+};
+use flextrack_shared::math::{Rotation, quat_from_wxyz_f32, quat_to_wxyz};
+use flextrack_sim::pose::Gesture;
+use std::collections::{HashMap, VecDeque};
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+pub struct RunConfig {
+    pub topics: Topics,
+    pub segments: Vec<Segment>,
+    pub model: Model,
+    pub body_height_m: f64,
+    pub out: PathBuf,
+    /// Send the result to the running service.
+    pub send: bool,
+    /// No keyboard: start at once.
+    pub auto: bool,
+    /// How long all nodes must stay still for a capture.
+    pub hold: Duration,
+    /// Largest angle a node may stray from its mean during the hold, degrees.
+    pub still_deg: f64,
+    /// How far some node must move after a prompt before a capture counts, degrees.
+    pub moved_deg: f64,
+    /// Give up on a pose after this long.
+    pub pose_timeout: Duration,
+    pub wait_nodes: Duration,
+    pub max_attempts: u8,
+}
+
+/// What a finished run produced.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    pub calibration: Calibration,
+    /// From the first prompt to the service's answer (or the file, without a service).
+    pub wall_time: Duration,
+    pub accepted: Option<bool>,
+    pub service_answer: Option<String>,
+    pub repeats: usize,
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// A drawing of each pose, for the terminal.
+pub fn drawing(g: Gesture) -> &'static str {
+    match g {
+        Gesture::TPose => "      O\n  ----|----\n      |\n     / \\\n",
+        Gesture::UpperLimbs => {
+            "      o   (head down)\n    \\_|_/ (hands together in front)\n      |\n     / \\\n"
+        }
+        Gesture::LeftLeg => {
+            "      O\n  ----|----\n      |\\__  (left thigh up, turned out,\n      |  /   calf in, foot flat)\n"
+        }
+        Gesture::RightLeg => {
+            "      O\n  ----|----\n   __/|     (right thigh up, turned out,\n   \\  |      calf in, foot flat)\n"
+        }
+        Gesture::Bow => "   __O\n     \\__   (bow ~50 deg, arms hanging)\n     |  |\n    / \\\n",
+        Gesture::ArmsDown => "      O\n     /|\\\n     / \\\n",
+    }
+}
+
+struct Stream {
+    nodes: Vec<NodeAddr>,
+    index: HashMap<NodeAddr, usize>,
+    recent: Vec<VecDeque<(Instant, Rotation)>>,
+}
+
+impl Stream {
+    fn push(&mut self, batch: &NodeSamples, now: Instant) {
+        for s in batch.as_slice() {
+            if !s.has(sample_flags::HAS_QUATERNION) {
+                continue;
+            }
+            let Some(&i) = self.index.get(&s.addr) else {
+                continue;
+            };
+            let q = self.recent.get_mut(i);
+            if let Some(q) = q {
+                q.push_back((now, quat_from_wxyz_f32(s.quat_wxyz)));
+                while q
+                    .front()
+                    .is_some_and(|f| now.duration_since(f.0) > Duration::from_secs(2))
+                {
+                    q.pop_front();
+                }
+            }
+        }
+    }
+
+    fn latest(&self) -> Option<Vec<Rotation>> {
+        self.recent.iter().map(|q| q.back().map(|b| b.1)).collect()
+    }
+
+    /// Mean and deviation of every node over the last `hold`, if every node has samples
+    /// covering it.
+    fn window(&self, hold: Duration, now: Instant) -> Option<(Vec<Rotation>, f64)> {
+        let mut means = Vec::with_capacity(self.recent.len());
+        let mut dev: f64 = 0.0;
+        for q in &self.recent {
+            let oldest = q.front()?;
+            if now.duration_since(oldest.0) < hold {
+                return None;
+            }
+            let w: Vec<Rotation> = q
+                .iter()
+                .filter(|s| now.duration_since(s.0) <= hold)
+                .map(|s| s.1)
+                .collect();
+            if w.len() < 3 {
+                return None;
+            }
+            let m = mean_rotation(&w);
+            dev = dev.max(max_deviation_deg(&w, &m));
+            means.push(m);
+        }
+        Some((means, dev))
+    }
+}
+
+struct Prompter {
+    out: Publishing<CalibrationPrompt>,
+    seq: u64,
+    steps: u16,
+}
+
+impl Prompter {
+    fn send(&mut self, g: Gesture, state: u8, step: u16, attempt: u8, progress: f32, new: bool) {
+        if new {
+            self.seq += 1;
+        }
+        let p = CalibrationPrompt {
+            seq: self.seq,
+            time_ns: unix_ns(),
+            progress,
+            step,
+            steps: self.steps,
+            pose: g.id(),
+            state,
+            attempt,
+            ..CalibrationPrompt::default()
+        };
+        let _ = self.out.send_copy(p);
+    }
+}
+
+fn bar(progress: f64) -> String {
+    let n = (progress.clamp(0.0, 1.0) * 20.0).round() as usize;
+    format!("[{}{}]", "#".repeat(n), "-".repeat(20 - n))
+}
+
+/// Runs the procedure; prompts go to stderr.
+pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> anyhow::Result<RunResult> {
+    let ipc = Ipc::new(&cfg.topics, "flextrack-calib").context("opening iceoryx2")?;
+    let samples = ipc.node_samples_subscriber()?;
+    let mut prompter = Prompter {
+        out: ipc.prompts_publisher()?,
+        seq: 0,
+        steps: 0,
+    };
+    let gestures = gestures_for(&cfg.segments);
+    prompter.steps = 1 + gestures.len() as u16;
+    let body = BodyModel::from_height(cfg.body_height_m);
+    let mut err = std::io::stderr();
+
+    // 1. Nodes.
+    let _ = writeln!(
+        err,
+        "flextrack-calib: waiting for {} nodes ({} segments declared)...",
+        cfg.segments.len(),
+        cfg.segments.len()
+    );
+    let start_wait = Instant::now();
+    let mut last_seen: HashMap<NodeAddr, Instant> = HashMap::new();
+    let mut batches = Vec::new();
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            bail!("interrupted");
+        }
+        batches.clear();
+        samples.receive_all(Duration::from_millis(50), &mut batches)?;
+        let now = Instant::now();
+        for b in &batches {
+            for s in b.as_slice() {
+                last_seen.insert(s.addr, now);
+            }
+        }
+        last_seen.retain(|_, t| now.duration_since(*t) < Duration::from_millis(500));
+        if last_seen.len() == cfg.segments.len()
+            && start_wait.elapsed() > Duration::from_millis(600)
+        {
+            break;
+        }
+        if start_wait.elapsed() > cfg.wait_nodes {
+            bail!(
+                "{} nodes are streaming but {} segments are declared (--segments); strap on one node per segment, or declare the segments worn",
+                last_seen.len(),
+                cfg.segments.len()
+            );
+        }
+    }
+    let mut nodes: Vec<NodeAddr> = last_seen.keys().copied().collect();
+    nodes.sort_by_key(|a| (a.ip, a.port));
+    let _ = writeln!(
+        err,
+        "flextrack-calib: {} nodes: {}",
+        nodes.len(),
+        nodes
+            .iter()
+            .map(|n| n.to_string())
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    if !cfg.auto {
+        let _ = writeln!(err, "Press Enter to start the calibration.");
+        let mut line = String::new();
+        let _ = std::io::stdin().read_line(&mut line);
+    }
+    let mut stream = Stream {
+        index: nodes.iter().enumerate().map(|(i, a)| (*a, i)).collect(),
+        recent: vec![VecDeque::new(); nodes.len()],
+        nodes,
+    };
+
+    let started = Instant::now();
+    let mut repeats = 0;
+    let capture_pose = |g: Gesture,
+                        step: u16,
+                        attempt: u8,
+                        stream: &mut Stream,
+                        prompter: &mut Prompter|
+     -> anyhow::Result<Capture> {
+        let mut err = std::io::stderr();
+        let _ = writeln!(
+            err,
+            "\n[{}/{}] {}{}\n{}",
+            step + 1,
+            prompter.steps,
+            g.instruction(),
+            if attempt > 1 { " (again)" } else { "" },
+            drawing(g),
+        );
+        prompter.send(g, prompt_state::WAITING, step, attempt, 0.0, true);
+        let t0 = Instant::now();
+        let mut at_prompt: Option<Vec<Rotation>> = None;
+        let mut moved = false;
+        let mut still_since: Option<Instant> = None;
+        let mut last_draw = Instant::now();
+        let mut hinted = false;
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                bail!("interrupted");
+            }
+            let mut batches = Vec::new();
+            samples.receive_all(Duration::from_millis(20), &mut batches)?;
+            let now = Instant::now();
+            for b in &batches {
+                stream.push(b, now);
+            }
+            let Some(latest) = stream.latest() else {
+                continue;
+            };
+            let reference = at_prompt.get_or_insert_with(|| latest.clone());
+            if !moved {
+                let max_move = latest
+                    .iter()
+                    .zip(reference.iter())
+                    .map(|(a, b)| a.angle_to(b).to_degrees())
+                    .fold(0.0, f64::max);
+                moved = max_move > cfg.moved_deg;
+            }
+            // A capture needs a movement after the prompt: a subject still in the previous
+            // pose (reaction time) must not be taken for the new one.
+            let may_capture = moved;
+            if !moved && !hinted && t0.elapsed() > Duration::from_secs(8) {
+                let _ = writeln!(
+                    err,
+                    "  (waiting for you to move into the pose; if you are already in it, relax and take it again)"
+                );
+                hinted = true;
+            }
+            let window = stream.window(Duration::from_millis(120), now);
+            let still_now = window.as_ref().is_some_and(|(_, d)| *d < cfg.still_deg);
+            if may_capture && still_now {
+                let since = *still_since.get_or_insert(now);
+                let held = now.duration_since(since) + Duration::from_millis(120);
+                let progress = held.as_secs_f64() / cfg.hold.as_secs_f64();
+                prompter.send(
+                    g,
+                    prompt_state::HOLDING,
+                    step,
+                    attempt,
+                    progress.min(1.0) as f32,
+                    false,
+                );
+                if held >= cfg.hold
+                    && let Some((means, dev)) = stream.window(cfg.hold, now)
+                    && dev < cfg.still_deg
+                {
+                    let _ = writeln!(
+                        err,
+                        "\r  hold {} captured ({:.1} deg max deviation)",
+                        bar(1.0),
+                        dev
+                    );
+                    prompter.send(g, prompt_state::CAPTURED, step, attempt, 1.0, false);
+                    return Ok(Capture {
+                        pose: g,
+                        world_from_sensor: means,
+                        max_deviation_deg: dev,
+                    });
+                }
+                if last_draw.elapsed() > Duration::from_millis(100) {
+                    let _ = write!(err, "\r  hold {}", bar(progress));
+                    let _ = err.flush();
+                    last_draw = Instant::now();
+                }
+            } else {
+                still_since = None;
+            }
+            if t0.elapsed() > cfg.pose_timeout {
+                bail!("no still {} pose within {:?}", g, cfg.pose_timeout);
+            }
+        }
+    };
+
+    // 2. Poses.
+    let tpose = capture_pose(Gesture::TPose, 0, 1, &mut stream, &mut prompter)?;
+    let mut captures: Vec<Capture> = Vec::new();
+    for (k, g) in gestures.iter().enumerate() {
+        captures.push(capture_pose(
+            *g,
+            k as u16 + 1,
+            1,
+            &mut stream,
+            &mut prompter,
+        )?);
+    }
+    // 3. Classify, repeating what is not trusted.
+    let mut attempts: HashMap<Gesture, u8> = gestures.iter().map(|g| (*g, 1)).collect();
+    let (results, heading) = loop {
+        match classify(
+            &cfg.model,
+            &cfg.segments,
+            &tpose,
+            &captures,
+            &gestures,
+            &body,
+        )? {
+            Outcome::Bound {
+                nodes,
+                heading,
+                smallest_margin,
+                ..
+            } => {
+                let _ = writeln!(
+                    err,
+                    "\nflextrack-calib: every node bound (smallest margin {smallest_margin:.3})"
+                );
+                break (nodes, heading);
+            }
+            Outcome::Repeat {
+                gesture, reason, ..
+            } => {
+                let a = attempts.entry(gesture).or_insert(1);
+                *a += 1;
+                if *a > cfg.max_attempts {
+                    prompter.send(gesture, prompt_state::FAILED, 0, *a, 0.0, true);
+                    bail!(
+                        "could not bind the nodes after {} tries of the {} gesture: {reason}",
+                        cfg.max_attempts,
+                        gesture
+                    );
+                }
+                repeats += 1;
+                let _ = writeln!(
+                    err,
+                    "\nflextrack-calib: not sure yet: {reason}. Please do the {gesture} gesture again."
+                );
+                let step = gestures.iter().position(|g| *g == gesture).unwrap_or(0) as u16 + 1;
+                let c = capture_pose(gesture, step, *a, &mut stream, &mut prompter)?;
+                if let Some(slot) = captures.iter_mut().find(|c| c.pose == gesture) {
+                    *slot = c;
+                }
+            }
+        }
+    };
+    // 4. Write and send.
+    let calibration = to_calibration(&stream.nodes, &results, cfg, heading);
+    write_atomically(&cfg.out, &calibration.to_json())
+        .with_context(|| format!("writing {}", cfg.out.display()))?;
+    let _ = writeln!(
+        err,
+        "flextrack-calib: calibration written to {}",
+        cfg.out.display()
+    );
+    for r in &results {
+        let _ = writeln!(
+            err,
+            "  {:<18} {:<14} margin {:.3}",
+            stream.nodes[r.node].to_string(),
+            r.segment.name(),
+            r.margin
+        );
+    }
+    let (mut accepted, mut answer) = (None, None);
+    if cfg.send {
+        let req = calibration.to_request()?;
+        match ipc.send_calibration(&req, Duration::from_secs(3))? {
+            Some(r) => {
+                accepted = Some(r.accepted == 1);
+                answer = Some(r.reason());
+                let _ = writeln!(
+                    err,
+                    "flextrack-calib: service {}: {}",
+                    if r.accepted == 1 {
+                        "accepted"
+                    } else {
+                        "REJECTED"
+                    },
+                    r.reason()
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    err,
+                    "flextrack-calib: no service answered; load the file with flextrack-service --calibration {}",
+                    cfg.out.display()
+                );
+            }
+        }
+    }
+    let wall_time = started.elapsed();
+    prompter.send(
+        Gesture::TPose,
+        prompt_state::DONE,
+        prompter.steps,
+        1,
+        1.0,
+        true,
+    );
+    Ok(RunResult {
+        calibration,
+        wall_time,
+        accepted,
+        service_answer: answer,
+        repeats,
+    })
+}
+
+fn to_calibration(
+    nodes: &[NodeAddr],
+    results: &[NodeResult],
+    cfg: &RunConfig,
+    heading: f64,
+) -> Calibration {
+    Calibration {
+        format: FORMAT.into(),
+        created_unix_ms: unix_ns() / 1_000_000,
+        body_height_m: cfg.body_height_m,
+        heading_deg: heading.to_degrees(),
+        model_id: cfg.model.id.clone(),
+        bindings: results
+            .iter()
+            .map(|r| NodeBinding {
+                node: nodes[r.node].to_string(),
+                segment: r.segment,
+                segment_from_sensor: quat_to_wxyz(&r.segment_from_sensor),
+            })
+            .collect(),
+    }
+}
+
+/// Writes through a temporary file in the same folder and a rename: a reader never sees half
+/// a file.
+pub fn write_atomically(path: &std::path::Path, text: &str) -> std::io::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(text.as_bytes())?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}

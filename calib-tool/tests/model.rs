@@ -1,0 +1,130 @@
+//! The model and the classification on virtual subjects.
+//!
+//! - `training_with_the_same_seed_reproduces_the_shipped_model`
+//! - `held_out_subjects_are_bound_correctly`: 100 subjects, default conditions and turns.
+//! - `a_gesture_not_performed_is_asked_for_again`: never a silent wrong binding.
+//! - `subsets_of_segments_work`: upper body, lower body, a short list.
+//! - `the_node_count_must_match_the_segments`
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use flextrack_calib::classify::{ClassifyError, Outcome, classify};
+use flextrack_calib::evaluate::evaluate;
+use flextrack_calib::model::{GESTURES, Model, gestures_for};
+use flextrack_calib::session::{Conditions, simulate};
+use flextrack_calib::train::train;
+use flextrack_shared::body::{BodyModel, Segment};
+use flextrack_sim::pose::Gesture;
+
+#[test]
+fn training_with_the_same_seed_reproduces_the_shipped_model() {
+    let shipped = Model::default_model().unwrap();
+    let again = train(shipped.seed, shipped.sessions, |_| {}).unwrap();
+    assert_eq!(again, shipped);
+    // Each dividing line also reads as the paper's y = kx + b.
+    for l in &shipped.lines {
+        if let (Some(k), Some(b)) = (l.k, l.intercept) {
+            let x = 0.7;
+            assert!(l.distance([x, k * x + b]).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn held_out_subjects_are_bound_correctly() {
+    let model = Model::default_model().unwrap();
+    for (name, cond) in [
+        ("default", Conditions::default()),
+        (
+            "turns",
+            Conditions {
+                max_turn_deg: 30.0,
+                ..Conditions::default()
+            },
+        ),
+    ] {
+        let t = evaluate(&model, name, &cond, 100, 11, &Segment::ALL, |_| {}).unwrap();
+        assert_eq!(t.wrong_bindings_written, 0, "{t:?}");
+        assert_eq!(t.fully_correct + t.asked_to_repeat, 100, "{t:?}");
+        assert!(t.asked_to_repeat <= 1, "{t:?}");
+    }
+}
+
+#[test]
+fn a_gesture_not_performed_is_asked_for_again() {
+    let model = Model::default_model().unwrap();
+    let s = simulate(1 << 62, &Segment::ALL, &GESTURES, &Conditions::default()).unwrap();
+    let body = BodyModel::from_height(s.body_height_m);
+    let mut captures = s.gestures.clone();
+    // The subject stayed in the T-pose instead of bowing.
+    let bow = captures
+        .iter_mut()
+        .find(|c| c.pose == Gesture::Bow)
+        .unwrap();
+    bow.world_from_sensor = s.tpose.world_from_sensor.clone();
+    match classify(&model, &Segment::ALL, &s.tpose, &captures, &GESTURES, &body).unwrap() {
+        Outcome::Repeat {
+            gesture, reason, ..
+        } => {
+            assert_eq!(gesture, Gesture::Bow, "{reason}");
+        }
+        Outcome::Bound { .. } => panic!("bound without the bow"),
+    }
+}
+
+#[test]
+fn subsets_of_segments_work() {
+    let model = Model::default_model().unwrap();
+    let short = [
+        Segment::Pelvis,
+        Segment::Head,
+        Segment::LeftHand,
+        Segment::RightFoot,
+    ];
+    for segs in [&Segment::UPPER[..], &Segment::LOWER[..], &short[..]] {
+        let t = evaluate(
+            &model,
+            "subset",
+            &Conditions::default(),
+            30,
+            12,
+            segs,
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(t.wrong_bindings_written, 0, "{segs:?}: {t:?}");
+        assert_eq!(t.fully_correct, 30, "{segs:?}: {t:?}");
+    }
+    // Without the sternum nothing needs the bow.
+    assert_eq!(
+        gestures_for(&Segment::LOWER),
+        vec![Gesture::LeftLeg, Gesture::RightLeg]
+    );
+    assert_eq!(
+        gestures_for(&[Segment::LeftHand, Segment::RightHand]),
+        vec![Gesture::UpperLimbs]
+    );
+}
+
+#[test]
+fn the_node_count_must_match_the_segments() {
+    let model = Model::default_model().unwrap();
+    let s = simulate(1 << 61, &Segment::ALL, &GESTURES, &Conditions::default()).unwrap();
+    let body = BodyModel::from_height(s.body_height_m);
+    let err = classify(
+        &model,
+        &Segment::UPPER,
+        &s.tpose,
+        &s.gestures,
+        &GESTURES,
+        &body,
+    )
+    .unwrap_err();
+    assert_eq!(
+        err,
+        ClassifyError::Count {
+            nodes: 17,
+            segments: 11
+        }
+    );
+}

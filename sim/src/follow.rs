@@ -1,0 +1,89 @@
+//! `--follow-prompts`: the virtual performer obeys the calibration tool's prompts like a person
+//! would: after a reaction time of 0.5-1.5 s it moves into the pose it is asked for (about a
+//! second of transition) and holds it, swaying slightly. Asked to repeat a pose, it first
+//! relaxes its arms, then does the pose again (a new execution, with new variation). When the
+//! calibration is done it walks.
+
+use crate::performer::{Activity, Performer};
+use crate::pose::Gesture;
+use flextrack_ipc::Ipc;
+use flextrack_shared::frame::{Topics, prompt_state};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// How the performer reacts.
+#[derive(Debug, Clone, Copy)]
+pub struct Reactions {
+    pub min_reaction_s: f64,
+    pub max_reaction_s: f64,
+    pub transition_s: f64,
+}
+
+impl Default for Reactions {
+    fn default() -> Reactions {
+        Reactions {
+            min_reaction_s: 0.5,
+            max_reaction_s: 1.5,
+            transition_s: 0.9,
+        }
+    }
+}
+
+/// Follows prompts until `stop`; `epoch` is the performer's time zero.
+pub fn follow(
+    topics: &Topics,
+    performer: Arc<Performer>,
+    epoch: Instant,
+    reactions: Reactions,
+    seed: u64,
+    stop: &AtomicBool,
+    ready: Option<std::sync::mpsc::Sender<()>>,
+) -> Result<(), flextrack_ipc::IpcError> {
+    let ipc = Ipc::new(topics, "flextrack-sim-follow")?;
+    let prompts = ipc.prompts_subscriber()?;
+    if let Some(r) = ready {
+        let _ = r.send(());
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xF0_11_0A);
+    let mut last_seq = None;
+    let mut last_state = 0;
+    while !stop.load(Ordering::Relaxed) {
+        prompts.wait(Duration::from_millis(50));
+        while let Some(p) = prompts.try_receive()? {
+            if last_seq == Some(p.seq) && last_state == p.state {
+                continue;
+            }
+            let fresh = last_seq != Some(p.seq);
+            last_seq = Some(p.seq);
+            last_state = p.state;
+            let now = epoch.elapsed().as_secs_f64();
+            let react = rng.random_range(reactions.min_reaction_s..=reactions.max_reaction_s);
+            match p.state {
+                prompt_state::WAITING if fresh => {
+                    let Some(g) = Gesture::from_id(p.pose) else {
+                        continue;
+                    };
+                    let mut t = now + react;
+                    if p.attempt > 1 {
+                        performer.push(
+                            t,
+                            performer.hold(Gesture::ArmsDown),
+                            reactions.transition_s,
+                            0.0,
+                        );
+                        t += reactions.transition_s + 0.6;
+                    }
+                    performer.push(t, performer.hold(g), reactions.transition_s, 0.0);
+                }
+                prompt_state::DONE | prompt_state::FAILED => {
+                    performer.push(now + react, Activity::Walk, 1.0, 0.0);
+                }
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,126 @@
+//! The calibration end to end (issue 4): emulator with a prompt-following performer, the
+//! service, and `flextrack-calib run --auto` in-process.
+//!
+//! - `calibration_binds_every_node_and_drives_the_skeleton`: bindings equal the emulator's hidden
+//!   truth, the service accepts the calibration, and its skeleton frames follow the performer.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use flextrack_calib::live::{RunConfig, run};
+use flextrack_calib::model::Model;
+use flextrack_ipc::Ipc;
+use flextrack_shared::body::Segment;
+use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
+use flextrack_sim::follow::Reactions;
+use flextrack_tests::{InProcessService, unique};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+#[test]
+fn calibration_binds_every_node_and_drives_the_skeleton() {
+    let u = unique("calib-e2e");
+    let seed: u64 = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+        % 1_000_000;
+    eprintln!("emulator seed {seed}");
+    let mut emu = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
+        motion: flextrack_sim::Motion::Idle,
+        seed: Some(seed),
+        ..u.sim(17)
+    })
+    .unwrap();
+    emu.follow_prompts(&u.topics, Reactions::default()).unwrap();
+    let _svc = InProcessService::start(u.service());
+    let dir = std::env::temp_dir().join(format!("ft-calib-{}-{seed}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("calibration.json");
+    let cfg = RunConfig {
+        topics: u.topics.clone(),
+        segments: Segment::ALL.to_vec(),
+        model: Model::default_model().unwrap(),
+        body_height_m: emu.truth.body_height_m,
+        out: out.clone(),
+        send: true,
+        auto: true,
+        hold: Duration::from_millis(400),
+        still_deg: 1.5,
+        moved_deg: 10.0,
+        pose_timeout: Duration::from_secs(30),
+        wait_nodes: Duration::from_secs(10),
+        max_attempts: 3,
+    };
+    let result = run(&cfg, &AtomicBool::new(false)).unwrap();
+    eprintln!("calibration took {:.1} s", result.wall_time.as_secs_f64());
+
+    // The bindings are the hidden truth.
+    let written = flextrack_shared::calibration::Calibration::from_json(
+        &std::fs::read_to_string(&out).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(written, result.calibration);
+    assert_eq!(written.bindings.len(), 17);
+    for b in &written.bindings {
+        assert_eq!(
+            Some(b.segment),
+            emu.truth.segment_of(&b.node),
+            "node {}",
+            b.node
+        );
+    }
+    assert_eq!(result.accepted, Some(true), "{:?}", result.service_answer);
+
+    // The skeleton follows the performer within a few degrees. After the calibration the
+    // performer walks; then it holds a pose unlike the T-pose (no timing error in the
+    // comparison: what is measured is the binding and strapping).
+    let ipc = Ipc::new(&u.topics, "test").unwrap();
+    let sub = ipc.skeleton_subscriber().unwrap();
+    std::thread::sleep(Duration::from_millis(2000));
+    let p = &emu.performer;
+    p.push(
+        emu.now(),
+        p.hold(flextrack_sim::pose::Gesture::LeftLeg),
+        0.8,
+        0.3,
+    );
+    std::thread::sleep(Duration::from_millis(2000));
+    while sub.try_receive().unwrap().is_some() {}
+    let end = Instant::now() + Duration::from_millis(500);
+    let mut frames = Vec::new();
+    while Instant::now() < end {
+        sub.receive_all(Duration::from_millis(20), &mut frames)
+            .unwrap();
+    }
+    let f = frames
+        .last()
+        .expect("skeleton frames after the calibration");
+    let t_frame = emu.now()
+        - (std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64
+            - f.time_ns) as f64
+            / 1e9;
+    let mut errors = Vec::new();
+    for seg in Segment::ALL {
+        let p = f.segment(seg);
+        assert_eq!(p.valid, 1);
+        let truth = emu
+            .performer
+            .sample(t_frame - p.data_age_us as f64 / 1e6)
+            .world_from_segment[seg.index()];
+        errors.push((
+            seg,
+            angle_between(&quat_from_wxyz_f32(p.orientation_wxyz), &truth).to_degrees(),
+        ));
+    }
+    let mean = errors.iter().map(|e| e.1).sum::<f64>() / errors.len() as f64;
+    eprintln!("segment errors (deg): {errors:?}");
+    // What remains is the subject's own T-pose error (each joint a few degrees off the ideal
+    // T-pose, accumulating along the limbs) and the heading estimate: a few degrees. A wrong
+    // strapping or binding is tens of degrees off.
+    assert!(mean < 8.0, "mean error {mean:.1} deg: {errors:?}");
+    assert!(errors.iter().all(|e| e.1 < 20.0), "{errors:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
