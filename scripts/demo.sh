@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# The main job (README): 17 emulated nodes worn by a virtual performer who goes through the
-# calibration poses and then walks, the acquisition service polling them, and a client printing
-# what the service publishes. Ctrl-C stops everything.
+# The main job (README): 17 emulated nodes worn by a virtual performer who follows the
+# calibration prompts; the acquisition service polls them; the calibration tool binds nodes to
+# segments and hands the result to the service; a client prints what is published.
+# Ctrl-C stops everything.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-cargo build --release --locked -p flextrack-sim -p flextrack-service -p flextrack-dump
+cargo build --release --locked -p flextrack-sim -p flextrack-service -p flextrack-dump -p flextrack-calib
 bin=target/release
-seconds=${DEMO_SECONDS:-30}
+seconds=${DEMO_SECONDS:-60}
+work=$(mktemp -d)
 pids=()
 cleanup() {
     for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
@@ -15,14 +17,17 @@ cleanup() {
 }
 trap cleanup EXIT INT TERM
 
-"$bin/flextrack-sim" --nodes 17 --motion calibrate --quiet --duration "$seconds" &
+"$bin/flextrack-sim" --nodes 17 --follow-prompts --quiet --duration "$seconds" --truth "$work/truth.json" &
 pids+=($!)
-"$bin/flextrack-service" --log-every 5 &
+"$bin/flextrack-service" --log-every 10 &
 pids+=($!)
-sleep 2
-echo "demo: first node samples (CSV):"
-"$bin/flextrack-dump" nodes --count 5
-echo "demo: service statistics, one line per node:"
+sleep 1.5
+height=$(sed -n 's/.*"body_height_m": *\([0-9.]*\).*/\1/p' "$work/truth.json")
+"$bin/flextrack-calib" run --auto --height "$height" --out "$work/calibration.json"
+echo "demo: calibration in $work/calibration.json; first skeleton frame:"
+"$bin/flextrack-dump" skeleton --count 1
+sleep 1
+echo "demo: statistics:"
 "$bin/flextrack-dump" stats --count 1
-echo "demo: running for ${seconds} s; try: $bin/flextrack-dump nodes --format json | head"
+echo "demo: running for ${seconds} s; try: $bin/flextrack-dump skeleton --format json | head"
 wait "${pids[0]}"

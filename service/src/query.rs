@@ -289,8 +289,9 @@ impl<'a> QueryLoop<'a> {
     fn query(&mut self, i: usize) {
         let s = &mut self.slots[i];
         let to = table::unpack(s.addr);
+        // Stamp before sending: on loopback the reply can be queued before send_to returns.
+        let now = Instant::now();
         if self.socket.send_to(&[0u8], SocketAddr::V4(to)).is_ok() {
-            let now = Instant::now();
             s.sent_at = Some(now);
             s.last_query = Some(now);
             self.table.slots[i].queries.fetch_add(1, Ordering::Relaxed);

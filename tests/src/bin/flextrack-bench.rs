@@ -45,6 +45,11 @@ enum Cmd {
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
     },
+    /// Classification time of a 17-node calibration (features, scores, assignment, strapping).
+    Calibration {
+        #[arg(long, default_value_t = 200)]
+        sessions: usize,
+    },
     /// Query-loop period jitter and service CPU per sample, idle and with a stopped subscriber.
     Loop {
         #[arg(long, default_value_t = 17)]
@@ -316,6 +321,48 @@ fn loop_bench(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
     Ok(json!({"loop": rows}))
 }
 
+fn calibration(sessions: usize) -> anyhow::Result<serde_json::Value> {
+    use flextrack_calib::classify::classify;
+    use flextrack_calib::model::{GESTURES, Model};
+    use flextrack_calib::session::{Conditions, simulate};
+    use flextrack_shared::body::{BodyModel, Segment};
+    let model = Model::default_model()?;
+    let mut times = Vec::with_capacity(sessions);
+    for k in 0..sessions {
+        let s = simulate(
+            flextrack_calib::train::evaluation_seed(99, k),
+            &Segment::ALL,
+            &GESTURES,
+            &Conditions::default(),
+        )?;
+        let body = BodyModel::from_height(s.body_height_m);
+        let t0 = Instant::now();
+        let out = classify(
+            &model,
+            &Segment::ALL,
+            &s.tpose,
+            &s.gestures,
+            &GESTURES,
+            &body,
+        )?;
+        times.push(t0.elapsed().as_secs_f64() * 1e6);
+        std::hint::black_box(out);
+    }
+    times.sort_by(f64::total_cmp);
+    let (p50, p99, max) = (
+        pct(&times, 0.5),
+        pct(&times, 0.99),
+        times.last().copied().unwrap_or(f64::NAN),
+    );
+    println!(
+        "calibration classification, 17 nodes, {} gestures, {sessions} sessions",
+        GESTURES.len()
+    );
+    println!("{:>9} {:>9} {:>9}", "p50_us", "p99_us", "max_us");
+    println!("{p50:>9.0} {p99:>9.0} {max:>9.0}");
+    Ok(json!({"calibration": {"nodes": 17, "p50_us": p50, "p99_us": p99, "max_us": max}}))
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let v = match cli.cmd {
@@ -326,6 +373,7 @@ fn main() -> anyhow::Result<()> {
         } => acquisition(&nodes, &strategies, seconds)?,
         Cmd::Latency { nodes, seconds } => latency(nodes, seconds)?,
         Cmd::Loop { nodes, seconds } => loop_bench(nodes, seconds)?,
+        Cmd::Calibration { sessions } => calibration(sessions)?,
     };
     if let Some(path) = cli.json {
         std::fs::write(&path, serde_json::to_string_pretty(&v)?)
