@@ -8,4 +8,7 @@ if ! command -v cargo >/dev/null 2>&1; then
     exit 1
 fi
 
+# The end-to-end tests start the binaries as processes: build them first (cargo test only
+# builds the binaries of packages that have integration tests of their own).
+cargo build --workspace --bins --locked
 cargo test --workspace --locked

@@ -30,6 +30,7 @@ pub fn prepare(
     Ok(LoopCalibration {
         id,
         body: BodyModel::from_height(cal.body_height_m),
+        heading_deg: cal.heading_deg as f32,
         bindings: checked
             .iter()
             .map(|b| (pack(b.node), b.segment, b.segment_from_sensor.inverse()))
@@ -59,10 +60,15 @@ pub fn run(
     last_id: &AtomicU64,
     segments: &SlotSegments,
     current: Option<Arc<LoopCalibration>>,
+    initial_request: Option<flextrack_shared::frame::CalibrationRequest>,
     stop: &AtomicBool,
 ) -> Result<(), IpcError> {
     let server = ipc.calibration_server()?;
+    let announce = ipc.calibration_current_publisher()?;
     let mut current = current;
+    if let Some(c) = initial_request {
+        let _ = announce.send_copy(c);
+    }
     while !stop.load(Ordering::Relaxed) {
         while let Ok(Some(active)) = server.receive() {
             let response = match Calibration::from_request(active.payload()) {
@@ -83,6 +89,10 @@ pub fn run(
                         let shared = Arc::new(lc.clone());
                         match to_loop.try_send(Box::new(lc)) {
                             Ok(()) => {
+                                if let Ok(mut req) = cal.to_request() {
+                                    req.created_unix_ms = id;
+                                    let _ = announce.send_copy(req);
+                                }
                                 tracing::info!(
                                     "calibration {id} accepted: {} bindings, model {}",
                                     cal.bindings.len(),

@@ -13,6 +13,8 @@
 pub mod control;
 pub mod detect;
 pub mod query;
+pub mod replay;
+pub mod skeleton;
 pub mod stats;
 pub mod table;
 
@@ -104,9 +106,13 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let (retire, retired) = mpsc::sync_channel::<Box<LoopCalibration>>(4);
 
     let mut initial = None;
+    let mut initial_request = None;
     if let Some(path) = &cfg.calibration {
         let cal = load_calibration(path)?;
         let lc = control::prepare(&cal, &last_id)?;
+        let mut req = cal.to_request()?;
+        req.created_unix_ms = lc.id;
+        initial_request = Some(req);
         tracing::info!(
             "calibration {} from {}: {} bindings",
             lc.id,
@@ -243,7 +249,15 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             Box::new(move || {
                 let ipc = Ipc::new(&topics, "flextrack-service-control")?;
                 control::run(
-                    &ipc, &table, &to_loop, &retired, &last_id, &segments, initial, &stop,
+                    &ipc,
+                    &table,
+                    &to_loop,
+                    &retired,
+                    &last_id,
+                    &segments,
+                    initial,
+                    initial_request,
+                    &stop,
                 )?;
                 Ok(())
             }),

@@ -55,6 +55,12 @@ struct Cli {
     /// Log a statistics summary every this many seconds (0: never).
     #[arg(long, default_value_t = 10)]
     log_every: u32,
+    /// Publish a raw log (flextrack-record --raw) as if it were live, instead of querying nodes.
+    #[arg(long)]
+    replay: Option<PathBuf>,
+    /// Replay speed: 1 is the recorded pace, 2 twice as fast.
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
 }
 
 fn parse_duration(s: &str) -> Result<Duration, String> {
@@ -119,6 +125,20 @@ fn main_with(cli: Cli) -> anyhow::Result<()> {
         let stop = stop.clone();
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    if let Some(path) = &cli.replay {
+        let cal = match &cfg.calibration {
+            Some(p) => Some(flextrack_service::load_calibration(p)?),
+            None => None,
+        };
+        let s = flextrack_service::replay::run(&cfg.topics, path, cli.speed, cal.as_ref(), &stop)?;
+        eprintln!(
+            "flextrack-service: replayed {} samples and {} skeleton frames from {}",
+            s.samples,
+            s.skeletons,
+            path.display()
+        );
+        return Ok(());
     }
     run(&cfg, stop)
 }

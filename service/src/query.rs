@@ -7,15 +7,15 @@
 //! drift with the work done in it. Membership changes and calibrations arrive through atomics
 //! and a bounded channel that is polled, never waited on.
 
+use crate::skeleton::{self, SegmentInput};
 use crate::table::{self, Table, pack};
 use flextrack_ipc::Publishing;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
 use flextrack_shared::frame::{
-    MAX_NODES, NodeAddr, NodeSample, NodeSamples, SegmentPose, SkeletonFrame, sample_flags,
+    MAX_NODES, NodeAddr, NodeSample, NodeSamples, SkeletonFrame, sample_flags,
 };
-use flextrack_shared::math::{Rotation, quat_from_wxyz_f32, quat_to_wxyz_f32};
+use flextrack_shared::math::{Rotation, quat_from_wxyz_f32};
 use flextrack_shared::wire::{Decoder, Frame};
-use nalgebra::Point3;
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
 use std::net::{SocketAddr, SocketAddrV4, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -57,6 +57,7 @@ impl Strategy {
 pub struct LoopCalibration {
     pub id: u64,
     pub body: BodyModel,
+    pub heading_deg: f32,
     /// Packed node address, segment, `segment_from_sensor⁻¹` (= `sensor_from_segment`).
     pub bindings: Vec<(u64, Segment, Rotation)>,
 }
@@ -132,7 +133,7 @@ pub struct QueryLoop<'a> {
     last_tick: Option<Instant>,
 }
 
-fn unix_ns() -> u64 {
+pub fn unix_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
@@ -599,52 +600,23 @@ impl<'a> QueryLoop<'a> {
             return;
         };
         let now = Instant::now();
-        let mut world = [Rotation::identity(); SEGMENT_COUNT];
-        let mut valid = [false; SEGMENT_COUNT];
-        let mut source = [NodeAddr::UNSET; SEGMENT_COUNT];
-        let mut age_us = [0u32; SEGMENT_COUNT];
+        let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
         for s in self.slots.iter() {
             let (Some((seg, sensor_from_segment)), Some(latest), true) =
                 (s.binding, s.latest, s.active)
             else {
                 continue;
             };
-            world[seg.index()] = latest.world_from_sensor * sensor_from_segment;
-            valid[seg.index()] = true;
-            source[seg.index()] = s.node_addr;
-            age_us[seg.index()] = now.duration_since(latest.at).as_micros() as u32;
+            inputs[seg.index()] = Some((
+                latest.world_from_sensor * sensor_from_segment,
+                s.node_addr,
+                now.duration_since(latest.at).as_micros() as u32,
+            ));
         }
-        // Segments without a node keep the T-pose relative to their parent.
-        for seg in Segment::ALL {
-            if !valid[seg.index()]
-                && let Some(p) = seg.parent()
-            {
-                world[seg.index()] = world[p.index()];
-            }
-        }
-        let pelvis = Point3::from(cal.body.offset(Segment::Pelvis));
-        let fk = cal.body.forward_kinematics(&pelvis, &world);
         let frame_no = self.frame_no;
-        let cal_id = cal.id;
-        let height = cal.body.height_m as f32;
-        let result = self.skeleton.send_with(|f| {
-            f.frame = frame_no;
-            f.time_ns = unix_ns();
-            f.calibration_id = cal_id;
-            f.body_height_m = height;
-            for seg in Segment::ALL {
-                let i = seg.index();
-                let o = fk.origins[i];
-                f.segments[i] = SegmentPose {
-                    orientation_wxyz: quat_to_wxyz_f32(&world[i]),
-                    position_m: [o.x as f32, o.y as f32, o.z as f32],
-                    source: source[i],
-                    data_age_us: age_us[i],
-                    valid: u8::from(valid[i]),
-                    _pad: [0; 3],
-                };
-            }
-        });
+        let result = self
+            .skeleton
+            .send_with(|f| skeleton::fill(f, cal, &inputs, frame_no, unix_ns()));
         self.frame_no += 1;
         let counter = if result.is_ok() {
             &self.table.counters.published_skeletons

@@ -309,17 +309,24 @@ impl Bvh {
 
     /// The text of this file, numbers with six decimals.
     pub fn to_text(&self) -> String {
+        let mut s = self.header_text(self.frames.len());
+        for f in &self.frames {
+            write_motion_line(&mut s, f);
+        }
+        s
+    }
+
+    /// Everything before the motion lines, for a file of `frames` frames (for writers that
+    /// stream the motion lines separately).
+    pub fn header_text(&self, frames: usize) -> String {
         let mut s = String::from("HIERARCHY\n");
         for (i, j) in self.joints.iter().enumerate() {
             if j.parent.is_none() {
                 self.write_joint(&mut s, i, 0);
             }
         }
-        let _ = writeln!(s, "MOTION\nFrames: {}", self.frames.len());
+        let _ = writeln!(s, "MOTION\nFrames: {frames}");
         let _ = writeln!(s, "Frame Time: {:.6}", self.frame_time);
-        for f in &self.frames {
-            write_motion_line(&mut s, f);
-        }
         s
     }
 

@@ -181,7 +181,7 @@ pub struct SegmentPose {
 /// The 17-segment skeleton, once per query cycle after calibration.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.SkeletonFrame.v1")]
+#[type_name("flextrack.SkeletonFrame.v2")]
 pub struct SkeletonFrame {
     pub frame: u64,
     /// Frame time (ns since the Unix epoch).
@@ -190,6 +190,10 @@ pub struct SkeletonFrame {
     pub calibration_id: u64,
     /// Body height of the calibration, metres.
     pub body_height_m: f32,
+    /// Direction the subject faced in the calibration's T-pose, degrees counter-clockwise from
+    /// north: a viewer turns the skeleton by minus this to show it from the front.
+    pub heading_deg: f32,
+    pub _reserved: f32,
     /// Segments in [`Segment`] id order.
     pub segments: [SegmentPose; SEGMENT_COUNT],
 }
@@ -468,6 +472,12 @@ impl Topics {
         format!("{}/calibration", self.prefix)
     }
 
+    /// Publish-subscribe [`CalibrationRequest`]: the calibration in force, republished by the
+    /// service whenever it changes (history 1: a late subscriber gets the current one).
+    pub fn calibration_current(&self) -> String {
+        format!("{}/calibration/current", self.prefix)
+    }
+
     /// Publish-subscribe: the calibration tool's prompts (which pose it waits for).
     pub fn calibration_prompts(&self) -> String {
         format!("{}/calibration/prompts", self.prefix)
@@ -494,7 +504,7 @@ mod tests {
             [
                 "flextrack.NodeSample.v1",
                 "flextrack.NodeSamples.v1",
-                "flextrack.SkeletonFrame.v1"
+                "flextrack.SkeletonFrame.v2"
             ]
         );
     }

@@ -5,6 +5,7 @@
 //! - [`body`]: the 17 body segments, their tree, proportions and forward kinematics.
 //! - [`bvh`]: BVH files: parse, write, forward kinematics, joint-to-segment mapping.
 //! - [`calibration`]: the calibration file (JSON) and its checks.
+//! - [`rawlog`]: the lossless raw log of node samples (format and parser).
 //! - [`frame`]: the shared-memory payloads and the topic names.
 
 pub mod body;
@@ -12,4 +13,5 @@ pub mod bvh;
 pub mod calibration;
 pub mod frame;
 pub mod math;
+pub mod rawlog;
 pub mod wire;

@@ -193,8 +193,8 @@ impl Drop for ChildGuard {
     }
 }
 
-/// Path of a workspace binary built by `cargo test --workspace` (next to the test executable's
-/// `deps/` folder).
+/// Path of a workspace binary built by `cargo build --workspace --bins` (next to the test
+/// executable's `deps/` folder).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let dir = exe
@@ -211,7 +211,7 @@ pub fn bin(name: &str) -> PathBuf {
     let path = dir.join(name);
     assert!(
         path.exists(),
-        "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh)",
+        "{} is not built: run scripts/test.sh (cargo build --workspace --bins, then cargo test)",
         path.display()
     );
     path

@@ -94,6 +94,12 @@ pub const PROMPTS_QOS: Qos = Qos {
     max_subscribers: 8,
     max_publishers: 2,
 };
+pub const CALIBRATION_CURRENT_QOS: Qos = Qos {
+    buffer: 4,
+    history: 1,
+    max_subscribers: 16,
+    max_publishers: 2,
+};
 const MAX_NODES_PER_SERVICE: usize = 40;
 
 /// One process's (or thread's) handle on flextrack's iceoryx2 services.
@@ -239,6 +245,18 @@ impl Ipc {
 
     pub fn statistics_subscriber(&self) -> Result<Subscribing<Statistics>, IpcError> {
         self.subscriber(&self.topics.statistics(), STATISTICS_QOS)
+    }
+
+    pub fn calibration_current_publisher(
+        &self,
+    ) -> Result<Publishing<CalibrationRequest>, IpcError> {
+        self.publisher(&self.topics.calibration_current(), CALIBRATION_CURRENT_QOS)
+    }
+
+    pub fn calibration_current_subscriber(
+        &self,
+    ) -> Result<Subscribing<CalibrationRequest>, IpcError> {
+        self.subscriber(&self.topics.calibration_current(), CALIBRATION_CURRENT_QOS)
     }
 
     pub fn prompts_publisher(&self) -> Result<Publishing<CalibrationPrompt>, IpcError> {

@@ -1,0 +1,451 @@
+//! `flextrack-record`: writes what the service publishes to files.
+//!
+//! - `--raw FILE`: every node sample and the calibration in force, in the raw log format
+//!   (`flextrack_shared::rawlog`), append-only, flushed at least every second: a recorder killed
+//!   with `kill -9` leaves a file that reads back up to the last flush.
+//! - `--bvh FILE`: the skeleton as BVH (Y up, centimetres, the character facing +Z, T-pose rest
+//!   from the calibrated body height; `Frame Time` from the measured frame rate).
+//! - `--csv FILE`: node samples as CSV; `--csv-skeleton FILE`: skeleton frames as CSV.
+//!
+//! Receiving and writing are separate threads joined by an unbounded queue: a slow disk costs
+//! queue depth, never samples. Gaps in sequence numbers are counted and reported.
+
+use anyhow::Context;
+use flextrack_ipc::Ipc;
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT};
+use flextrack_shared::bvh::{SkeletonBvh, Units, write_motion_line};
+use flextrack_shared::calibration::Calibration;
+use flextrack_shared::frame::{CalibrationRequest, NodeAddr, NodeSamples, SkeletonFrame, Topics};
+use flextrack_shared::math::{Rotation, quat_from_wxyz_f32, yaw_rotation};
+use flextrack_shared::rawlog::{self, Record};
+use nalgebra::Point3;
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufWriter, Read, Seek, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, mpsc};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+#[derive(Debug, Clone, Default)]
+pub struct RecordConfig {
+    pub topics: Topics,
+    pub raw: Option<PathBuf>,
+    pub bvh: Option<PathBuf>,
+    pub csv: Option<PathBuf>,
+    pub csv_skeleton: Option<PathBuf>,
+    pub duration: Option<Duration>,
+    /// Print a status line every second.
+    pub status: bool,
+}
+
+/// Counters shared by the two threads.
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub samples: AtomicU64,
+    pub skeleton_frames: AtomicU64,
+    pub sequence_gaps: AtomicU64,
+    pub batch_gaps: AtomicU64,
+    pub frame_gaps: AtomicU64,
+    pub queued: AtomicU64,
+    pub written: AtomicU64,
+}
+
+/// What a recording produced.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Summary {
+    pub samples: u64,
+    pub skeleton_frames: u64,
+    pub bvh_frames: u64,
+    /// Node samples missing according to per-node sequence numbers.
+    pub sequence_gaps: u64,
+    /// Skeleton frames missing according to frame numbers.
+    pub frame_gaps: u64,
+    pub seconds: f64,
+}
+
+enum Msg {
+    Samples(Box<NodeSamples>),
+    Skeleton(Box<SkeletonFrame>),
+    Calibration(Box<CalibrationRequest>),
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Records until `stop` or the duration.
+pub fn run(cfg: &RecordConfig, stop: &AtomicBool) -> anyhow::Result<Summary> {
+    anyhow::ensure!(
+        cfg.raw.is_some() || cfg.bvh.is_some() || cfg.csv.is_some() || cfg.csv_skeleton.is_some(),
+        "nothing to record: give --raw, --bvh, --csv or --csv-skeleton"
+    );
+    let ipc = Ipc::new(&cfg.topics, "flextrack-record").context("opening iceoryx2")?;
+    let samples = ipc.node_samples_subscriber()?;
+    let skeleton = ipc.skeleton_subscriber()?;
+    let calibration = ipc.calibration_current_subscriber()?;
+    // Open every file before receiving, so that a bad path fails at once.
+    let mut writer = Writer::open(cfg)?;
+    let counters = Arc::new(Counters::default());
+    let (tx, rx) = mpsc::channel::<Msg>();
+    let wc = counters.clone();
+    let writer_thread = std::thread::Builder::new()
+        .name("record-writer".into())
+        .spawn(move || -> anyhow::Result<u64> {
+            let mut last_flush = Instant::now();
+            loop {
+                match rx.recv_timeout(Duration::from_millis(200)) {
+                    Ok(m) => {
+                        writer.handle(m, &wc)?;
+                        wc.written.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {}
+                    Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                }
+                if last_flush.elapsed() >= Duration::from_millis(500) {
+                    writer.flush()?;
+                    last_flush = Instant::now();
+                }
+            }
+            writer.finish()
+        })
+        .context("starting the writer thread")?;
+
+    let start = Instant::now();
+    let end = cfg.duration.map(|d| start + d);
+    let mut last_status = Instant::now();
+    let mut last_counts = (0u64, 0u64);
+    let mut last_seq: HashMap<NodeAddr, u64> = HashMap::new();
+    let mut last_batch: Option<u64> = None;
+    let mut last_frame: Option<u64> = None;
+    let send = |m: Msg| -> bool {
+        counters.queued.fetch_add(1, Ordering::Relaxed);
+        tx.send(m).is_ok()
+    };
+    while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
+        samples.wait(Duration::from_millis(20));
+        while let Some(c) = calibration.try_receive()? {
+            send(Msg::Calibration(Box::new(c)));
+        }
+        while let Some(b) = samples.try_receive()? {
+            if let Some(l) = last_batch
+                && b.batch > l + 1
+            {
+                counters
+                    .batch_gaps
+                    .fetch_add(b.batch - l - 1, Ordering::Relaxed);
+            }
+            last_batch = Some(b.batch);
+            for s in b.as_slice() {
+                if let Some(prev) = last_seq.insert(s.addr, s.sequence)
+                    && s.sequence > prev + 1
+                {
+                    counters
+                        .sequence_gaps
+                        .fetch_add(s.sequence - prev - 1, Ordering::Relaxed);
+                }
+            }
+            counters
+                .samples
+                .fetch_add(u64::from(b.count), Ordering::Relaxed);
+            if !send(Msg::Samples(Box::new(b))) {
+                break;
+            }
+        }
+        while let Some(f) = skeleton.try_receive()? {
+            if let Some(l) = last_frame
+                && f.frame > l + 1
+            {
+                counters
+                    .frame_gaps
+                    .fetch_add(f.frame - l - 1, Ordering::Relaxed);
+            }
+            last_frame = Some(f.frame);
+            counters.skeleton_frames.fetch_add(1, Ordering::Relaxed);
+            if !send(Msg::Skeleton(Box::new(f))) {
+                break;
+            }
+        }
+        if cfg.status && last_status.elapsed() >= Duration::from_secs(1) {
+            let dt = last_status.elapsed().as_secs_f64();
+            last_status = Instant::now();
+            let s = counters.samples.load(Ordering::Relaxed);
+            let k = counters.skeleton_frames.load(Ordering::Relaxed);
+            let depth =
+                counters.queued.load(Ordering::Relaxed) - counters.written.load(Ordering::Relaxed);
+            eprint!(
+                "\rrecording {:6.1} s  samples {s} ({:.0}/s)  skeleton frames {k} ({:.0}/s)  gaps {}  queue {depth}   ",
+                start.elapsed().as_secs_f64(),
+                (s - last_counts.0) as f64 / dt,
+                (k - last_counts.1) as f64 / dt,
+                counters.sequence_gaps.load(Ordering::Relaxed)
+                    + counters.frame_gaps.load(Ordering::Relaxed),
+            );
+            let _ = std::io::stderr().flush();
+            last_counts = (s, k);
+        }
+    }
+    drop(tx);
+    let bvh_frames = writer_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the writer thread panicked"))??;
+    if cfg.status {
+        eprintln!();
+    }
+    Ok(Summary {
+        samples: counters.samples.load(Ordering::Relaxed),
+        skeleton_frames: counters.skeleton_frames.load(Ordering::Relaxed),
+        bvh_frames,
+        sequence_gaps: counters.sequence_gaps.load(Ordering::Relaxed),
+        frame_gaps: counters.frame_gaps.load(Ordering::Relaxed),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+fn create(path: &Path) -> anyhow::Result<BufWriter<File>> {
+    Ok(BufWriter::new(
+        File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    ))
+}
+
+struct BvhOut {
+    path: PathBuf,
+    part_path: PathBuf,
+    part: BufWriter<File>,
+    writer: Option<SkeletonBvh>,
+    frames: u64,
+    first_ns: u64,
+    last_ns: u64,
+    height: f32,
+}
+
+struct Writer {
+    raw: Option<BufWriter<File>>,
+    raw_buf: Vec<u8>,
+    csv: Option<BufWriter<File>>,
+    csv_skeleton: Option<BufWriter<File>>,
+    bvh: Option<BvhOut>,
+}
+
+impl Writer {
+    fn open(cfg: &RecordConfig) -> anyhow::Result<Writer> {
+        let raw = match &cfg.raw {
+            Some(p) => {
+                let mut f = create(p)?;
+                let mut b = rawlog::MAGIC.to_vec();
+                let header = serde_json::json!({
+                    "format": rawlog::FORMAT,
+                    "started_unix_ns": unix_ns(),
+                    "source": cfg.topics.prefix(),
+                    "recorder": concat!("flextrack-record ", env!("CARGO_PKG_VERSION")),
+                });
+                rawlog::encode(&Record::Header(header.to_string()), &mut b);
+                f.write_all(&b)?;
+                f.flush()?;
+                Some(f)
+            }
+            None => None,
+        };
+        let csv = match &cfg.csv {
+            Some(p) => {
+                let mut f = create(p)?;
+                writeln!(f, "{}", flextrack_dump::node_csv_header())?;
+                Some(f)
+            }
+            None => None,
+        };
+        let csv_skeleton = match &cfg.csv_skeleton {
+            Some(p) => {
+                let mut f = create(p)?;
+                writeln!(
+                    f,
+                    "time_ns,frame,segment,w,x,y,z,px_m,py_m,pz_m,valid,source,data_age_us"
+                )?;
+                Some(f)
+            }
+            None => None,
+        };
+        let bvh = match &cfg.bvh {
+            Some(p) => {
+                let part_path = p.with_extension("bvh.part");
+                Some(BvhOut {
+                    path: p.clone(),
+                    part: create(&part_path)?,
+                    part_path,
+                    writer: None,
+                    frames: 0,
+                    first_ns: 0,
+                    last_ns: 0,
+                    height: 0.0,
+                })
+            }
+            None => None,
+        };
+        Ok(Writer {
+            raw,
+            raw_buf: Vec::with_capacity(64 * 1024),
+            csv,
+            csv_skeleton,
+            bvh,
+        })
+    }
+
+    fn handle(&mut self, m: Msg, _c: &Counters) -> anyhow::Result<()> {
+        match m {
+            Msg::Calibration(req) => {
+                if let (Some(f), Ok(cal)) = (&mut self.raw, Calibration::from_request(&req)) {
+                    self.raw_buf.clear();
+                    rawlog::encode(&Record::Calibration(cal.to_json()), &mut self.raw_buf);
+                    f.write_all(&self.raw_buf)?;
+                }
+            }
+            Msg::Samples(b) => {
+                if let Some(f) = &mut self.raw {
+                    self.raw_buf.clear();
+                    for s in b.as_slice() {
+                        rawlog::encode(&Record::Sample(*s), &mut self.raw_buf);
+                    }
+                    f.write_all(&self.raw_buf)?;
+                }
+                if let Some(f) = &mut self.csv {
+                    for s in b.as_slice() {
+                        writeln!(f, "{}", flextrack_dump::node_csv(s))?;
+                    }
+                }
+            }
+            Msg::Skeleton(frame) => {
+                if let Some(f) = &mut self.csv_skeleton {
+                    for seg in flextrack_shared::body::Segment::ALL {
+                        let p = frame.segment(seg);
+                        let q = p.orientation_wxyz;
+                        let x = p.position_m;
+                        writeln!(
+                            f,
+                            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                            frame.time_ns,
+                            frame.frame,
+                            seg,
+                            q[0],
+                            q[1],
+                            q[2],
+                            q[3],
+                            x[0],
+                            x[1],
+                            x[2],
+                            p.valid,
+                            p.source,
+                            p.data_age_us
+                        )?;
+                    }
+                }
+                if let Some(b) = &mut self.bvh {
+                    b.add(&frame)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> anyhow::Result<()> {
+        for f in [&mut self.raw, &mut self.csv, &mut self.csv_skeleton]
+            .into_iter()
+            .flatten()
+        {
+            f.flush()?;
+        }
+        if let Some(b) = &mut self.bvh {
+            b.part.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Flushes everything and assembles the BVH; returns its frame count.
+    fn finish(mut self) -> anyhow::Result<u64> {
+        self.flush()?;
+        match self.bvh.take() {
+            Some(b) => b.finish(),
+            None => Ok(0),
+        }
+    }
+}
+
+/// The skeleton of a frame turned so that the subject faces north (+Z in the BVH file).
+pub fn frame_pose(f: &SkeletonFrame) -> (Point3<f64>, [Rotation; SEGMENT_COUNT]) {
+    let face = yaw_rotation(-f64::from(f.heading_deg).to_radians());
+    let mut w = [Rotation::identity(); SEGMENT_COUNT];
+    for (i, s) in f.segments.iter().enumerate() {
+        w[i] = face * quat_from_wxyz_f32(s.orientation_wxyz);
+    }
+    let p = f.segments[0].position_m;
+    let p = face * nalgebra::Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    (Point3::from(p), w)
+}
+
+impl BvhOut {
+    fn add(&mut self, f: &SkeletonFrame) -> anyhow::Result<()> {
+        if f.body_height_m <= 0.0 {
+            return Ok(());
+        }
+        if self.writer.is_none() {
+            self.height = f.body_height_m;
+            self.first_ns = f.time_ns;
+            self.writer = Some(SkeletonBvh::new(
+                &BodyModel::from_height(f64::from(f.body_height_m)),
+                Units::Centimetres,
+                1.0 / 60.0,
+            ));
+        }
+        let Some(w) = &mut self.writer else {
+            return Ok(());
+        };
+        let (p, rot) = frame_pose(f);
+        let line = w.frame_values(&p, &rot);
+        let mut s = String::with_capacity(line.len() * 11);
+        write_motion_line(&mut s, &line);
+        self.part.write_all(s.as_bytes())?;
+        self.frames += 1;
+        self.last_ns = f.time_ns;
+        Ok(())
+    }
+
+    fn finish(mut self) -> anyhow::Result<u64> {
+        self.part.flush()?;
+        drop(self.part);
+        let Some(w) = self.writer.take() else {
+            let _ = std::fs::remove_file(&self.part_path);
+            eprintln!(
+                "flextrack-record: no skeleton frames (is a calibration loaded?); {} not written",
+                self.path.display()
+            );
+            return Ok(0);
+        };
+        let mut hierarchy = w.hierarchy.clone();
+        hierarchy.frame_time = if self.frames > 1 {
+            (self.last_ns - self.first_ns) as f64 / 1e9 / (self.frames - 1) as f64
+        } else {
+            1.0 / 60.0
+        };
+        let text = hierarchy.header_text(self.frames as usize);
+        let tmp = self.path.with_extension("bvh.tmp");
+        {
+            let mut out = create(&tmp)?;
+            out.write_all(text.as_bytes())?;
+            let mut part = File::open(&self.part_path)?;
+            part.rewind()?;
+            let mut buf = vec![0u8; 1 << 16];
+            loop {
+                let n = part.read(&mut buf)?;
+                if n == 0 {
+                    break;
+                }
+                out.write_all(&buf[..n])?;
+            }
+            out.flush()?;
+        }
+        std::fs::rename(&tmp, &self.path)?;
+        let _ = std::fs::remove_file(&self.part_path);
+        Ok(self.frames)
+    }
+}

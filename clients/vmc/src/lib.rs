@@ -1,0 +1,223 @@
+//! `flextrack-vmc`: sends the skeleton as VMC protocol (Virtual Motion Capture, OSC over UDP),
+//! the stream VSeeFace, Warudo, EVMC4U (Unity), VMC4UE (Unreal) and VMC4B (Blender) receive.
+//!
+//! Every tick (`--rate`, default 60 Hz, at most 200 Hz so that popular receivers are not
+//! flooded) one OSC bundle carries `/VMC/Ext/Root/Pos`, one `/VMC/Ext/Bone/Pos` per Unity
+//! HumanBodyBones bone with its local pose (relative to its parent), `/VMC/Ext/OK` and
+//! `/VMC/Ext/T`.
+//!
+//! Frames: flextrack is right-handed ENU (x east/right, y north/forward, z up); Unity is
+//! left-handed Y-up (x right, y up, z forward). The change of axes swaps y and z, a reflection,
+//! so a position `(x, y, z)` becomes `(x, z, y)` and a quaternion `(w, x, y, z)` becomes
+//! `(w, -x, -z, -y)`. The skeleton is first turned by minus the calibration heading, so the
+//! avatar faces the receiver's camera as the subject faced forward in the T-pose. Segment
+//! frames are identity in the T-pose, as VRM's normalised bones are.
+
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
+use flextrack_shared::frame::SkeletonFrame;
+use flextrack_shared::math::{Rotation, quat_from_wxyz_f32, yaw_rotation};
+use nalgebra::Vector3;
+use rosc::{OscBundle, OscMessage, OscPacket, OscTime, OscType};
+
+/// Highest rate the bridge sends at.
+pub const MAX_RATE_HZ: f64 = 200.0;
+
+/// The Unity bone each segment drives.
+pub fn unity_bone(s: Segment) -> &'static str {
+    use Segment::*;
+    match s {
+        Pelvis => "Hips",
+        Sternum => "Chest",
+        Head => "Head",
+        LeftShoulder => "LeftShoulder",
+        LeftUpperArm => "LeftUpperArm",
+        LeftForearm => "LeftLowerArm",
+        LeftHand => "LeftHand",
+        RightShoulder => "RightShoulder",
+        RightUpperArm => "RightUpperArm",
+        RightForearm => "RightLowerArm",
+        RightHand => "RightHand",
+        LeftUpperLeg => "LeftUpperLeg",
+        LeftLowerLeg => "LeftLowerLeg",
+        LeftFoot => "LeftFoot",
+        RightUpperLeg => "RightUpperLeg",
+        RightLowerLeg => "RightLowerLeg",
+        RightFoot => "RightFoot",
+    }
+}
+
+/// Position from flextrack (ENU) to Unity (left-handed, Y up).
+pub fn to_unity_position(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.z as f32, v.y as f32]
+}
+
+/// Rotation from flextrack to Unity, as VMC's `(qx, qy, qz, qw)`.
+pub fn to_unity_rotation(q: &Rotation) -> [f32; 4] {
+    let q = q.quaternion();
+    [-q.i as f32, -q.k as f32, -q.j as f32, q.w as f32]
+}
+
+/// One bone of a VMC frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VmcBone {
+    pub name: &'static str,
+    pub position: [f32; 3],
+    /// `(qx, qy, qz, qw)`, local to the parent bone.
+    pub rotation: [f32; 4],
+}
+
+/// The bones of a skeleton frame: the 17 driven bones plus Spine and Neck, which flextrack
+/// does not measure and sends unrotated (so that Chest and Head carry the whole motion).
+pub fn bones(f: &SkeletonFrame) -> (Vector3<f64>, Vec<VmcBone>) {
+    let face = yaw_rotation(-f64::from(f.heading_deg).to_radians());
+    let mut world = [Rotation::identity(); SEGMENT_COUNT];
+    for s in Segment::ALL {
+        world[s.index()] = face * quat_from_wxyz_f32(f.segment(s).orientation_wxyz);
+    }
+    let body = BodyModel::from_height(f64::from(f.body_height_m.max(0.5)));
+    let p = f.segment(Segment::Pelvis).position_m;
+    let hips = face * Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    let mut out = Vec::with_capacity(SEGMENT_COUNT + 2);
+    for s in Segment::ALL {
+        let (local, offset) = match s.parent() {
+            None => (world[s.index()], hips),
+            Some(par) => (
+                world[par.index()].inverse() * world[s.index()],
+                body.offset(s),
+            ),
+        };
+        // Chest hangs under Spine, Head under Neck: their offsets go to the unrotated joints.
+        let offset = match s {
+            Segment::Sternum | Segment::Head => Vector3::zeros(),
+            _ => offset,
+        };
+        out.push(VmcBone {
+            name: unity_bone(s),
+            position: to_unity_position(&offset),
+            rotation: to_unity_rotation(&local),
+        });
+    }
+    let identity = to_unity_rotation(&Rotation::identity());
+    out.push(VmcBone {
+        name: "Spine",
+        position: to_unity_position(&body.offset(Segment::Sternum)),
+        rotation: identity,
+    });
+    out.push(VmcBone {
+        name: "Neck",
+        position: to_unity_position(&body.offset(Segment::Head)),
+        rotation: identity,
+    });
+    (hips, out)
+}
+
+fn msg(addr: &str, args: Vec<OscType>) -> OscPacket {
+    OscPacket::Message(OscMessage {
+        addr: addr.to_owned(),
+        args,
+    })
+}
+
+/// The OSC bundle of one frame; `t` is the sender's time in seconds.
+pub fn bundle(f: &SkeletonFrame, t: f32) -> OscPacket {
+    let (_, bones) = bones(f);
+    let mut content = Vec::with_capacity(bones.len() + 3);
+    content.push(msg(
+        "/VMC/Ext/Root/Pos",
+        vec![
+            OscType::String("root".into()),
+            OscType::Float(0.0),
+            OscType::Float(0.0),
+            OscType::Float(0.0),
+            OscType::Float(0.0),
+            OscType::Float(0.0),
+            OscType::Float(0.0),
+            OscType::Float(1.0),
+        ],
+    ));
+    for b in bones {
+        let mut args = vec![OscType::String(b.name.into())];
+        args.extend(b.position.iter().map(|v| OscType::Float(*v)));
+        args.extend(b.rotation.iter().map(|v| OscType::Float(*v)));
+        content.push(msg("/VMC/Ext/Bone/Pos", args));
+    }
+    // loaded, calibration state (3 = calibrated), calibration mode (0 normal), tracking (1 ok)
+    content.push(msg(
+        "/VMC/Ext/OK",
+        vec![
+            OscType::Int(1),
+            OscType::Int(3),
+            OscType::Int(0),
+            OscType::Int(1),
+        ],
+    ));
+    content.push(msg("/VMC/Ext/T", vec![OscType::Float(t)]));
+    OscPacket::Bundle(OscBundle {
+        timetag: OscTime::from((0, 1)),
+        content,
+    })
+}
+
+/// Configuration of the bridge.
+#[derive(Debug, Clone)]
+pub struct VmcConfig {
+    pub topics: flextrack_shared::frame::Topics,
+    pub target: std::net::SocketAddr,
+    pub rate_hz: f64,
+    pub duration: Option<std::time::Duration>,
+}
+
+/// Sends until `stop`; returns the number of bundles sent.
+pub fn run(cfg: &VmcConfig, stop: &std::sync::atomic::AtomicBool) -> anyhow::Result<u64> {
+    use anyhow::Context;
+    use std::sync::atomic::Ordering;
+    use std::time::{Duration, Instant};
+    let rate = cfg.rate_hz.clamp(1.0, MAX_RATE_HZ);
+    if rate != cfg.rate_hz {
+        eprintln!("flextrack-vmc: --rate {} clamped to {rate} Hz", cfg.rate_hz);
+    }
+    let ipc = flextrack_ipc::Ipc::new(&cfg.topics, "flextrack-vmc").context("opening iceoryx2")?;
+    let frames = ipc.skeleton_subscriber()?;
+    let bind = if cfg.target.is_ipv4() {
+        "0.0.0.0:0"
+    } else {
+        "[::]:0"
+    };
+    let socket = std::net::UdpSocket::bind(bind).context("binding the OSC socket")?;
+    let period = Duration::from_secs_f64(1.0 / rate);
+    let start = Instant::now();
+    let mut next = start;
+    let mut latest: Option<SkeletonFrame> = None;
+    let mut sent = 0u64;
+    let mut send_errors = 0u64;
+    while !stop.load(Ordering::Relaxed) && cfg.duration.is_none_or(|d| start.elapsed() < d) {
+        while let Some(f) = frames.try_receive()? {
+            latest = Some(f);
+        }
+        if let Some(f) = &latest {
+            let packet = bundle(f, start.elapsed().as_secs_f32());
+            let bytes =
+                rosc::encoder::encode(&packet).map_err(|e| anyhow::anyhow!("encoding OSC: {e}"))?;
+            match socket.send_to(&bytes, cfg.target) {
+                Ok(_) => sent += 1,
+                Err(e) => {
+                    send_errors += 1;
+                    if send_errors == 1 || send_errors % 1000 == 0 {
+                        eprintln!(
+                            "flextrack-vmc: sending to {}: {e} ({send_errors} errors)",
+                            cfg.target
+                        );
+                    }
+                }
+            }
+        }
+        next += period;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else if now - next > period * 10 {
+            next = now;
+        }
+    }
+    Ok(sent)
+}
