@@ -8,6 +8,22 @@ if ! command -v cargo >/dev/null 2>&1; then
     exit 1
 fi
 
+# The viewer test drives headless Chromium; the BVH test asks an independent reader (Python's
+# bvh package) to parse the recorded file.
+if ! command -v chromium >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "scripts/test.sh: installing chromium (Debian package) for the viewer test"
+        apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+    else
+        echo "scripts/test.sh: chromium is missing and cannot be installed here; the viewer test will be skipped" >&2
+    fi
+fi
+if ! python3 -c "import bvh" >/dev/null 2>&1; then
+    echo "scripts/test.sh: installing the bvh package (PyPI) for the BVH test"
+    python3 -m pip install -q bvh || echo "scripts/test.sh: pip install bvh failed; the independent BVH reader will be skipped" >&2
+fi
+
 # The end-to-end tests start the binaries as processes: build them first (cargo test only
 # builds the binaries of packages that have integration tests of their own).
 cargo build --workspace --bins --locked

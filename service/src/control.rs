@@ -122,6 +122,7 @@ pub fn run(
                 let _ = r.write_payload(response).send();
             }
         }
+        announce.update_connections();
         // Free calibrations the loop no longer uses.
         while retired.try_recv().is_ok() {}
         if let Some(c) = &current {

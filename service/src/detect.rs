@@ -174,6 +174,7 @@ pub fn run(
                 publish(&events, addr, slot, table_event::REMOVED, size);
             }
         }
+        events.update_connections();
         std::thread::sleep(Duration::from_millis(20));
     }
     Ok(())

@@ -202,7 +202,7 @@ pub fn run(cfg: &VmcConfig, stop: &std::sync::atomic::AtomicBool) -> anyhow::Res
                 Ok(_) => sent += 1,
                 Err(e) => {
                     send_errors += 1;
-                    if send_errors == 1 || send_errors % 1000 == 0 {
+                    if send_errors == 1 || send_errors.is_multiple_of(1000) {
                         eprintln!(
                             "flextrack-vmc: sending to {}: {e} ({send_errors} errors)",
                             cfg.target
@@ -220,4 +220,73 @@ pub fn run(cfg: &VmcConfig, stop: &std::sync::atomic::AtomicBool) -> anyhow::Res
         }
     }
     Ok(sent)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flextrack_shared::math::{angle_between, quat_to_wxyz_f32};
+
+    fn from_unity(q: [f32; 4]) -> Rotation {
+        flextrack_shared::math::quat_from_wxyz_f32([q[3], -q[0], -q[2], -q[1]])
+    }
+
+    #[test]
+    fn local_rotations_rebuild_the_world_rotation() {
+        let mut f = SkeletonFrame {
+            body_height_m: 1.8,
+            heading_deg: 30.0,
+            ..SkeletonFrame::default()
+        };
+        let mut world = [Rotation::identity(); SEGMENT_COUNT];
+        for (i, s) in Segment::ALL.iter().enumerate() {
+            world[i] = Rotation::from_euler_angles(
+                0.1 * i as f64,
+                -0.05 * i as f64,
+                0.2 + 0.03 * i as f64,
+            );
+            f.segments[s.index()].orientation_wxyz = quat_to_wxyz_f32(&world[i]);
+        }
+        let (_, bones) = bones(&f);
+        let get = |n: &str| {
+            bones
+                .iter()
+                .find(|b| b.name == n)
+                .map(|b| from_unity(b.rotation))
+                .unwrap_or_else(Rotation::identity)
+        };
+        let chain = [
+            "Hips",
+            "Spine",
+            "Chest",
+            "LeftShoulder",
+            "LeftUpperArm",
+            "LeftLowerArm",
+            "LeftHand",
+        ];
+        let mut w = Rotation::identity();
+        for c in chain {
+            w *= get(c);
+        }
+        let face = yaw_rotation(-30f64.to_radians());
+        let expected = face * world[Segment::LeftHand.index()];
+        assert!(
+            angle_between(&w, &expected) < 1e-5,
+            "{}",
+            angle_between(&w, &expected)
+        );
+    }
+
+    #[test]
+    fn axes_follow_unity() {
+        // Up in ENU is +y in Unity; forward (north) is +z; right (east) is +x.
+        assert_eq!(
+            to_unity_position(&Vector3::new(1.0, 2.0, 3.0)),
+            [1.0, 3.0, 2.0]
+        );
+        // A turn to the left (counter-clockwise from above, +z in ENU) is a negative rotation
+        // about Unity's y.
+        let q = to_unity_rotation(&yaw_rotation(0.5));
+        assert!(q[1] < 0.0 && q[0].abs() < 1e-7 && q[2].abs() < 1e-7);
+    }
 }

@@ -352,6 +352,14 @@ pub struct Publishing<T: ZeroCopySend + Debug + 'static> {
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Publishing<T> {
+    /// Connects subscribers that appeared since the last send and hands them the history. A
+    /// publisher that sends rarely (events, the calibration in force) calls this now and then,
+    /// or a late subscriber waits for the next send to get the history.
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.publisher.update_connections();
+    }
+
     /// Copies `value` into shared memory, sends it, wakes listeners. Never blocks: a full
     /// subscriber buffer loses its oldest sample.
     pub fn send_copy(&self, value: T) -> Result<(), IpcError> {

@@ -1,0 +1,48 @@
+//! `flextrack-view`: parses flags and hands over to the library.
+
+use clap::Parser;
+use flextrack_shared::frame::Topics;
+use flextrack_view::{ViewConfig, run};
+use std::net::SocketAddr;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The live flextrack viewer: the skeleton animated at 30 Hz, the node table and the
+/// calibration state, as a web page on this machine (no outside network).
+#[derive(Parser)]
+#[command(version)]
+struct Cli {
+    /// Address of the web page.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    listen: SocketAddr,
+    /// Prefix of the iceoryx2 service names (default: $FLEXTRACK_TOPICS or "flextrack").
+    #[arg(long)]
+    topics: Option<String>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)) {
+            eprintln!("flextrack-view: error: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
+    let cfg = ViewConfig {
+        topics: cli
+            .topics
+            .map(|t| Topics::new(&t))
+            .unwrap_or_else(flextrack_ipc::default_topics),
+        listen: cli.listen,
+    };
+    match run(&cfg, stop) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("flextrack-view: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,544 @@
+//! The clients end to end (issue 5), with emulator and service in-process.
+//!
+//! - `record_then_replay`: raw log, BVH and CSV recorded; the BVH parses back with the 17
+//!   joints and one line per frame, its forward kinematics match the skeleton frames, an
+//!   independent reader (Python's `bvh`) agrees; the raw log replayed gives the same samples.
+//! - `recorder_survives_kill_minus_9`: a killed recorder leaves a raw log that reads back.
+//! - `vmc_bundles_carry_the_skeleton`: a VMC receiver decodes bundles whose bone rotations
+//!   rebuild the skeleton.
+//! - `viewer_page_draws_the_body`: the page loads in headless Chromium and draws a body.
+//! - `bvh_motion_file_is_reproduced`: the emulator plays a BVH file; the recorded BVH matches it.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use flextrack_ipc::Ipc;
+use flextrack_shared::body::{SEGMENT_COUNT, Segment};
+use flextrack_shared::bvh::{Bvh, SkeletonBvh, Units};
+use flextrack_shared::calibration::{Calibration, FORMAT, NodeBinding};
+use flextrack_shared::frame::NodeSample;
+use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
+use flextrack_shared::rawlog;
+use flextrack_tests::{ChildGuard, Rig, bin, eventually, unique};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "ft-{tag}-{}-{}",
+        std::process::id(),
+        Instant::now().elapsed().as_nanos()
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn truth_calibration(rig: &Rig) -> Calibration {
+    Calibration {
+        format: FORMAT.into(),
+        created_unix_ms: 1,
+        body_height_m: rig.emulator.truth.body_height_m,
+        heading_deg: rig.emulator.truth.heading_deg,
+        model_id: "truth".into(),
+        bindings: rig
+            .emulator
+            .truth
+            .nodes
+            .iter()
+            .map(|n| NodeBinding {
+                node: n.address.clone(),
+                segment: n.segment,
+                segment_from_sensor: n.strapping_wxyz,
+            })
+            .collect(),
+    }
+}
+
+fn calibrate(rig: &Rig) -> Ipc {
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    let sub = ipc.table_events_subscriber().unwrap();
+    let mut ev = Vec::new();
+    let n = rig.emulator.nodes.len();
+    eventually(Duration::from_secs(3), || {
+        sub.receive_all(Duration::from_millis(20), &mut ev).unwrap();
+        (ev.len() >= n).then_some(())
+    })
+    .expect("nodes detected");
+    let r = ipc
+        .send_calibration(
+            &truth_calibration(rig).to_request().unwrap(),
+            Duration::from_secs(2),
+        )
+        .unwrap()
+        .expect("answer");
+    assert_eq!(r.accepted, 1, "{}", r.reason());
+    ipc
+}
+
+fn python_bvh(path: &Path) -> Option<(usize, usize)> {
+    let script = "import sys\nfrom bvh import Bvh\nm = Bvh(open(sys.argv[1]).read())\nprint(len(m.get_joints_names()), m.nframes)\n";
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(path)
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        if err.contains("No module named") && std::env::var_os("CI").is_none() {
+            eprintln!(
+                "python bvh module missing: skipping the independent reader (scripts/test.sh installs it)"
+            );
+            return None;
+        }
+        panic!("python bvh failed: {err}");
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut it = text.split_whitespace().map(|v| v.parse::<usize>().unwrap());
+    Some((it.next()?, it.next()?))
+}
+
+#[test]
+fn record_then_replay() {
+    let rig = Rig::start("record", 17, |c| c.motion = flextrack_sim::Motion::Walk);
+    let ipc = calibrate(&rig);
+    drop(ipc);
+    let dir = temp_dir("record");
+    let cfg = flextrack_record::RecordConfig {
+        topics: rig.unique.topics.clone(),
+        raw: Some(dir.join("s.raw")),
+        bvh: Some(dir.join("s.bvh")),
+        csv: Some(dir.join("s.csv")),
+        csv_skeleton: Some(dir.join("skel.csv")),
+        duration: Some(Duration::from_secs(3)),
+        status: false,
+    };
+    let summary = flextrack_record::run(&cfg, &AtomicBool::new(false)).unwrap();
+    assert_eq!(summary.sequence_gaps, 0);
+    assert!(summary.samples > 2000, "{summary:?}");
+    assert!(summary.bvh_frames > 100, "{summary:?}");
+
+    // BVH: our parser.
+    let text = std::fs::read_to_string(dir.join("s.bvh")).unwrap();
+    let bvh = Bvh::parse(&text).unwrap();
+    assert_eq!(bvh.joints.len(), 17);
+    assert_eq!(
+        bvh.frames.len() as u64,
+        summary.bvh_frames,
+        "Frames: equals the motion lines"
+    );
+    let names: Vec<&str> = bvh.joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!(
+        names,
+        Segment::ALL.iter().map(|s| s.name()).collect::<Vec<_>>()
+    );
+    assert!(
+        (bvh.frame_time - 1.0 / 58.8).abs() < 0.003,
+        "Frame Time {} from the real rate",
+        bvh.frame_time
+    );
+    // Forward kinematics of the BVH match the skeleton frames (same order in skel.csv).
+    let skel = std::fs::read_to_string(dir.join("skel.csv")).unwrap();
+    let rows: Vec<Vec<String>> = skel
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    let heading = rig.emulator.truth.heading_deg.to_radians();
+    let face = flextrack_shared::math::yaw_rotation(-heading);
+    let body = flextrack_shared::body::BodyModel::from_height(rig.emulator.truth.body_height_m);
+    let writer = SkeletonBvh::new(&body, Units::Centimetres, bvh.frame_time);
+    for k in [0usize, bvh.frames.len() / 2, bvh.frames.len() - 1] {
+        let (_, rot) = writer.pose_of(&bvh, &bvh.frames[k]);
+        let (_, pos) = bvh.forward_kinematics(&bvh.frames[k]);
+        for seg in Segment::ALL {
+            let r = &rows[k * SEGMENT_COUNT + seg.index()];
+            assert_eq!(r[2], seg.name());
+            let q = quat_from_wxyz_f32([
+                r[3].parse().unwrap(),
+                r[4].parse().unwrap(),
+                r[5].parse().unwrap(),
+                r[6].parse().unwrap(),
+            ]);
+            assert!(
+                angle_between(&rot[seg.index()], &(face * q)).to_degrees() < 0.05,
+                "frame {k} {seg}"
+            );
+            let p = nalgebra::Vector3::new(
+                r[7].parse::<f64>().unwrap(),
+                r[8].parse().unwrap(),
+                r[9].parse().unwrap(),
+            );
+            let in_file =
+                flextrack_shared::bvh::BvhAxes::y_up_facing_z().to_body(&pos[seg.index()]) / 100.0;
+            assert!(
+                (in_file - face * p).norm() < 0.002,
+                "frame {k} {seg}: {in_file} vs {}",
+                face * p
+            );
+        }
+    }
+    if let Some((joints, frames)) = python_bvh(&dir.join("s.bvh")) {
+        assert_eq!(joints, 17);
+        assert_eq!(frames as u64, summary.bvh_frames);
+    }
+
+    // CSV of node samples: a header and one row per sample.
+    let csv = std::fs::read_to_string(dir.join("s.csv")).unwrap();
+    assert!(csv.starts_with("receive_time_ns,node,sequence,w,x,y,z"));
+    assert_eq!(csv.lines().count() as u64 - 1, summary.samples);
+
+    // Raw log: every sample; replayed on another topic prefix, the same samples arrive.
+    let log = rawlog::decode(&std::fs::read(dir.join("s.raw")).unwrap()).unwrap();
+    assert_eq!(log.truncated_bytes, 0);
+    let recorded: Vec<NodeSample> = log.samples().copied().collect();
+    assert_eq!(recorded.len() as u64, summary.samples);
+    assert!(
+        log.records
+            .iter()
+            .any(|r| matches!(r, rawlog::Record::Calibration(_))),
+        "calibration in force recorded"
+    );
+    let replay_topics = unique("replay").topics;
+    let rip = Ipc::new(&replay_topics, "test").unwrap();
+    let sub = rip.node_samples_subscriber().unwrap();
+    let skel_sub = rip.skeleton_subscriber().unwrap();
+    let path = dir.join("s.raw");
+    let t = replay_topics.clone();
+    let h = std::thread::spawn(move || {
+        flextrack_service::replay::run(&t, &path, 4.0, None, &AtomicBool::new(false)).unwrap()
+    });
+    let mut got = Vec::new();
+    let mut skeletons = 0;
+    let end = Instant::now() + Duration::from_secs(6);
+    while Instant::now() < end && !h.is_finished() {
+        let mut b = Vec::new();
+        sub.receive_all(Duration::from_millis(20), &mut b).unwrap();
+        got.extend(b.iter().flat_map(|b| b.as_slice().iter().copied()));
+        while skel_sub.try_receive().unwrap().is_some() {
+            skeletons += 1;
+        }
+    }
+    let s = h.join().unwrap();
+    let mut b = Vec::new();
+    sub.receive_all(Duration::from_millis(50), &mut b).unwrap();
+    got.extend(b.iter().flat_map(|b| b.as_slice().iter().copied()));
+    assert_eq!(s.samples, recorded.len() as u64);
+    assert_eq!(got.len(), recorded.len());
+    for (a, b) in got.iter().zip(&recorded) {
+        assert_eq!(a.addr, b.addr);
+        assert_eq!(a.sequence, b.sequence);
+        assert_eq!(a.receive_time_ns, b.receive_time_ns);
+        assert_eq!(a.quat_wxyz, b.quat_wxyz);
+        assert!(a.has(flextrack_shared::frame::sample_flags::REPLAYED));
+    }
+    assert!(
+        skeletons > 10,
+        "replay publishes skeleton frames from the logged calibration"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn recorder_survives_kill_minus_9() {
+    let rig = Rig::start("kill9", 4, |_| {});
+    let dir = temp_dir("kill9");
+    let raw = dir.join("k.raw");
+    let mut rec = ChildGuard::spawn(
+        Command::new(bin("flextrack-record"))
+            .args([
+                "--raw",
+                raw.to_str().unwrap(),
+                "--quiet",
+                "--topics",
+                rig.unique.topics.prefix(),
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    std::thread::sleep(Duration::from_millis(2600));
+    rec.signal("KILL");
+    assert!(rec.wait_timeout(Duration::from_secs(2)).is_some());
+    let log = rawlog::decode(&std::fs::read(&raw).unwrap()).unwrap();
+    let n = log.samples().count();
+    assert!(n > 1000, "{n} samples readable after kill -9");
+    // Every node's samples are contiguous up to the cut.
+    let mut last = std::collections::HashMap::new();
+    for s in log.samples() {
+        if let Some(p) = last.insert(s.addr, s.sequence) {
+            assert_eq!(s.sequence, p + 1);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn vmc_bundles_carry_the_skeleton() {
+    let rig = Rig::start("vmc", 17, |c| {
+        c.motion = flextrack_sim::Motion::Hold(flextrack_sim::pose::Gesture::UpperLimbs)
+    });
+    let ipc = calibrate(&rig);
+    let frames = ipc.skeleton_subscriber().unwrap();
+    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    let cfg = flextrack_vmc::VmcConfig {
+        topics: rig.unique.topics.clone(),
+        target: rx.local_addr().unwrap(),
+        rate_hz: 60.0,
+        duration: Some(Duration::from_secs(3)),
+    };
+    let h = std::thread::spawn(move || flextrack_vmc::run(&cfg, &AtomicBool::new(false)).unwrap());
+    std::thread::sleep(Duration::from_millis(2000));
+    // The newest bundle (the socket holds two seconds of them) and the newest frame.
+    let mut buf = [0u8; 65536];
+    let mut n = rx.recv_from(&mut buf).unwrap().0;
+    rx.set_nonblocking(true).unwrap();
+    let mut newest = [0u8; 65536];
+    newest[..n].copy_from_slice(&buf[..n]);
+    while let Ok((m, _)) = rx.recv_from(&mut buf) {
+        newest[..m].copy_from_slice(&buf[..m]);
+        n = m;
+    }
+    let buf = newest;
+    let mut latest = None;
+    while let Some(f) = frames.try_receive().unwrap() {
+        latest = Some(f);
+    }
+    let f = latest.expect("skeleton frames");
+    let (_, packet) = rosc::decoder::decode_udp(&buf[..n]).unwrap();
+    let rosc::OscPacket::Bundle(b) = packet else {
+        panic!("VMC comes in bundles")
+    };
+    let mut bones = std::collections::HashMap::new();
+    let mut saw_ok = false;
+    let mut saw_t = false;
+    for p in b.content {
+        let rosc::OscPacket::Message(m) = p else {
+            continue;
+        };
+        match m.addr.as_str() {
+            "/VMC/Ext/Bone/Pos" => {
+                let name = m.args[0].clone().string().unwrap();
+                let v: Vec<f32> = m.args[1..]
+                    .iter()
+                    .map(|a| a.clone().float().unwrap())
+                    .collect();
+                bones.insert(name, v);
+            }
+            "/VMC/Ext/OK" => saw_ok = true,
+            "/VMC/Ext/T" => saw_t = true,
+            _ => {}
+        }
+    }
+    assert!(saw_ok && saw_t);
+    assert_eq!(bones.len(), 19, "17 driven bones, Spine and Neck");
+    // Rebuild the world rotation of the left hand from the local rotations, back in ENU.
+    let from_unity = |v: &[f32]| {
+        // (qx, qy, qz, qw) in Unity -> (w, x, y, z) in ENU: inverse of (w, -x, -z, -y).
+        quat_from_wxyz_f32([v[6], -v[3], -v[5], -v[4]])
+    };
+    let chain = [
+        "Hips",
+        "Spine",
+        "Chest",
+        "LeftShoulder",
+        "LeftUpperArm",
+        "LeftLowerArm",
+        "LeftHand",
+    ];
+    let mut world = Rotation::identity();
+    for c in chain {
+        world *= from_unity(&bones[c]);
+    }
+    let face = flextrack_shared::math::yaw_rotation(-f64::from(f.heading_deg).to_radians());
+    let expected = face * quat_from_wxyz_f32(f.segment(Segment::LeftHand).orientation_wxyz);
+    let err = angle_between(&world, &expected).to_degrees();
+    assert!(
+        err < 2.0,
+        "left hand from VMC {err:.2} deg off the skeleton"
+    );
+    let sent = h.join().unwrap();
+    assert!(sent > 100, "{sent} bundles in 3 s");
+}
+
+#[test]
+fn viewer_page_draws_the_body() {
+    let chromium = ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|c| {
+            Command::new(c)
+                .arg("--version")
+                .output()
+                .is_ok_and(|o| o.status.success())
+        });
+    let Some(chromium) = chromium else {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must have chromium (scripts/test.sh installs it)"
+        );
+        eprintln!("chromium not installed: skipping the browser test");
+        return;
+    };
+    let rig = Rig::start("view", 17, |c| {
+        c.motion = flextrack_sim::Motion::Hold(flextrack_sim::pose::Gesture::TPose)
+    });
+    let _ipc = calibrate(&rig);
+    let port = rig.unique.port + 7;
+    let listen: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let (t, s) = (rig.unique.topics.clone(), stop.clone());
+    let h = std::thread::spawn(move || {
+        flextrack_view::run(&flextrack_view::ViewConfig { topics: t, listen }, s)
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    // The state the page draws from.
+    let state: serde_json::Value = {
+        use std::io::{Read, Write};
+        let mut c = std::net::TcpStream::connect(listen).unwrap();
+        c.write_all(b"GET /state HTTP/1.0\r\n\r\n").unwrap();
+        let mut s = String::new();
+        c.read_to_string(&mut s).unwrap();
+        serde_json::from_str(s.split("\r\n\r\n").nth(1).unwrap()).unwrap()
+    };
+    assert_eq!(state["segments"].as_array().unwrap().len(), 17);
+    assert_eq!(state["nodes"].as_array().unwrap().len(), 17);
+    let dir = temp_dir("view");
+    let shot = dir.join("view.png");
+    let profile = dir.join("profile");
+    let mut browser = ChildGuard::spawn(
+        Command::new(chromium)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--hide-scrollbars",
+                "--window-size=900,640",
+                "--virtual-time-budget=4000",
+                &format!("--user-data-dir={}", profile.display()),
+                &format!("--screenshot={}", shot.display()),
+                &format!("http://{listen}/"),
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let status = browser
+        .wait_timeout(Duration::from_secs(60))
+        .expect("chromium finished within a minute");
+    assert!(status.success());
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&shot).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut img = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut img).unwrap();
+    let channels = info.color_type.samples();
+    // Bone colours: left limbs light blue, right orange, trunk light grey, inside the canvas.
+    let mut bone_pixels = 0;
+    for y in 40..600.min(info.height as usize) {
+        for x in 12..572.min(info.width as usize) {
+            let i = (y * info.width as usize + x) * channels;
+            let (r, g, b) = (img[i], img[i + 1], img[i + 2]);
+            let blue = r < 120 && g > 160 && b > 200;
+            let orange = r > 220 && g > 150 && g < 210 && b < 120;
+            let grey = r > 200 && g > 200 && b > 200;
+            if blue || orange || grey {
+                bone_pixels += 1;
+            }
+        }
+    }
+    assert!(
+        bone_pixels > 3000,
+        "the screenshot shows a body: {bone_pixels} bone pixels ({})",
+        shot.display()
+    );
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    h.join().unwrap().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bvh_motion_file_is_reproduced() {
+    // A source motion: the performer walking, written as BVH.
+    let dir = temp_dir("bvhsrc");
+    let src = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
+        motion: flextrack_sim::Motion::Walk,
+        ..unique("bvhsrc").sim(1)
+    })
+    .unwrap();
+    let body = src.performer.body.clone();
+    let mut w = SkeletonBvh::new(&body, Units::Centimetres, 1.0 / 60.0);
+    let mut file = w.hierarchy.clone();
+    for i in 0..600 {
+        let p = src.performer.sample(1.0 + i as f64 / 60.0);
+        file.frames
+            .push(w.frame_values(&p.pelvis_position, &p.world_from_segment));
+    }
+    let path = dir.join("source.bvh");
+    std::fs::write(&path, file.to_text()).unwrap();
+    drop(src);
+
+    let rig = Rig::start("bvhplay", 17, |c| {
+        c.motion = flextrack_sim::Motion::Bvh(path.clone());
+        c.noise_deg = 0.0;
+    });
+    let _ipc = calibrate(&rig);
+    let cfg = flextrack_record::RecordConfig {
+        topics: rig.unique.topics.clone(),
+        bvh: Some(dir.join("rec.bvh")),
+        csv_skeleton: Some(dir.join("rec.csv")),
+        duration: Some(Duration::from_secs(2)),
+        ..Default::default()
+    };
+    flextrack_record::run(&cfg, &AtomicBool::new(false)).unwrap();
+    let rec = Bvh::parse(&std::fs::read_to_string(dir.join("rec.bvh")).unwrap()).unwrap();
+    // Compare each recorded frame with what the source file says at that instant.
+    let rows: Vec<Vec<String>> = std::fs::read_to_string(dir.join("rec.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    let writer = SkeletonBvh::new(&body, Units::Centimetres, rec.frame_time);
+    let face = flextrack_shared::math::yaw_rotation(-rig.emulator.truth.heading_deg.to_radians());
+    let now_unix = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as f64
+        / 1e9;
+    let now_emu = rig.emulator.now();
+    let mut worst: f64 = 0.0;
+    let mut sum = 0.0;
+    let mut n = 0.0;
+    for k in (0..rec.frames.len()).step_by(10) {
+        let (_, rot) = writer.pose_of(&rec, &rec.frames[k]);
+        let t_ns: f64 = rows[k * SEGMENT_COUNT][0].parse().unwrap();
+        for seg in Segment::ALL {
+            let age: f64 = rows[k * SEGMENT_COUNT + seg.index()][12]
+                .parse::<f64>()
+                .unwrap()
+                / 1e6;
+            let t_emu = now_emu - (now_unix - t_ns / 1e9) - age;
+            let truth = face * rig.emulator.performer.sample(t_emu).world_from_segment[seg.index()];
+            let e = angle_between(&rot[seg.index()], &truth).to_degrees();
+            worst = worst.max(e);
+            sum += e;
+            n += 1.0;
+        }
+    }
+    eprintln!(
+        "recorded BVH vs source motion: mean {:.2} deg, worst {worst:.2} deg",
+        sum / n
+    );
+    // With the true calibration only quantisation and timing remain.
+    assert!(
+        sum / n < 2.0 && worst < 8.0,
+        "mean {:.2} worst {worst:.2}",
+        sum / n
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
