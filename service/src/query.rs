@@ -32,6 +32,10 @@ pub enum Strategy {
     InFlight,
     /// No queries: nodes in auto-send mode stream on their own.
     Passive,
+    /// One query on the air at a time, the next sent the moment a reply arrives or an adaptive
+    /// timeout (smoothed round-trip time plus four deviations) expires: no two exchanges ever
+    /// overlap on a shared radio medium, and no time is wasted waiting for a fixed tick.
+    Sequential,
 }
 
 impl Strategy {
@@ -40,6 +44,7 @@ impl Strategy {
             Strategy::RoundRobin => 0,
             Strategy::InFlight => 1,
             Strategy::Passive => 2,
+            Strategy::Sequential => 3,
         }
     }
 
@@ -48,6 +53,7 @@ impl Strategy {
             Strategy::RoundRobin => "round-robin",
             Strategy::InFlight => "in-flight",
             Strategy::Passive => "passive",
+            Strategy::Sequential => "sequential",
         }
     }
 }
@@ -91,6 +97,10 @@ struct LocalSlot {
     decoder: Decoder,
     latest: Option<Latest>,
     rtt_ewma_us: f64,
+    /// Smoothed round-trip time and its mean deviation (Jacobson/Karels), µs; 0 before the
+    /// first reply.
+    srtt_us: f64,
+    rttvar_us: f64,
     /// Bound segment and `sensor_from_segment` under the calibration in force.
     binding: Option<(Segment, Rotation)>,
 }
@@ -108,6 +118,8 @@ impl LocalSlot {
             decoder: Decoder::new(),
             latest: None,
             rtt_ewma_us: 0.0,
+            srtt_us: 0.0,
+            rttvar_us: 0.0,
             binding: None,
         }
     }
@@ -178,6 +190,7 @@ impl<'a> QueryLoop<'a> {
             Strategy::RoundRobin => self.run_round_robin(stop),
             Strategy::InFlight => self.run_in_flight(stop),
             Strategy::Passive => self.run_passive(stop),
+            Strategy::Sequential => self.run_sequential(stop),
         }
         self.flush();
     }
@@ -272,6 +285,79 @@ impl<'a> QueryLoop<'a> {
         }
     }
 
+    fn run_sequential(&mut self, stop: &AtomicBool) {
+        let period = self.cfg.interval;
+        let mut next_publish = Instant::now() + period;
+        let mut cursor = 0usize;
+        // (slot, deadline) of the query on the air.
+        let mut outstanding: Option<(usize, Instant)> = None;
+        while !stop.load(Ordering::Relaxed) {
+            self.poll_control();
+            let now = Instant::now();
+            if let Some((i, deadline)) = outstanding
+                && (now >= deadline || !self.slots[i].active || self.slots[i].sent_at.is_none())
+            {
+                outstanding = None;
+            }
+            let mut wake = next_publish;
+            if outstanding.is_none() {
+                // The next node in table order that may be asked again.
+                let mut earliest_gap: Option<Instant> = None;
+                let mut chosen = None;
+                for step in 0..MAX_NODES {
+                    let i = (cursor + step) % MAX_NODES;
+                    if !self.slots[i].active {
+                        continue;
+                    }
+                    let ready = self.slots[i]
+                        .last_query
+                        .map_or(now, |t| t + self.cfg.min_query_gap);
+                    if ready <= now {
+                        chosen = Some(i);
+                        break;
+                    }
+                    earliest_gap = Some(earliest_gap.map_or(ready, |e: Instant| e.min(ready)));
+                }
+                match chosen {
+                    Some(i) => {
+                        self.query(i);
+                        let deadline = Instant::now() + self.sequential_timeout(i);
+                        outstanding = Some((i, deadline));
+                        cursor = i + 1;
+                    }
+                    None => {
+                        if let Some(e) = earliest_gap {
+                            wake = wake.min(e);
+                        }
+                    }
+                }
+            }
+            if let Some((_, deadline)) = outstanding {
+                wake = wake.min(deadline);
+            }
+            self.receive_one_until(wake);
+            if Instant::now() >= next_publish {
+                self.record_tick();
+                next_publish += period;
+                if Instant::now() > next_publish + period * 10 {
+                    next_publish = Instant::now() + period;
+                }
+                self.flush();
+                self.publish_skeleton();
+            }
+        }
+    }
+
+    /// Sequential: how long to wait for slot `i`'s reply.
+    fn sequential_timeout(&self, i: usize) -> Duration {
+        let s = &self.slots[i];
+        if s.srtt_us == 0.0 {
+            return self.cfg.reply_timeout;
+        }
+        let us = (s.srtt_us + 4.0 * s.rttvar_us).clamp(50.0, 20_000.0);
+        Duration::from_micros(us as u64)
+    }
+
     fn reply_timeout(&self, i: usize) -> Duration {
         let adaptive = Duration::from_micros((3.0 * self.slots[i].rtt_ewma_us) as u64);
         adaptive.max(self.cfg.reply_timeout)
@@ -321,6 +407,8 @@ impl<'a> QueryLoop<'a> {
                     local.decoder.reset();
                     local.latest = None;
                     local.rtt_ewma_us = 0.0;
+                    local.srtt_us = 0.0;
+                    local.rttvar_us = 0.0;
                 }
             }
             self.bind_slots();
@@ -522,11 +610,19 @@ impl<'a> QueryLoop<'a> {
             .store(self.table.now_ns(), Ordering::Relaxed);
         if rtt_us > 0 {
             shared.push_rtt(rtt_us);
+            let r = f64::from(rtt_us);
             slot.rtt_ewma_us = if slot.rtt_ewma_us == 0.0 {
-                f64::from(rtt_us)
+                r
             } else {
-                0.9 * slot.rtt_ewma_us + 0.1 * f64::from(rtt_us)
+                0.9 * slot.rtt_ewma_us + 0.1 * r
             };
+            if slot.srtt_us == 0.0 {
+                slot.srtt_us = r;
+                slot.rttvar_us = r / 2.0;
+            } else {
+                slot.rttvar_us = 0.75 * slot.rttvar_us + 0.25 * (slot.srtt_us - r).abs();
+                slot.srtt_us = 0.875 * slot.srtt_us + 0.125 * r;
+            }
         }
         for s in out.iter_mut().take(emitted) {
             let Some(mut sample) = s.take() else { continue };

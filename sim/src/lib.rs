@@ -5,6 +5,7 @@
 //! which segment, how each is strapped) from the seed, and serves queries until stopped. The
 //! hidden session is available as [`Truth`] for tests and benchmarks only.
 
+pub mod channel;
 pub mod clip;
 pub mod follow;
 pub mod node;
@@ -106,6 +107,8 @@ pub struct SimConfig {
     /// earlier drop.
     pub joins: Vec<(usize, f64)>,
     pub truth: Option<PathBuf>,
+    /// The shared radio medium model (`--channel wifi`); `None` is plain loopback.
+    pub channel: Option<channel::ChannelParams>,
 }
 
 impl Default for SimConfig {
@@ -128,6 +131,7 @@ impl Default for SimConfig {
             drops: Vec::new(),
             joins: Vec::new(),
             truth: None,
+            channel: None,
         }
     }
 }
@@ -258,6 +262,8 @@ pub fn random_rotation(rng: &mut impl Rng) -> Rotation {
 /// A running emulator.
 pub struct Emulator {
     pub truth: Truth,
+    /// The shared medium, when the channel model is on.
+    pub medium: Option<Arc<channel::Medium>>,
     pub performer: Arc<Performer>,
     pub nodes: Vec<Arc<Node>>,
     pub epoch: Instant,
@@ -298,6 +304,7 @@ impl Emulator {
         }
         let epoch = Instant::now();
         let stop = Arc::new(AtomicBool::new(false));
+        let medium = cfg.channel.map(|p| Arc::new(channel::Medium::new(p, seed)));
         let mut nodes = Vec::new();
         let mut sockets = Vec::new();
         for spec in specs {
@@ -308,14 +315,16 @@ impl Emulator {
                 )
             })?;
             let rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(spec.number as u64 * 7919));
-            let node = Arc::new(Node::new(
+            let mut node = Node::new(
                 spec,
                 performer.clone(),
                 epoch,
                 &cfg.frames,
                 OutputRate::Hz100,
                 rng,
-            ));
+            );
+            node.channel = medium.clone();
+            let node = Arc::new(node);
             if let Mode::AutoSend { .. } = cfg.mode {
                 node.set_rate_register(0);
             }
@@ -335,6 +344,7 @@ impl Emulator {
         }
         Ok(Emulator {
             truth,
+            medium,
             performer,
             nodes,
             epoch,

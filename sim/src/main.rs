@@ -97,6 +97,22 @@ struct SimArgs {
     /// NODE@SECONDS: node appears then (repeatable; silent before unless dropped earlier).
     #[arg(long, value_parser = parse_node_at)]
     join: Vec<(usize, f64)>,
+    /// Radio channel model shared by all nodes: none (plain loopback) or wifi (air time,
+    /// collisions, processing delay and loss fitted to the paper's Figure 8).
+    #[arg(long, default_value = "none", value_parser = ["none", "wifi"])]
+    channel: String,
+    /// Channel model: air time of one packet, µs (wifi default 89).
+    #[arg(long)]
+    channel_air_us: Option<f64>,
+    /// Channel model: random loss per packet, 0..1 (wifi default 0.097).
+    #[arg(long)]
+    channel_loss: Option<f64>,
+    /// Channel model: node processing delay, µs (wifi default 100).
+    #[arg(long)]
+    channel_delay_us: Option<f64>,
+    /// Channel model: half-width of the processing-delay jitter, µs (wifi default 25).
+    #[arg(long)]
+    channel_jitter_us: Option<f64>,
     /// Write the hidden ground truth (placement, strapping) as JSON. For tests only.
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -161,7 +177,30 @@ fn run(a: SimArgs) -> anyhow::Result<()> {
         "--base-addr {}: the emulator only listens on loopback addresses",
         a.base_addr
     );
+    let channel = if a.channel == "wifi" {
+        let mut p = flextrack_sim::channel::ChannelParams::wifi();
+        if let Some(v) = a.channel_air_us {
+            p.air_time_us = v;
+        }
+        if let Some(v) = a.channel_loss {
+            anyhow::ensure!(
+                (0.0..1.0).contains(&v),
+                "--channel-loss {v}: expected 0 to 1"
+            );
+            p.loss = v;
+        }
+        if let Some(v) = a.channel_delay_us {
+            p.proc_delay_us = v;
+        }
+        if let Some(v) = a.channel_jitter_us {
+            p.proc_jitter_us = v;
+        }
+        Some(p)
+    } else {
+        None
+    };
     let cfg = SimConfig {
+        channel,
         nodes: a.nodes,
         base_addr: a.base_addr,
         port: a.port,

@@ -3,7 +3,8 @@
 //! Query mode (the paper's asynchronous query): every datagram that is not a command is
 //! answered with the frames the RSW register selects, computed from the performer's pose at that
 //! instant. Auto-send mode: the node sends the same frames at a fixed rate with a small random
-//! delay, to `--target` or else to whoever last sent it a datagram. Command datagrams
+//! delay, to `--target` or else to whoever last sent it a datagram (and still answers queries,
+//! so that detection probes find it). Command datagrams
 //! (`FF AA REG DATAL DATAH`, one or several) are applied as the sensor does: writes need an
 //! unlock within the last 10 s, and a register read answers with a 0x5F frame.
 
@@ -106,6 +107,8 @@ struct State {
 /// A running node.
 pub struct Node {
     pub spec: NodeSpec,
+    /// The shared radio medium, when the channel model is on.
+    pub channel: Option<Arc<crate::channel::Medium>>,
     performer: Arc<Performer>,
     epoch: Instant,
     state: Mutex<State>,
@@ -133,6 +136,7 @@ impl Node {
         regs[reg::BAUD as usize] = wire::Baud::B115200 as u16;
         Node {
             spec,
+            channel: None,
             performer,
             epoch,
             state: Mutex::new(State {
@@ -321,12 +325,31 @@ impl Node {
         self.spec.presence.present_at(self.now())
     }
 
+    /// A packet over the channel model (if any): true if it got through. Blocks for its air
+    /// time.
+    fn over_air(&self, start: Instant) -> bool {
+        match &self.channel {
+            None => true,
+            Some(m) => {
+                let t = m.begin(start);
+                m.finish(t)
+            }
+        }
+    }
+
     /// Serves queries until `stop` is set.
     pub fn serve(&self, socket: &UdpSocket, mode: Mode, stop: &AtomicBool) {
+        // Wake on time: the channel model sleeps for tens of microseconds at a time.
+        let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
         let _ = socket.set_read_timeout(Some(Duration::from_millis(20)));
         let mut buf = [0u8; 1500];
         let mut out = Vec::with_capacity(256);
+        // Auto-sending nodes start at a random phase, as nodes switched on one by one do.
         let mut next_send = Instant::now();
+        if let Mode::AutoSend { hz, .. } = mode {
+            let phase = lock(&self.state).rng.random_range(0.0..1.0) / hz.max(0.1);
+            next_send += Duration::from_secs_f64(phase);
+        }
         while !stop.load(Ordering::Relaxed) {
             if let Mode::AutoSend { hz, jitter, target } = mode {
                 let now = Instant::now();
@@ -351,7 +374,7 @@ impl Node {
                     let peer = target.or(lock(&self.state).last_peer);
                     if let (Some(peer), true) = (peer, self.present()) {
                         self.reply(&mut out);
-                        if socket.send_to(&out, peer).is_ok() {
+                        if self.over_air(Instant::now()) && socket.send_to(&out, peer).is_ok() {
                             self.counters.replies.fetch_add(1, Ordering::Relaxed);
                         }
                     }
@@ -363,24 +386,34 @@ impl Node {
                 Ok(x) => x,
                 Err(_) => continue,
             };
+            let arrival = Instant::now();
             if !self.present() {
                 self.counters
                     .sent_while_absent
                     .fetch_add(1, Ordering::Relaxed);
                 continue;
             }
+            // The query's own trip over the air, then the node's processing time.
+            if !self.over_air(arrival) {
+                continue;
+            }
+            if let Some(m) = &self.channel {
+                crate::channel::sleep_until(Instant::now() + m.processing_delay());
+            }
             lock(&self.state).last_peer = Some(peer);
             let datagram = &buf[..n];
             if let Some(cmds) = Command::decode_all(datagram) {
                 self.apply_commands(cmds, &mut out);
             } else {
+                // Auto-sending nodes answer queries too, so that the service's detection probes
+                // find them.
                 self.counters.queries.fetch_add(1, Ordering::Relaxed);
-                if mode != Mode::Query {
-                    continue;
-                }
                 self.reply(&mut out);
             }
-            if !out.is_empty() && socket.send_to(&out, peer).is_ok() {
+            if !out.is_empty()
+                && self.over_air(Instant::now())
+                && socket.send_to(&out, peer).is_ok()
+            {
                 self.counters.replies.fetch_add(1, Ordering::Relaxed);
             }
         }

@@ -423,7 +423,7 @@ fn viewer_page_draws_the_body() {
                 "--virtual-time-budget=4000",
                 &format!("--user-data-dir={}", profile.display()),
                 &format!("--screenshot={}", shot.display()),
-                &format!("http://{listen}/"),
+                &format!("http://{listen}/?frames=15"),
             ])
             .stdout(Stdio::null())
             .stderr(Stdio::null()),

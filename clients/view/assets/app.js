@@ -84,5 +84,11 @@ async function tick() {
     document.getElementById("status").textContent = "service not reachable: " + e;
   }
 }
-setInterval(tick, 1000 / 30);
+// `?frames=N` draws N frames and stops polling (for screenshots in headless browsers, whose
+// virtual clock never settles while a page keeps fetching).
+const limit = parseInt(new URLSearchParams(location.search).get("frames") || "0", 10);
+const timer = setInterval(() => {
+  if (limit > 0 && frames >= limit) { clearInterval(timer); return; }
+  tick();
+}, 1000 / 30);
 tick();

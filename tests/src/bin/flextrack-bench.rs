@@ -32,8 +32,18 @@ enum Cmd {
     Acquisition {
         #[arg(long, default_value = "1,2,4,8,12,17,24,32", value_delimiter = ',')]
         nodes: Vec<usize>,
-        #[arg(long, default_value = "round-robin,in-flight", value_delimiter = ',')]
+        #[arg(
+            long,
+            default_value = "round-robin,in-flight,sequential",
+            value_delimiter = ','
+        )]
         strategies: Vec<String>,
+        /// Channel models to run: none (plain loopback) and/or wifi.
+        #[arg(long, default_value = "none,wifi", value_delimiter = ',')]
+        channels: Vec<String>,
+        /// Also measure the paper's auto-send comparison (Figure 8b) at these transmit rates.
+        #[arg(long, default_value = "10,20,30,40,50", value_delimiter = ',')]
+        auto_send_hz: Vec<f64>,
         /// Measuring window per row, seconds (after 1.5 s of warm-up).
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
@@ -70,6 +80,7 @@ fn strategy(name: &str) -> anyhow::Result<Strategy> {
         "round-robin" => Ok(Strategy::RoundRobin),
         "in-flight" => Ok(Strategy::InFlight),
         "passive" => Ok(Strategy::Passive),
+        "sequential" => Ok(Strategy::Sequential),
         other => anyhow::bail!("unknown strategy {other:?}"),
     }
 }
@@ -91,69 +102,195 @@ fn pct(sorted: &[f64], p: f64) -> f64 {
     sorted[((p * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
 }
 
+/// The paper's Figure 8a (round robin at 1 ms over Wi-Fi): 815 Hz with one node, 49 Hz with 17.
+fn paper_8a(nodes: usize) -> Option<f64> {
+    match nodes {
+        1 => Some(815.0),
+        17 => Some(49.0),
+        _ => None,
+    }
+}
+
+/// Capacity of the channel model for `n` nodes, per node: one exchange on the air at a time,
+/// each taking query air time + mean processing delay + reply air time + the loopback round
+/// trip, succeeding with `(1 - loss)^2`, and no node asked more often than every 1 ms.
+fn capacity_bound(
+    p: &flextrack_sim::channel::ChannelParams,
+    n: usize,
+    loopback_rtt_us: f64,
+) -> f64 {
+    let q = (1.0 - p.loss).powi(2);
+    let exchange_s = (2.0 * p.air_time_us + p.proc_delay_us + loopback_rtt_us) / 1e6;
+    q * (1.0 / (n as f64 * exchange_s)).min(1000.0)
+}
+
+struct Row {
+    per_node: f64,
+    loss: f64,
+    jain: f64,
+    rtt_p50: f64,
+}
+
+fn measure(
+    n: usize,
+    strat: Strategy,
+    channel: Option<flextrack_sim::channel::ChannelParams>,
+    mode: flextrack_sim::node::Mode,
+    seconds: f64,
+) -> anyhow::Result<Row> {
+    let u = unique("bench-acq");
+    let emu = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
+        channel,
+        mode,
+        ..u.sim(n)
+    })?;
+    let mut cfg = u.service();
+    cfg.strategy = strat;
+    let svc = InProcessService::start(cfg);
+    let ipc = Ipc::new(&u.topics, "bench")?;
+    let sub = ipc.node_samples_subscriber()?;
+    let stats = ipc.statistics_subscriber()?;
+    std::thread::sleep(Duration::from_millis(2000));
+    while sub.try_receive()?.is_some() {}
+    let mut per: HashMap<NodeAddr, u64> = emu
+        .nodes
+        .iter()
+        .map(|x| (NodeAddr::from(x.spec.addr), 0))
+        .collect();
+    let start = Instant::now();
+    let mut batches = Vec::new();
+    while start.elapsed().as_secs_f64() < seconds {
+        batches.clear();
+        sub.receive_all(Duration::from_millis(20), &mut batches)?;
+        for b in &batches {
+            for s in b.as_slice() {
+                *per.entry(s.addr).or_default() += 1;
+            }
+        }
+    }
+    let dt = start.elapsed().as_secs_f64();
+    let rates: Vec<f64> = per.values().map(|c| *c as f64 / dt).collect();
+    let mean = rates.iter().sum::<f64>() / rates.len().max(1) as f64;
+    let mut last = Vec::new();
+    stats.receive_all(Duration::from_millis(1200), &mut last)?;
+    let (loss, rtt) = last.last().map_or((f64::NAN, f64::NAN), |s| {
+        let ns = s.nodes();
+        let k = ns.len().max(1) as f64;
+        (
+            ns.iter().map(|n| f64::from(n.loss)).sum::<f64>() / k,
+            ns.iter().map(|n| f64::from(n.rtt_p50_us)).sum::<f64>() / k,
+        )
+    });
+    drop(svc);
+    emu.stop();
+    Ok(Row {
+        per_node: mean,
+        loss,
+        jain: jain(&rates),
+        rtt_p50: rtt,
+    })
+}
+
 fn acquisition(
     nodes: &[usize],
     strategies: &[String],
+    channels: &[String],
+    auto_hz: &[f64],
     seconds: f64,
 ) -> anyhow::Result<serde_json::Value> {
-    println!("acquisition on loopback (no channel model), {seconds} s per row");
+    use flextrack_sim::channel::ChannelParams;
+    use flextrack_sim::node::Mode;
     println!(
-        "{:>5}  {:<12} {:>12} {:>8} {:>7} {:>10}",
-        "nodes", "strategy", "per_node_hz", "loss", "jain", "total_hz"
+        "acquisition on loopback, {seconds} s per row; channel wifi = the shared-medium model fitted to the paper's Figure 8"
+    );
+    println!(
+        "{:>5}  {:<12} {:<7} {:>11} {:>8} {:>7} {:>9} {:>9} {:>11} {:>8}",
+        "nodes",
+        "strategy",
+        "channel",
+        "per_node_hz",
+        "loss",
+        "jain",
+        "total_hz",
+        "rtt_us",
+        "bound_hz",
+        "paper_hz"
     );
     let mut rows = Vec::new();
-    for name in strategies {
-        let strat = strategy(name)?;
-        for &n in nodes {
-            let u = unique("bench-acq");
-            let emu = flextrack_sim::Emulator::start(&u.sim(n))?;
-            let mut cfg = u.service();
-            cfg.strategy = strat;
-            let svc = InProcessService::start(cfg);
-            let ipc = Ipc::new(&u.topics, "bench")?;
-            let sub = ipc.node_samples_subscriber()?;
-            let stats = ipc.statistics_subscriber()?;
-            std::thread::sleep(Duration::from_millis(1500));
-            while sub.try_receive()?.is_some() {}
-            let mut per: HashMap<NodeAddr, u64> = emu
-                .nodes
-                .iter()
-                .map(|x| (NodeAddr::from(x.spec.addr), 0))
-                .collect();
-            let start = Instant::now();
-            let mut batches = Vec::new();
-            while start.elapsed().as_secs_f64() < seconds {
-                batches.clear();
-                sub.receive_all(Duration::from_millis(20), &mut batches)?;
-                for b in &batches {
-                    for s in b.as_slice() {
-                        *per.entry(s.addr).or_default() += 1;
-                    }
-                }
+    // Loopback round trip without the model, for the capacity bound.
+    let base = measure(1, Strategy::Sequential, None, Mode::Query, 1.0)?;
+    let loopback_rtt = base.rtt_p50;
+    for ch in channels {
+        let params = match ch.as_str() {
+            "none" => None,
+            "wifi" => Some(ChannelParams::wifi()),
+            other => anyhow::bail!("unknown channel {other:?}"),
+        };
+        for name in strategies {
+            let strat = strategy(name)?;
+            for &n in nodes {
+                let r = measure(n, strat, params, Mode::Query, seconds)?;
+                let bound = params.map(|p| capacity_bound(&p, n, loopback_rtt));
+                let paper = if ch == "wifi" && strat == Strategy::RoundRobin {
+                    paper_8a(n)
+                } else {
+                    None
+                };
+                let fmt = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.1}"));
+                println!(
+                    "{n:>5}  {name:<12} {ch:<7} {:>11.1} {:>8.4} {:>7.4} {:>9.0} {:>9.0} {:>11} {:>8}",
+                    r.per_node,
+                    r.loss,
+                    r.jain,
+                    r.per_node * n as f64,
+                    r.rtt_p50,
+                    fmt(bound),
+                    fmt(paper)
+                );
+                rows.push(json!({"nodes": n, "strategy": name, "channel": ch, "per_node_hz": r.per_node,
+                                 "loss": r.loss, "jain": r.jain, "total_hz": r.per_node * n as f64,
+                                 "rtt_p50_us": r.rtt_p50, "capacity_bound_hz": bound, "paper_hz": paper,
+                                 "efficiency": bound.map(|b| r.per_node / b)}));
             }
-            let dt = start.elapsed().as_secs_f64();
-            let rates: Vec<f64> = per.values().map(|c| *c as f64 / dt).collect();
-            let mean = rates.iter().sum::<f64>() / rates.len().max(1) as f64;
-            let mut last = Vec::new();
-            stats.receive_all(Duration::from_millis(1200), &mut last)?;
-            let loss = last.last().map_or(f64::NAN, |s| {
-                let ns = s.nodes();
-                ns.iter().map(|n| f64::from(n.loss)).sum::<f64>() / ns.len().max(1) as f64
-            });
-            let j = jain(&rates);
-            println!(
-                "{n:>5}  {name:<12} {mean:>12.1} {loss:>8.4} {j:>7.4} {:>10.0}",
-                mean * n as f64
-            );
-            rows.push(
-                json!({"nodes": n, "strategy": name, "channel": "none", "per_node_hz": mean,
-                             "loss": loss, "jain": j, "total_hz": mean * n as f64}),
-            );
-            drop(svc);
-            emu.stop();
         }
     }
-    Ok(json!({"acquisition": rows}))
+    // Figure 8b: 17 auto-sending nodes, receive frequency against transmit frequency.
+    let mut auto_rows = Vec::new();
+    if !auto_hz.is_empty() {
+        println!("\nauto-send (paper Figure 8b): 17 nodes, channel wifi, service passive");
+        println!(
+            "{:>8} {:>11} {:>8} {:>9}",
+            "send_hz", "per_node_hz", "jain", "paper_hz"
+        );
+        for &hz in auto_hz {
+            let mode = Mode::AutoSend {
+                hz,
+                jitter: Duration::from_millis(2),
+                target: None,
+            };
+            let r = measure(
+                17,
+                Strategy::Passive,
+                Some(ChannelParams::wifi()),
+                mode,
+                seconds,
+            )?;
+            let paper = if (hz - 40.0).abs() < 1e-9 {
+                Some(32.0)
+            } else {
+                None
+            };
+            println!(
+                "{hz:>8.0} {:>11.1} {:>8.4} {:>9}",
+                r.per_node,
+                r.jain,
+                paper.map_or("-".into(), |p| format!("{p:.0}"))
+            );
+            auto_rows.push(json!({"nodes": 17, "strategy": "auto-send", "channel": "wifi", "send_hz": hz,
+                                  "per_node_hz": r.per_node, "loss": 1.0 - r.per_node / hz, "jain": r.jain, "paper_hz": paper}));
+        }
+    }
+    Ok(json!({"acquisition": rows, "auto_send": auto_rows, "loopback_rtt_us": loopback_rtt}))
 }
 
 fn truth_calibration(emu: &flextrack_sim::Emulator) -> Calibration {
@@ -369,8 +506,10 @@ fn main() -> anyhow::Result<()> {
         Cmd::Acquisition {
             nodes,
             strategies,
+            channels,
+            auto_send_hz,
             seconds,
-        } => acquisition(&nodes, &strategies, seconds)?,
+        } => acquisition(&nodes, &strategies, &channels, &auto_send_hz, seconds)?,
         Cmd::Latency { nodes, seconds } => latency(nodes, seconds)?,
         Cmd::Loop { nodes, seconds } => loop_bench(nodes, seconds)?,
         Cmd::Calibration { sessions } => calibration(sessions)?,
