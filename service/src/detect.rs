@@ -1,5 +1,6 @@
 //! Device detection (paper, section 2.2): once a second, probe every address of the scan range
-//! and every static node with one query byte from the service's socket; a node enters the
+//! and every static node with one query byte from the service's socket (one probe at a time,
+//! at most 2 ms apart, so that the answers do not collide on the radio); a node enters the
 //! inquiry table when it answers a probe with a valid frame, and leaves it when it has been
 //! silent for longer than the stale time. Changes are logged and published as table events.
 //!
@@ -67,6 +68,8 @@ pub struct DetectConfig {
     pub static_nodes: Vec<SocketAddrV4>,
     pub stale_after: Duration,
     pub probe_every: Duration,
+    /// Hand probes to the query loop instead of sending them (sequential strategy).
+    pub probe_via_loop: bool,
 }
 
 fn unix_ns() -> u64 {
@@ -101,26 +104,56 @@ pub fn run(
         cfg.stale_after
     );
     let mut probed: HashMap<u64, Instant> = HashMap::new();
-    let mut next_probe = Instant::now();
+    let mut next_sweep = Instant::now();
+    // Probes go out one at a time, `spacing` apart: answers from every node of a sweep at once
+    // would collide on a shared radio medium.
+    let spacing = (cfg.probe_every / targets.len().max(1) as u32).min(Duration::from_millis(2));
+    let mut sweep: Option<(usize, Instant)> = None;
     let mut rejected_unprobed = 0u64;
     let mut last_warn = Instant::now() - Duration::from_secs(60);
+    let mut last_housekeeping = Instant::now() - Duration::from_secs(1);
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
-        if now >= next_probe {
-            next_probe += cfg.probe_every;
-            if next_probe < now {
-                next_probe = now + cfg.probe_every;
+        if sweep.is_none() && now >= next_sweep {
+            next_sweep += cfg.probe_every;
+            if next_sweep < now {
+                next_sweep = now + cfg.probe_every;
             }
-            for t in &targets {
-                if table.find(*t).is_some() {
-                    continue;
-                }
-                if socket.send_to(&[0u8], SocketAddr::V4(*t)).is_ok() {
-                    probed.insert(pack(*t), now);
-                }
-            }
+            sweep = Some((0, now));
             probed.retain(|_, at| now.duration_since(*at) < Duration::from_secs(5));
         }
+        if let Some((k, due)) = sweep
+            && now >= due
+        {
+            let mut k = k;
+            // Skip nodes already in the table.
+            while k < targets.len() && table.find(targets[k]).is_some() {
+                k += 1;
+            }
+            if k < targets.len() {
+                let sent = if cfg.probe_via_loop {
+                    table.probes.push(pack(targets[k]))
+                } else {
+                    socket.send_to(&[0u8], SocketAddr::V4(targets[k])).is_ok()
+                };
+                if sent {
+                    probed.insert(pack(targets[k]), now);
+                }
+                sweep = Some((k + 1, now + spacing));
+            } else {
+                sweep = None;
+            }
+        }
+        std::thread::sleep(
+            spacing
+                .min(Duration::from_millis(20))
+                .max(Duration::from_micros(500)),
+        );
+        if last_housekeeping.elapsed() < Duration::from_millis(20) {
+            continue;
+        }
+        last_housekeeping = Instant::now();
+        let now = Instant::now();
         // Answers to probes.
         while let Some(c) = table.candidates.pop() {
             let addr = unpack(c);
@@ -175,7 +208,6 @@ pub fn run(
             }
         }
         events.update_connections();
-        std::thread::sleep(Duration::from_millis(20));
     }
     Ok(())
 }

@@ -199,6 +199,10 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             static_nodes: cfg.static_nodes.clone(),
             stale_after: cfg.stale_after,
             probe_every: Duration::from_secs(1),
+            probe_via_loop: matches!(
+                cfg.strategy,
+                Strategy::Sequential | Strategy::RoundRobin | Strategy::Adaptive
+            ),
         };
         threads.push(spawn(
             "detection",

@@ -22,6 +22,91 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+/// The adaptive strategy's window: epochs of `EPOCH` at windows 1, 2, 4, ..., then the best
+/// for `HOLD`, then measure again. No allocation: a fixed array of candidates.
+struct Window {
+    adaptive: bool,
+    /// Index into `CANDIDATES` being measured, or `None` when holding the best.
+    measuring: Option<usize>,
+    epoch_start: Instant,
+    successes: u64,
+    rates: [f64; 6],
+    best: usize,
+    /// Active nodes when the last measurement started: a change starts a new one.
+    nodes: usize,
+}
+
+const CANDIDATES: [usize; 6] = [1, 2, 4, 8, 16, 32];
+const EPOCH: Duration = Duration::from_millis(200);
+const HOLD: Duration = Duration::from_secs(10);
+
+impl Window {
+    fn new(adaptive: bool) -> Window {
+        Window {
+            adaptive,
+            measuring: adaptive.then_some(0),
+            epoch_start: Instant::now(),
+            successes: 0,
+            rates: [0.0; 6],
+            best: 0,
+            nodes: 0,
+        }
+    }
+
+    fn success(&mut self) {
+        self.successes += 1;
+    }
+
+    /// The window to use now for `nodes` active nodes.
+    fn current(&mut self, now: Instant, nodes: usize) -> usize {
+        if !self.adaptive {
+            return 1;
+        }
+        if nodes != self.nodes {
+            // The table changed: what was best may not be any more.
+            self.nodes = nodes;
+            self.measuring = Some(0);
+            self.successes = 0;
+            self.epoch_start = now;
+        }
+        let useful = |k: usize| CANDIDATES[k] <= nodes.max(1) || k == 0;
+        let elapsed = now.duration_since(self.epoch_start);
+        match self.measuring {
+            Some(k) if elapsed >= EPOCH => {
+                self.rates[k] = self.successes as f64 / elapsed.as_secs_f64();
+                self.successes = 0;
+                self.epoch_start = now;
+                let best_so_far = self.rates[..=k].iter().copied().fold(0.0, f64::max);
+                // A window clearly worse than a smaller one: larger ones will be worse still.
+                let worse = self.rates[k] < 0.9 * best_so_far;
+                if k + 1 < CANDIDATES.len() && useful(k + 1) && !worse {
+                    self.measuring = Some(k + 1);
+                } else {
+                    // Best measured rate; ties go to the smaller window.
+                    let mut best = 0;
+                    for c in 1..=k {
+                        if self.rates[c] > self.rates[best] * 1.02 {
+                            best = c;
+                        }
+                    }
+                    self.best = best;
+                    self.measuring = None;
+                }
+            }
+            None if elapsed >= HOLD => {
+                self.successes = 0;
+                self.epoch_start = now;
+                self.measuring = Some(0);
+            }
+            _ => {}
+        }
+        CANDIDATES[self.measuring.unwrap_or(self.best)]
+    }
+}
+
+/// How long a probe of an address that may hold no node occupies the schedule, at most.
+const PROBE_TIMEOUT: Duration = Duration::from_millis(2);
+
 /// How the loop asks the nodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Strategy {
@@ -36,6 +121,11 @@ pub enum Strategy {
     /// timeout (smoothed round-trip time plus four deviations) expires: no two exchanges ever
     /// overlap on a shared radio medium, and no time is wasted waiting for a fixed tick.
     Sequential,
+    /// Like sequential, with a window of queries on the air that the loop sizes itself: it
+    /// measures the reply rate of windows 1, 2, 4, ... for a quarter second each, keeps the best
+    /// for five seconds, and measures again. On a shared radio one query at a time wins
+    /// (overlapping exchanges collide); on a wired or switched network many at a time do.
+    Adaptive,
 }
 
 impl Strategy {
@@ -45,6 +135,7 @@ impl Strategy {
             Strategy::InFlight => 1,
             Strategy::Passive => 2,
             Strategy::Sequential => 3,
+            Strategy::Adaptive => 4,
         }
     }
 
@@ -54,6 +145,7 @@ impl Strategy {
             Strategy::InFlight => "in-flight",
             Strategy::Passive => "passive",
             Strategy::Sequential => "sequential",
+            Strategy::Adaptive => "adaptive",
         }
     }
 }
@@ -143,6 +235,8 @@ pub struct QueryLoop<'a> {
     scratch: Decoder,
     buf: Box<[u8; 2048]>,
     last_tick: Option<Instant>,
+    /// Sequential: the probe on the air (packed address, deadline).
+    probe: Option<(u64, Instant)>,
 }
 
 pub fn unix_ns() -> u64 {
@@ -179,6 +273,7 @@ impl<'a> QueryLoop<'a> {
             scratch: Decoder::new(),
             buf: Box::new([0u8; 2048]),
             last_tick: None,
+            probe: None,
         }
     }
 
@@ -190,7 +285,8 @@ impl<'a> QueryLoop<'a> {
             Strategy::RoundRobin => self.run_round_robin(stop),
             Strategy::InFlight => self.run_in_flight(stop),
             Strategy::Passive => self.run_passive(stop),
-            Strategy::Sequential => self.run_sequential(stop),
+            Strategy::Sequential => self.run_windowed(stop, false),
+            Strategy::Adaptive => self.run_windowed(stop, true),
         }
         self.flush();
     }
@@ -216,11 +312,20 @@ impl<'a> QueryLoop<'a> {
                 last_queried = i;
                 cursor = i + 1;
             }
+            let tick = next;
             next += period;
             let now = Instant::now();
             if now > next + period * 10 {
                 // Far behind (the machine stalled): start again from now instead of bursting.
                 next = now + period;
+            }
+            // Detection's probes go out in the middle of a tick, when the tick's own exchange
+            // is over: on a shared radio medium they would otherwise collide with it.
+            if let Some(p) = self.table.probes.pop() {
+                self.receive_until(tick + period / 2, true);
+                let _ = self
+                    .socket
+                    .send_to(&[0u8], SocketAddr::V4(table::unpack(p)));
             }
             self.receive_until(next, true);
             self.flush();
@@ -285,55 +390,85 @@ impl<'a> QueryLoop<'a> {
         }
     }
 
-    fn run_sequential(&mut self, stop: &AtomicBool) {
+    /// Sequential and adaptive: at most `window` queries on the air (sequential: always one);
+    /// a slot is asked again the moment its reply arrives or its adaptive timeout (smoothed
+    /// round trip plus four deviations) expires.
+    fn run_windowed(&mut self, stop: &AtomicBool, adaptive: bool) {
         let period = self.cfg.interval;
         let mut next_publish = Instant::now() + period;
         let mut cursor = 0usize;
-        // (slot, deadline) of the query on the air.
-        let mut outstanding: Option<(usize, Instant)> = None;
+        // Slot -> deadline of its query on the air.
+        let mut deadline: [Option<Instant>; MAX_NODES] = [None; MAX_NODES];
+        let mut window = Window::new(adaptive);
         while !stop.load(Ordering::Relaxed) {
             self.poll_control();
             let now = Instant::now();
-            if let Some((i, deadline)) = outstanding
-                && (now >= deadline || !self.slots[i].active || self.slots[i].sent_at.is_none())
-            {
-                outstanding = None;
+            let mut in_flight = 0usize;
+            for (i, d) in deadline.iter_mut().enumerate() {
+                if let Some(t) = *d {
+                    if self.slots[i].sent_at.is_none() {
+                        // Answered.
+                        window.success();
+                        *d = None;
+                    } else if now >= t || !self.slots[i].active {
+                        *d = None;
+                    } else {
+                        in_flight += 1;
+                    }
+                }
             }
+            if let Some((_, t)) = self.probe {
+                if now >= t {
+                    self.probe = None;
+                } else {
+                    in_flight += 1;
+                }
+            }
+            let w = window.current(now, self.active_count());
             let mut wake = next_publish;
-            if outstanding.is_none() {
-                // The next node in table order that may be asked again.
-                let mut earliest_gap: Option<Instant> = None;
-                let mut chosen = None;
-                for step in 0..MAX_NODES {
-                    let i = (cursor + step) % MAX_NODES;
-                    if !self.slots[i].active {
-                        continue;
-                    }
-                    let ready = self.slots[i]
-                        .last_query
-                        .map_or(now, |t| t + self.cfg.min_query_gap);
-                    if ready <= now {
-                        chosen = Some(i);
-                        break;
-                    }
-                    earliest_gap = Some(earliest_gap.map_or(ready, |e: Instant| e.min(ready)));
-                }
-                match chosen {
-                    Some(i) => {
-                        self.query(i);
-                        let deadline = Instant::now() + self.sequential_timeout(i);
-                        outstanding = Some((i, deadline));
-                        cursor = i + 1;
-                    }
-                    None => {
-                        if let Some(e) = earliest_gap {
-                            wake = wake.min(e);
-                        }
-                    }
-                }
+            // Detection's probes take turns with the queries.
+            if in_flight < w
+                && self.probe.is_none()
+                && let Some(p) = self.table.probes.pop()
+            {
+                let _ = self
+                    .socket
+                    .send_to(&[0u8], SocketAddr::V4(table::unpack(p)));
+                self.probe = Some((p, Instant::now() + self.probe_timeout()));
+                in_flight += 1;
             }
-            if let Some((_, deadline)) = outstanding {
-                wake = wake.min(deadline);
+            // Fill the window with the next nodes in table order that may be asked again.
+            let mut earliest_gap: Option<Instant> = None;
+            let mut step = 0;
+            while in_flight < w && step < MAX_NODES {
+                let i = (cursor + step) % MAX_NODES;
+                step += 1;
+                if !self.slots[i].active || deadline[i].is_some() {
+                    continue;
+                }
+                let ready = self.slots[i]
+                    .last_query
+                    .map_or(now, |t| t + self.cfg.min_query_gap);
+                if ready > now {
+                    earliest_gap = Some(earliest_gap.map_or(ready, |e: Instant| e.min(ready)));
+                    continue;
+                }
+                self.query(i);
+                deadline[i] = Some(Instant::now() + self.sequential_timeout(i));
+                in_flight += 1;
+                cursor = i + 1;
+                step = 0;
+            }
+            if in_flight < w
+                && let Some(e) = earliest_gap
+            {
+                wake = wake.min(e);
+            }
+            for t in deadline.iter().flatten() {
+                wake = wake.min(*t);
+            }
+            if let Some((_, t)) = self.probe {
+                wake = wake.min(t);
             }
             self.receive_one_until(wake);
             if Instant::now() >= next_publish {
@@ -346,6 +481,25 @@ impl<'a> QueryLoop<'a> {
                 self.publish_skeleton();
             }
         }
+    }
+
+    fn active_count(&self) -> usize {
+        self.slots.iter().filter(|s| s.active).count()
+    }
+
+    /// A probe waits twice the slowest node's smoothed round trip (what a node would need), at
+    /// least 300 µs and at most `PROBE_TIMEOUT`.
+    fn probe_timeout(&self) -> Duration {
+        let slowest = self
+            .slots
+            .iter()
+            .filter(|s| s.active)
+            .map(|s| s.srtt_us)
+            .fold(0.0, f64::max);
+        if slowest == 0.0 {
+            return PROBE_TIMEOUT;
+        }
+        Duration::from_micros((2.0 * slowest).clamp(300.0, PROBE_TIMEOUT.as_micros() as f64) as u64)
     }
 
     /// Sequential: how long to wait for slot `i`'s reply.
@@ -502,6 +656,9 @@ impl<'a> QueryLoop<'a> {
         let packed = pack(from);
         let Some(i) = self.slots.iter().position(|s| s.active && s.addr == packed) else {
             // Not in the table: count it, and tell detection if it looks like a node.
+            if self.probe.is_some_and(|p| p.0 == packed) {
+                self.probe = None;
+            }
             self.table
                 .counters
                 .unknown_sender

@@ -196,6 +196,9 @@ pub struct Table {
     pub counters: ServiceCounters,
     pub periods: PeriodHistogram,
     pub candidates: CandidateRing,
+    /// Detection -> query loop: addresses to probe, for strategies that keep the medium busy
+    /// and so must schedule probes among their own queries (sequential).
+    pub probes: CandidateRing,
 }
 
 impl Default for Table {
@@ -213,6 +216,7 @@ impl Table {
             counters: ServiceCounters::default(),
             periods: PeriodHistogram::default(),
             candidates: CandidateRing::default(),
+            probes: CandidateRing::default(),
         }
     }
 

@@ -84,11 +84,16 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Sleeps until `t` (the caller's thread runs with a 1 ns timer slack, see `node`).
+/// Sleeps until `t`: the kernel's sleep overshoots by tens of microseconds on a loaded
+/// machine, a large error against 89 µs of air time, so the last 60 µs are spent yielding.
 pub fn sleep_until(t: Instant) {
+    const SPIN: Duration = Duration::from_micros(60);
     let now = Instant::now();
-    if t > now {
-        std::thread::sleep(t - now);
+    if t > now + SPIN {
+        std::thread::sleep(t - now - SPIN);
+    }
+    while Instant::now() < t {
+        std::thread::yield_now();
     }
 }
 
@@ -107,7 +112,8 @@ impl Medium {
         Duration::from_secs_f64(self.params.air_time_us.max(0.0) / 1e6)
     }
 
-    /// A packet goes on the medium at `start`.
+    /// A packet goes on the medium at `start` (which may lie a little in the future: a reply
+    /// scheduled after the node's processing delay).
     pub fn begin(&self, start: Instant) -> Transmission {
         let tx = Tx {
             id: self.next_id.fetch_add(1, Ordering::Relaxed),

@@ -16,6 +16,7 @@ use nalgebra::Vector3;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use rustix::event::{PollFd, PollFlags, Timespec, poll};
 use std::net::{SocketAddr, SocketAddrV4, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -325,8 +326,8 @@ impl Node {
         self.spec.presence.present_at(self.now())
     }
 
-    /// A packet over the channel model (if any): true if it got through. Blocks for its air
-    /// time.
+    /// A packet over the channel model (if any), on the air from `start`: true if it got
+    /// through. Blocks until its air time is over.
     fn over_air(&self, start: Instant) -> bool {
         match &self.channel {
             None => true,
@@ -334,6 +335,14 @@ impl Node {
                 let t = m.begin(start);
                 m.finish(t)
             }
+        }
+    }
+
+    /// When this node's reply goes on the air after a query that ended now.
+    fn reply_start(&self) -> Instant {
+        match &self.channel {
+            None => Instant::now(),
+            Some(m) => Instant::now() + m.processing_delay(),
         }
     }
 
@@ -369,7 +378,9 @@ impl Node {
                         }
                     };
                     if delay > 0.0 {
-                        std::thread::sleep(Duration::from_secs_f64(delay));
+                        crate::channel::sleep_until(
+                            Instant::now() + Duration::from_secs_f64(delay),
+                        );
                     }
                     let peer = target.or(lock(&self.state).last_peer);
                     if let (Some(peer), true) = (peer, self.present()) {
@@ -379,8 +390,18 @@ impl Node {
                         }
                     }
                 }
+                // Wait for a query or the next send, whichever comes first, with a nanosecond
+                // timeout (SO_RCVTIMEO counts in scheduler ticks, which would bunch every node's
+                // sends onto the same tick and make them collide).
                 let wait = next_send.saturating_duration_since(Instant::now());
-                let _ = socket.set_read_timeout(Some(wait.max(Duration::from_micros(200))));
+                let mut fds = [PollFd::new(socket, PollFlags::IN)];
+                let ts = Timespec {
+                    tv_sec: wait.as_secs() as _,
+                    tv_nsec: wait.subsec_nanos() as _,
+                };
+                if !matches!(poll(&mut fds, Some(&ts)), Ok(n) if n > 0) {
+                    continue;
+                }
             }
             let (n, peer) = match socket.recv_from(&mut buf) {
                 Ok(x) => x,
@@ -393,13 +414,11 @@ impl Node {
                     .fetch_add(1, Ordering::Relaxed);
                 continue;
             }
-            // The query's own trip over the air, then the node's processing time.
+            // The query's own trip over the air; the reply follows after the processing time.
             if !self.over_air(arrival) {
                 continue;
             }
-            if let Some(m) = &self.channel {
-                crate::channel::sleep_until(Instant::now() + m.processing_delay());
-            }
+            let reply_at = self.reply_start();
             lock(&self.state).last_peer = Some(peer);
             let datagram = &buf[..n];
             if let Some(cmds) = Command::decode_all(datagram) {
@@ -410,10 +429,7 @@ impl Node {
                 self.counters.queries.fetch_add(1, Ordering::Relaxed);
                 self.reply(&mut out);
             }
-            if !out.is_empty()
-                && self.over_air(Instant::now())
-                && socket.send_to(&out, peer).is_ok()
-            {
+            if !out.is_empty() && self.over_air(reply_at) && socket.send_to(&out, peer).is_ok() {
                 self.counters.replies.fetch_add(1, Ordering::Relaxed);
             }
         }

@@ -38,10 +38,11 @@ enum Cmd {
             value_delimiter = ','
         )]
         strategies: Vec<String>,
-        /// Channel models to run: none (plain loopback) and/or wifi.
-        #[arg(long, default_value = "none,wifi", value_delimiter = ',')]
+        /// Channel models to run: none (plain loopback), wifi, wifi-degraded.
+        #[arg(long, default_value = "none,wifi,wifi-degraded", value_delimiter = ',')]
         channels: Vec<String>,
-        /// Also measure the paper's auto-send comparison (Figure 8b) at these transmit rates.
+        /// Also measure the paper's auto-send comparison (Figure 8b) at these transmit rates
+        /// (0: not at all).
         #[arg(long, default_value = "10,20,30,40,50", value_delimiter = ',')]
         auto_send_hz: Vec<f64>,
         /// Measuring window per row, seconds (after 1.5 s of warm-up).
@@ -81,6 +82,7 @@ fn strategy(name: &str) -> anyhow::Result<Strategy> {
         "in-flight" => Ok(Strategy::InFlight),
         "passive" => Ok(Strategy::Passive),
         "sequential" => Ok(Strategy::Sequential),
+        "adaptive" => Ok(Strategy::Adaptive),
         other => anyhow::bail!("unknown strategy {other:?}"),
     }
 }
@@ -146,11 +148,14 @@ fn measure(
     })?;
     let mut cfg = u.service();
     cfg.strategy = strat;
+    // Probe the nodes' address pool, not the whole /24 (as a deployment names its DHCP range):
+    // on a busy shared medium every probe of an empty address costs air time.
+    cfg.scan[0].prefix = if n <= 30 { 27 } else { 26 };
     let svc = InProcessService::start(cfg);
     let ipc = Ipc::new(&u.topics, "bench")?;
     let sub = ipc.node_samples_subscriber()?;
     let stats = ipc.statistics_subscriber()?;
-    std::thread::sleep(Duration::from_millis(2000));
+    std::thread::sleep(Duration::from_millis(2500));
     while sub.try_receive()?.is_some() {}
     let mut per: HashMap<NodeAddr, u64> = emu
         .nodes
@@ -224,6 +229,13 @@ fn acquisition(
         let params = match ch.as_str() {
             "none" => None,
             "wifi" => Some(ChannelParams::wifi()),
+            // A worse room: a third of the packets lost, nodes three times slower to answer.
+            "wifi-degraded" => Some(ChannelParams {
+                loss: 0.3,
+                proc_delay_us: 300.0,
+                proc_jitter_us: 75.0,
+                ..ChannelParams::wifi()
+            }),
             other => anyhow::bail!("unknown channel {other:?}"),
         };
         for name in strategies {
@@ -256,13 +268,14 @@ fn acquisition(
     }
     // Figure 8b: 17 auto-sending nodes, receive frequency against transmit frequency.
     let mut auto_rows = Vec::new();
+    let auto_hz: Vec<f64> = auto_hz.iter().copied().filter(|h| *h > 0.0).collect();
     if !auto_hz.is_empty() {
         println!("\nauto-send (paper Figure 8b): 17 nodes, channel wifi, service passive");
         println!(
             "{:>8} {:>11} {:>8} {:>9}",
             "send_hz", "per_node_hz", "jain", "paper_hz"
         );
-        for &hz in auto_hz {
+        for &hz in &auto_hz {
             let mode = Mode::AutoSend {
                 hz,
                 jitter: Duration::from_millis(2),
