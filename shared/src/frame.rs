@@ -421,6 +421,33 @@ pub struct CalibrationPrompt {
     pub _reserved: u32,
 }
 
+/// Most joints a retargeted rig frame carries.
+pub const MAX_RIG_JOINTS: usize = 128;
+
+/// One frame of the retargeted rig (`flextrack-retarget --live`): every joint's local rotation
+/// in the rig file's own axes, in the rig file's joint order (clients read the joint names from
+/// the same rig file).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.RigFrame.v1")]
+pub struct RigFrame {
+    pub frame: u64,
+    pub time_ns: u64,
+    pub count: u32,
+    pub _pad: u32,
+    /// Root position, rig units, rig axes.
+    pub root_position: [f32; 3],
+    pub _pad2: f32,
+    /// `parent_from_joint`, **w, x, y, z**, rig axes.
+    pub local_wxyz: [[f32; 4]; MAX_RIG_JOINTS],
+}
+
+impl Default for RigFrame {
+    fn default() -> RigFrame {
+        RigFrame::zeroed()
+    }
+}
+
 /// Names of every iceoryx2 service flextrack opens, under one prefix so that parallel tests and
 /// several installations never cross-talk.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -476,6 +503,11 @@ impl Topics {
     /// service whenever it changes (history 1: a late subscriber gets the current one).
     pub fn calibration_current(&self) -> String {
         format!("{}/calibration/current", self.prefix)
+    }
+
+    /// Publish-subscribe [`RigFrame`]: the retargeted rig, from `flextrack-retarget --live`.
+    pub fn rig(&self) -> String {
+        format!("{}/rig", self.prefix)
     }
 
     /// Publish-subscribe: the calibration tool's prompts (which pose it waits for).

@@ -9,8 +9,8 @@
 //! process can stop cleanly on SIGINT/SIGTERM whatever it is waiting on.
 
 use flextrack_shared::frame::{
-    CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeSamples, SkeletonFrame,
-    Statistics, TableEvent, Topics,
+    CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeSamples, RigFrame,
+    SkeletonFrame, Statistics, TableEvent, Topics,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -257,6 +257,14 @@ impl Ipc {
         &self,
     ) -> Result<Subscribing<CalibrationRequest>, IpcError> {
         self.subscriber(&self.topics.calibration_current(), CALIBRATION_CURRENT_QOS)
+    }
+
+    pub fn rig_publisher(&self) -> Result<Publishing<RigFrame>, IpcError> {
+        self.publisher(&self.topics.rig(), SKELETON_QOS)
+    }
+
+    pub fn rig_subscriber(&self) -> Result<Subscribing<RigFrame>, IpcError> {
+        self.subscriber(&self.topics.rig(), SKELETON_QOS)
     }
 
     pub fn prompts_publisher(&self) -> Result<Publishing<CalibrationPrompt>, IpcError> {

@@ -113,16 +113,15 @@ fn paper_8a(nodes: usize) -> Option<f64> {
     }
 }
 
-/// Capacity of the channel model for `n` nodes, per node: one exchange on the air at a time,
-/// each taking query air time + mean processing delay + reply air time + the loopback round
-/// trip, succeeding with `(1 - loss)^2`, and no node asked more often than every 1 ms.
-fn capacity_bound(
-    p: &flextrack_sim::channel::ChannelParams,
-    n: usize,
-    loopback_rtt_us: f64,
-) -> f64 {
+/// Capacity of the channel model for `n` nodes, per node: exchanges back to back, one on the
+/// air at a time (two overlapping ones collide), each taking query air time + mean processing
+/// delay + reply air time + `cycle0_us`, the measured cost of one exchange on plain loopback
+/// (the software and emulator time that any strategy pays), each succeeding with
+/// `(1 - loss)^2` and a lost one costing no more than a successful one, and no node asked more
+/// often than every 1 ms.
+fn capacity_bound(p: &flextrack_sim::channel::ChannelParams, n: usize, cycle0_us: f64) -> f64 {
     let q = (1.0 - p.loss).powi(2);
-    let exchange_s = (2.0 * p.air_time_us + p.proc_delay_us + loopback_rtt_us) / 1e6;
+    let exchange_s = (2.0 * p.air_time_us + p.proc_delay_us + cycle0_us) / 1e6;
     q * (1.0 / (n as f64 * exchange_s)).min(1000.0)
 }
 
@@ -222,9 +221,11 @@ fn acquisition(
         "paper_hz"
     );
     let mut rows = Vec::new();
-    // Loopback round trip without the model, for the capacity bound.
-    let base = measure(1, Strategy::Sequential, None, Mode::Query, 1.0)?;
-    let loopback_rtt = base.rtt_p50;
+    // The cost of one exchange without the medium, for the capacity bound: 32 nodes queried
+    // one at a time on plain loopback (enough nodes that the 1 kHz per-node cap does not bind).
+    let base = measure(32, Strategy::Sequential, None, Mode::Query, 2.0)?;
+    let loopback_rtt = 1e6 / (base.per_node * 32.0);
+    println!("one exchange on plain loopback (sequential, 32 nodes): {loopback_rtt:.1} us");
     for ch in channels {
         let params = match ch.as_str() {
             "none" => None,
@@ -303,7 +304,7 @@ fn acquisition(
                                   "per_node_hz": r.per_node, "loss": 1.0 - r.per_node / hz, "jain": r.jain, "paper_hz": paper}));
         }
     }
-    Ok(json!({"acquisition": rows, "auto_send": auto_rows, "loopback_rtt_us": loopback_rtt}))
+    Ok(json!({"acquisition": rows, "auto_send": auto_rows, "loopback_exchange_us": loopback_rtt}))
 }
 
 fn truth_calibration(emu: &flextrack_sim::Emulator) -> Calibration {

@@ -1,0 +1,131 @@
+//! `flextrack-retarget`: parses flags and hands over to the library.
+
+use anyhow::Context;
+use clap::Parser;
+use flextrack_retarget::{Mapping, Retargeter};
+use flextrack_shared::body::BodyModel;
+use flextrack_shared::bvh::{Bvh, SkeletonBvh, Units};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Put flextrack motion on your own character: reads the rig from a BVH file's hierarchy, maps
+/// the 17 segments onto its joints, and writes the motion as a BVH in that rig.
+#[derive(Parser)]
+#[command(version)]
+struct Cli {
+    /// The target character: a BVH file (only its HIERARCHY is used).
+    #[arg(long)]
+    rig: PathBuf,
+    /// Segment-to-joint mapping, JSON: {"LeftUpperArm": "mixamorig:LeftArm", ...}
+    /// (default: by joint names).
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// A recording by flextrack-record --bvh to retarget.
+    #[arg(long, required_unless_present = "live")]
+    input: Option<PathBuf>,
+    /// Retarget the live skeleton instead, publishing the rig on <prefix>/rig; the BVH is
+    /// written at Ctrl-C or after --duration.
+    #[arg(long)]
+    live: bool,
+    /// Body height of the live subject, metres (live mode; a recording carries it).
+    #[arg(long, default_value_t = 1.75)]
+    height: f64,
+    /// Live mode: stop after this many seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Prefix of the iceoryx2 service names (default: $FLEXTRACK_TOPICS or "flextrack").
+    #[arg(long)]
+    topics: Option<String>,
+    /// Where to write the retargeted BVH.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("flextrack-retarget: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    let rig_text = std::fs::read_to_string(&cli.rig)
+        .with_context(|| format!("reading {}", cli.rig.display()))?;
+    let mut rig =
+        Bvh::parse(&rig_text).with_context(|| format!("parsing {}", cli.rig.display()))?;
+    rig.frames.clear();
+    let mapping = match &cli.map {
+        Some(p) => Mapping::from_json(
+            &rig,
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        )?,
+        None => Mapping::by_name(&rig),
+    };
+    let (lines, unmapped) = mapping.describe(&rig);
+    eprintln!("flextrack-retarget: mapping used:");
+    for l in lines {
+        eprintln!("  {l}");
+    }
+    if !unmapped.is_empty() {
+        eprintln!("  rig joints not driven directly: {}", unmapped.join(", "));
+    }
+    if cli.live {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::Relaxed))
+                .context("installing the Ctrl-C handler")?;
+        }
+        let body = BodyModel::from_height(cli.height);
+        let mut r = Retargeter::new(rig, mapping, &body)?;
+        let topics = cli
+            .topics
+            .map(|t| flextrack_shared::frame::Topics::new(&t))
+            .unwrap_or_else(flextrack_ipc::default_topics);
+        let lines = flextrack_retarget::run_live(
+            &mut r,
+            &topics,
+            cli.duration.map(std::time::Duration::from_secs_f64),
+            &stop,
+        )?;
+        let mut out = r.rig.clone();
+        out.frame_time = 1.0 / 60.0;
+        out.frames = lines;
+        return write(&out, &cli.out);
+    }
+    let input = cli.input.context("--input FILE or --live")?;
+    let src_text =
+        std::fs::read_to_string(&input).with_context(|| format!("reading {}", input.display()))?;
+    let src = Bvh::parse(&src_text).with_context(|| format!("parsing {}", input.display()))?;
+    // The source is a flextrack recording: its body height follows from its leg offsets.
+    let leg = src
+        .joint_index("LeftLowerLeg")
+        .map(|i| src.joints[i].offset.norm())
+        .context("the input is not a flextrack skeleton BVH (no LeftLowerLeg joint)")?;
+    let height = leg / 100.0 / flextrack_shared::body::ratio::THIGH;
+    let body = BodyModel::from_height(height);
+    let reader = SkeletonBvh::new(&body, Units::Centimetres, src.frame_time);
+    let mut r = Retargeter::new(rig, mapping, &body)?;
+    let mut out = r.rig.clone();
+    out.frame_time = src.frame_time;
+    for f in &src.frames {
+        let (p, w) = reader.pose_of(&src, f);
+        out.frames.push(r.frame_values(&p, &w));
+    }
+    write(&out, &cli.out)
+}
+
+fn write(out: &Bvh, path: &std::path::Path) -> anyhow::Result<()> {
+    let tmp = path.with_extension("bvh.tmp");
+    std::fs::write(&tmp, out.to_text()).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    eprintln!(
+        "flextrack-retarget: {} frames written to {}",
+        out.frames.len(),
+        path.display()
+    );
+    Ok(())
+}
