@@ -470,7 +470,8 @@ impl<'a> QueryLoop<'a> {
             if let Some((_, t)) = self.probe {
                 wake = wake.min(t);
             }
-            self.receive_one_until(wake);
+            // Publishing happens while the queries just sent are on the air, not between a
+            // reply and the next query.
             if Instant::now() >= next_publish {
                 self.record_tick();
                 next_publish += period;
@@ -479,7 +480,9 @@ impl<'a> QueryLoop<'a> {
                 }
                 self.flush();
                 self.publish_skeleton();
+                wake = wake.min(next_publish);
             }
+            self.receive_one_until(wake);
         }
     }
 

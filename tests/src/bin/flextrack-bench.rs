@@ -34,7 +34,7 @@ enum Cmd {
         nodes: Vec<usize>,
         #[arg(
             long,
-            default_value = "round-robin,in-flight,sequential",
+            default_value = "round-robin,in-flight,sequential,adaptive",
             value_delimiter = ','
         )]
         strategies: Vec<String>,
