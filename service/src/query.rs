@@ -363,13 +363,7 @@ impl<'a> QueryLoop<'a> {
             // Wait for the first reply (then re-query at once) or the first deadline.
             self.receive_one_until(deadline);
             if Instant::now() >= next_publish {
-                self.record_tick();
-                next_publish += period;
-                if Instant::now() > next_publish + period * 10 {
-                    next_publish = Instant::now() + period;
-                }
-                self.flush();
-                self.publish_skeleton();
+                self.publish_tick(&mut next_publish, period);
             }
         }
     }
@@ -380,13 +374,7 @@ impl<'a> QueryLoop<'a> {
         while !stop.load(Ordering::Relaxed) {
             self.poll_control();
             self.receive_until(next, false);
-            self.record_tick();
-            next += period;
-            if Instant::now() > next + period * 10 {
-                next = Instant::now() + period;
-            }
-            self.flush();
-            self.publish_skeleton();
+            self.publish_tick(&mut next, period);
         }
     }
 
@@ -473,17 +461,23 @@ impl<'a> QueryLoop<'a> {
             // Publishing happens while the queries just sent are on the air, not between a
             // reply and the next query.
             if Instant::now() >= next_publish {
-                self.record_tick();
-                next_publish += period;
-                if Instant::now() > next_publish + period * 10 {
-                    next_publish = Instant::now() + period;
-                }
-                self.flush();
-                self.publish_skeleton();
+                self.publish_tick(&mut next_publish, period);
                 wake = wake.min(next_publish);
             }
             self.receive_one_until(wake);
         }
+    }
+
+    /// The publishing tick of the in-flight, windowed and passive loops: period statistics,
+    /// the batch of samples, the skeleton; the next tick an absolute deadline.
+    fn publish_tick(&mut self, next_publish: &mut Instant, period: Duration) {
+        self.record_tick();
+        *next_publish += period;
+        if Instant::now() > *next_publish + period * 10 {
+            *next_publish = Instant::now() + period;
+        }
+        self.flush();
+        self.publish_skeleton();
     }
 
     fn active_count(&self) -> usize {

@@ -163,6 +163,27 @@ impl Truth {
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
     }
 
+    /// The calibration a perfect calibration tool would find (true bindings and strapping).
+    /// For tests and benchmarks that need a calibration without running the procedure.
+    pub fn calibration(&self) -> flextrack_shared::calibration::Calibration {
+        flextrack_shared::calibration::Calibration {
+            format: flextrack_shared::calibration::FORMAT.into(),
+            created_unix_ms: 1,
+            body_height_m: self.body_height_m,
+            heading_deg: self.heading_deg,
+            model_id: "truth".into(),
+            bindings: self
+                .nodes
+                .iter()
+                .map(|n| flextrack_shared::calibration::NodeBinding {
+                    node: n.address.clone(),
+                    segment: n.segment,
+                    segment_from_sensor: n.strapping_wxyz,
+                })
+                .collect(),
+        }
+    }
+
     pub fn segment_of(&self, addr: &str) -> Option<Segment> {
         self.nodes
             .iter()

@@ -14,7 +14,6 @@
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
 use flextrack_shared::bvh::{Bvh, SkeletonBvh, Units};
-use flextrack_shared::calibration::{Calibration, FORMAT, NodeBinding};
 use flextrack_shared::frame::NodeSample;
 use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
 use flextrack_shared::rawlog;
@@ -34,27 +33,6 @@ fn temp_dir(tag: &str) -> PathBuf {
     d
 }
 
-fn truth_calibration(rig: &Rig) -> Calibration {
-    Calibration {
-        format: FORMAT.into(),
-        created_unix_ms: 1,
-        body_height_m: rig.emulator.truth.body_height_m,
-        heading_deg: rig.emulator.truth.heading_deg,
-        model_id: "truth".into(),
-        bindings: rig
-            .emulator
-            .truth
-            .nodes
-            .iter()
-            .map(|n| NodeBinding {
-                node: n.address.clone(),
-                segment: n.segment,
-                segment_from_sensor: n.strapping_wxyz,
-            })
-            .collect(),
-    }
-}
-
 fn calibrate(rig: &Rig) -> Ipc {
     let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
     let sub = ipc.table_events_subscriber().unwrap();
@@ -67,7 +45,7 @@ fn calibrate(rig: &Rig) -> Ipc {
     .expect("nodes detected");
     let r = ipc
         .send_calibration(
-            &truth_calibration(rig).to_request().unwrap(),
+            &rig.emulator.truth.calibration().to_request().unwrap(),
             Duration::from_secs(2),
         )
         .unwrap()

@@ -390,24 +390,7 @@ fn live_mode_streams_the_rig() {
     });
     let ipc = flextrack_ipc::Ipc::new(&rig_tests.unique.topics, "test").unwrap();
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    let cal = flextrack_shared::calibration::Calibration {
-        format: flextrack_shared::calibration::FORMAT.into(),
-        created_unix_ms: 1,
-        body_height_m: rig_tests.emulator.truth.body_height_m,
-        heading_deg: rig_tests.emulator.truth.heading_deg,
-        model_id: "truth".into(),
-        bindings: rig_tests
-            .emulator
-            .truth
-            .nodes
-            .iter()
-            .map(|n| flextrack_shared::calibration::NodeBinding {
-                node: n.address.clone(),
-                segment: n.segment,
-                segment_from_sensor: n.strapping_wxyz,
-            })
-            .collect(),
-    };
+    let cal = rig_tests.emulator.truth.calibration();
     let a = ipc
         .send_calibration(
             &cal.to_request().unwrap(),

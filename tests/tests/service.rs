@@ -15,7 +15,6 @@
 
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::Segment;
-use flextrack_shared::calibration::{Calibration, FORMAT, NodeBinding};
 use flextrack_shared::frame::{NodeAddr, NodeSample, Statistics, TableEvent, table_event};
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_shared::wire::Frame;
@@ -265,27 +264,6 @@ fn a_stopped_subscriber_does_not_slow_another() {
     );
 }
 
-fn truth_calibration(rig: &Rig) -> Calibration {
-    Calibration {
-        format: FORMAT.into(),
-        created_unix_ms: 1,
-        body_height_m: rig.emulator.truth.body_height_m,
-        heading_deg: rig.emulator.truth.heading_deg,
-        model_id: "truth".into(),
-        bindings: rig
-            .emulator
-            .truth
-            .nodes
-            .iter()
-            .map(|n| NodeBinding {
-                node: n.address.clone(),
-                segment: n.segment,
-                segment_from_sensor: n.strapping_wxyz,
-            })
-            .collect(),
-    }
-}
-
 #[test]
 fn calibration_over_request_response_drives_the_skeleton() {
     let rig = Rig::start("calib", 17, |c| {
@@ -295,7 +273,7 @@ fn calibration_over_request_response_drives_the_skeleton() {
     });
     let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
     events(&ipc, Duration::from_secs(2), |e| e.len() >= 17);
-    let good = truth_calibration(&rig);
+    let good = rig.emulator.truth.calibration();
 
     // A calibration that binds one segment twice is rejected, with the reason.
     let mut bad = good.clone();

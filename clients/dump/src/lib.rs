@@ -109,7 +109,12 @@ pub fn node_json(s: &NodeSample) -> serde_json::Value {
     v
 }
 
-fn skeleton_rows(f: &SkeletonFrame, format: Format, out: &mut dyn Write) -> std::io::Result<()> {
+/// One row per segment of a skeleton frame.
+pub fn skeleton_rows(
+    f: &SkeletonFrame,
+    format: Format,
+    out: &mut dyn Write,
+) -> std::io::Result<()> {
     for seg in Segment::ALL {
         let p = f.segment(seg);
         let q = p.orientation_wxyz;
@@ -205,7 +210,8 @@ fn event_row(e: &TableEvent, format: Format, out: &mut dyn Write) -> std::io::Re
     }
 }
 
-fn header(topic: Topic) -> &'static str {
+/// The CSV header of a topic.
+pub fn header(topic: Topic) -> &'static str {
     match topic {
         Topic::Nodes => node_csv_header(),
         Topic::Skeleton => "time_ns,frame,segment,w,x,y,z,px_m,py_m,pz_m,valid,source,data_age_us",

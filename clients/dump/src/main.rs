@@ -2,10 +2,7 @@
 
 use clap::Parser;
 use flextrack_dump::{DumpConfig, Format, Topic, run};
-use flextrack_shared::frame::Topics;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Print what the flextrack service publishes: node samples, skeleton frames, statistics or
@@ -31,19 +28,15 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)) {
+    let stop = match flextrack_ipc::stop_on_signals() {
+        Ok(s) => s,
+        Err(e) => {
             eprintln!("flextrack-dump: error: installing the Ctrl-C handler: {e}");
             return ExitCode::FAILURE;
         }
-    }
+    };
     let cfg = DumpConfig {
-        topics: cli
-            .topics
-            .map(|t| Topics::new(&t))
-            .unwrap_or_else(flextrack_ipc::default_topics),
+        topics: flextrack_ipc::topics_or_default(cli.topics.as_deref()),
         topic: cli.topic,
         format: cli.format,
         count: cli.count,

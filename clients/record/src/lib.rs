@@ -317,28 +317,7 @@ impl Writer {
             }
             Msg::Skeleton(frame) => {
                 if let Some(f) = &mut self.csv_skeleton {
-                    for seg in flextrack_shared::body::Segment::ALL {
-                        let p = frame.segment(seg);
-                        let q = p.orientation_wxyz;
-                        let x = p.position_m;
-                        writeln!(
-                            f,
-                            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                            frame.time_ns,
-                            frame.frame,
-                            seg,
-                            q[0],
-                            q[1],
-                            q[2],
-                            q[3],
-                            x[0],
-                            x[1],
-                            x[2],
-                            p.valid,
-                            p.source,
-                            p.data_age_us
-                        )?;
-                    }
+                    flextrack_dump::skeleton_rows(&frame, flextrack_dump::Format::Csv, f)?;
                 }
                 if let Some(b) = &mut self.bvh {
                     b.add(&frame)?;

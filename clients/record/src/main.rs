@@ -2,11 +2,8 @@
 
 use clap::Parser;
 use flextrack_record::{RecordConfig, run};
-use flextrack_shared::frame::Topics;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Record what flextrack-service publishes: a BVH of the skeleton, CSV files, and a lossless
@@ -39,14 +36,13 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)) {
+    let stop = match flextrack_ipc::stop_on_signals() {
+        Ok(s) => s,
+        Err(e) => {
             eprintln!("flextrack-record: error: {e}");
             return ExitCode::FAILURE;
         }
-    }
+    };
     if let Some(d) = cli.duration
         && !(d > 0.0 && d.is_finite())
     {
@@ -54,10 +50,7 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     let cfg = RecordConfig {
-        topics: cli
-            .topics
-            .map(|t| Topics::new(&t))
-            .unwrap_or_else(flextrack_ipc::default_topics),
+        topics: flextrack_ipc::topics_or_default(cli.topics.as_deref()),
         raw: cli.raw,
         bvh: cli.bvh,
         csv: cli.csv,

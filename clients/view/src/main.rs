@@ -1,12 +1,9 @@
 //! `flextrack-view`: parses flags and hands over to the library.
 
 use clap::Parser;
-use flextrack_shared::frame::Topics;
 use flextrack_view::{ViewConfig, run};
 use std::net::SocketAddr;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The live flextrack viewer: the skeleton animated at 30 Hz, the node table and the
 /// calibration state, as a web page on this machine (no outside network).
@@ -23,19 +20,15 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)) {
+    let stop = match flextrack_ipc::stop_on_signals() {
+        Ok(s) => s,
+        Err(e) => {
             eprintln!("flextrack-view: error: {e}");
             return ExitCode::FAILURE;
         }
-    }
+    };
     let cfg = ViewConfig {
-        topics: cli
-            .topics
-            .map(|t| Topics::new(&t))
-            .unwrap_or_else(flextrack_ipc::default_topics),
+        topics: flextrack_ipc::topics_or_default(cli.topics.as_deref()),
         listen: cli.listen,
     };
     match run(&cfg, stop) {

@@ -1,12 +1,9 @@
 //! `flextrack-vmc`: parses flags and hands over to the library.
 
 use clap::Parser;
-use flextrack_shared::frame::Topics;
 use flextrack_vmc::{VmcConfig, run};
 use std::net::SocketAddr;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Stream the flextrack skeleton to a game engine as VMC protocol (OSC over UDP): VSeeFace,
@@ -30,14 +27,13 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)) {
+    let stop = match flextrack_ipc::stop_on_signals() {
+        Ok(s) => s,
+        Err(e) => {
             eprintln!("flextrack-vmc: error: {e}");
             return ExitCode::FAILURE;
         }
-    }
+    };
     if !(cli.rate > 0.0 && cli.rate.is_finite()) {
         eprintln!(
             "flextrack-vmc: error: --rate {}: must be a positive number of Hz",
@@ -46,10 +42,7 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     let cfg = VmcConfig {
-        topics: cli
-            .topics
-            .map(|t| Topics::new(&t))
-            .unwrap_or_else(flextrack_ipc::default_topics),
+        topics: flextrack_ipc::topics_or_default(cli.topics.as_deref()),
         target: cli.target,
         rate_hz: cli.rate,
         duration: cli.duration.map(|d| Duration::from_secs_f64(d.max(0.0))),

@@ -425,6 +425,19 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Subscribing<T> {
     }
 }
 
+/// A flag set on SIGINT or SIGTERM (the handler is installed once per process).
+pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, ctrlc::Error> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed))?;
+    Ok(stop)
+}
+
+/// The topics a client's `--topics PREFIX` names, else [`default_topics`].
+pub fn topics_or_default(prefix: Option<&str>) -> Topics {
+    prefix.map(Topics::new).unwrap_or_else(default_topics)
+}
+
 /// Topic names for a test or an installation: `flextrack` unless `FLEXTRACK_TOPICS` says
 /// otherwise, or `--topics` on a command line.
 pub fn default_topics() -> Topics {

@@ -7,7 +7,6 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use flextrack_ipc::Ipc;
 use flextrack_service::query::Strategy;
-use flextrack_shared::calibration::{Calibration, FORMAT, NodeBinding};
 use flextrack_shared::frame::NodeAddr;
 use flextrack_tests::{ChildGuard, InProcessService, bin, unique};
 use serde_json::json;
@@ -307,26 +306,6 @@ fn acquisition(
     Ok(json!({"acquisition": rows, "auto_send": auto_rows, "loopback_exchange_us": loopback_rtt}))
 }
 
-fn truth_calibration(emu: &flextrack_sim::Emulator) -> Calibration {
-    Calibration {
-        format: FORMAT.into(),
-        created_unix_ms: 1,
-        body_height_m: emu.truth.body_height_m,
-        heading_deg: emu.truth.heading_deg,
-        model_id: "truth".into(),
-        bindings: emu
-            .truth
-            .nodes
-            .iter()
-            .map(|n| NodeBinding {
-                node: n.address.clone(),
-                segment: n.segment,
-                segment_from_sensor: n.strapping_wxyz,
-            })
-            .collect(),
-    }
-}
-
 fn latency(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
     println!(
         "latency: node reply received by the service -> visible to a subscriber in another thread"
@@ -342,7 +321,7 @@ fn latency(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
         let svc = InProcessService::start(u.service());
         let ipc = Ipc::new(&u.topics, "bench")?;
         std::thread::sleep(Duration::from_millis(1500));
-        let cal = truth_calibration(&emu);
+        let cal = emu.truth.calibration();
         ipc.send_calibration(&cal.to_request()?, Duration::from_secs(2))?
             .context("the service did not answer the calibration")?;
         let sub = ipc.node_samples_subscriber()?;
