@@ -28,6 +28,9 @@ struct Window {
     adaptive: bool,
     /// Index into `CANDIDATES` being measured, or `None` when holding the best.
     measuring: Option<usize>,
+    /// Last candidate of the current measurement: the first measurement tries them all, the
+    /// later ones only the neighbours of the best.
+    last: usize,
     epoch_start: Instant,
     successes: u64,
     rates: [f64; 6],
@@ -38,7 +41,7 @@ struct Window {
 
 const CANDIDATES: [usize; 6] = [1, 2, 4, 8, 16, 32];
 const EPOCH: Duration = Duration::from_millis(200);
-const HOLD: Duration = Duration::from_secs(10);
+const HOLD: Duration = Duration::from_secs(20);
 
 impl Window {
     fn new(adaptive: bool) -> Window {
@@ -50,6 +53,7 @@ impl Window {
             rates: [0.0; 6],
             best: 0,
             nodes: 0,
+            last: CANDIDATES.len() - 1,
         }
     }
 
@@ -66,6 +70,8 @@ impl Window {
             // The table changed: what was best may not be any more.
             self.nodes = nodes;
             self.measuring = Some(0);
+            self.last = CANDIDATES.len() - 1;
+            self.rates = [0.0; 6];
             self.successes = 0;
             self.epoch_start = now;
         }
@@ -78,14 +84,15 @@ impl Window {
                 self.epoch_start = now;
                 let best_so_far = self.rates[..=k].iter().copied().fold(0.0, f64::max);
                 // A window clearly worse than a smaller one: larger ones will be worse still.
-                let worse = self.rates[k] < 0.9 * best_so_far;
-                if k + 1 < CANDIDATES.len() && useful(k + 1) && !worse {
+                let worse = self.rates[k] < 0.8 * best_so_far;
+                if k < self.last && useful(k + 1) && !worse {
                     self.measuring = Some(k + 1);
                 } else {
-                    // Best measured rate; ties go to the smaller window.
+                    // Best measured rate; ties go to the smaller window. Windows not measured
+                    // this time keep their last rate.
                     let mut best = 0;
-                    for c in 1..=k {
-                        if self.rates[c] > self.rates[best] * 1.02 {
+                    for c in 1..CANDIDATES.len() {
+                        if useful(c) && self.rates[c] > self.rates[best] * 1.01 {
                             best = c;
                         }
                     }
@@ -94,9 +101,11 @@ impl Window {
                 }
             }
             None if elapsed >= HOLD => {
+                // Measure again around the best only: the far windows are known to be worse.
                 self.successes = 0;
                 self.epoch_start = now;
-                self.measuring = Some(0);
+                self.measuring = Some(self.best.saturating_sub(1));
+                self.last = (self.best + 1).min(CANDIDATES.len() - 1);
             }
             _ => {}
         }
@@ -122,8 +131,8 @@ pub enum Strategy {
     /// overlap on a shared radio medium, and no time is wasted waiting for a fixed tick.
     Sequential,
     /// Like sequential, with a window of queries on the air that the loop sizes itself: it
-    /// measures the reply rate of windows 1, 2, 4, ... for a quarter second each, keeps the best
-    /// for five seconds, and measures again. On a shared radio one query at a time wins
+    /// measures the reply rate of windows 1, 2, 4, ... for 0.2 s each, keeps the best for 20 s,
+    /// then measures the best's neighbours again. On a shared radio one query at a time wins
     /// (overlapping exchanges collide); on a wired or switched network many at a time do.
     Adaptive,
 }

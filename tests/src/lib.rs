@@ -135,11 +135,23 @@ pub struct Rig {
 
 impl Rig {
     pub fn start(tag: &str, nodes: usize, sim: impl FnOnce(&mut SimConfig)) -> Rig {
+        Rig::start_with(tag, nodes, sim, |_| {})
+    }
+
+    /// With a say in the service's configuration too.
+    pub fn start_with(
+        tag: &str,
+        nodes: usize,
+        sim: impl FnOnce(&mut SimConfig),
+        service: impl FnOnce(&mut ServiceConfig),
+    ) -> Rig {
         let unique = unique(tag);
         let mut cfg = unique.sim(nodes);
         sim(&mut cfg);
         let emulator = Emulator::start(&cfg).expect("emulator");
-        let service = InProcessService::start(unique.service());
+        let mut scfg = unique.service();
+        service(&mut scfg);
+        let service = InProcessService::start(scfg);
         Rig {
             unique,
             emulator,

@@ -10,6 +10,8 @@
 //!   then skeleton frames that match the performer.
 //! - `restart_after_kill_minus_9_reaches_running_clients`.
 //! - `sigterm_stops_cleanly`.
+//! - `every_strategy_serves_every_node`: in-flight, sequential and adaptive (plain loopback and
+//!   the Wi-Fi channel model), passive with auto-sending nodes.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -408,4 +410,68 @@ fn sigterm_stops_cleanly() {
     assert!(status.success(), "{status:?}");
     let left = flextrack_ipc::nodes_of(&u.topics).unwrap();
     assert!(left.is_empty(), "iceoryx2 nodes left behind: {left:?}");
+}
+
+#[test]
+fn every_strategy_serves_every_node() {
+    use flextrack_service::query::Strategy;
+    use flextrack_sim::channel::ChannelParams;
+    use flextrack_sim::node::Mode;
+    let cases: [(Strategy, Option<ChannelParams>, Mode); 5] = [
+        (Strategy::InFlight, None, Mode::Query),
+        (Strategy::Sequential, None, Mode::Query),
+        (Strategy::Adaptive, None, Mode::Query),
+        (
+            Strategy::Sequential,
+            Some(ChannelParams::wifi()),
+            Mode::Query,
+        ),
+        (
+            Strategy::Passive,
+            None,
+            Mode::AutoSend {
+                hz: 50.0,
+                jitter: Duration::from_millis(2),
+                target: None,
+            },
+        ),
+    ];
+    for (strategy, channel, mode) in cases {
+        let rig = Rig::start_with(
+            "strategy",
+            6,
+            |c| {
+                c.channel = channel;
+                c.mode = mode;
+            },
+            |s| s.strategy = strategy,
+        );
+        let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+        let sub = ipc.node_samples_subscriber().unwrap();
+        let mut seen: HashMap<NodeAddr, Vec<u64>> = HashMap::new();
+        let end = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < end && (seen.len() < 6 || seen.values().any(|v| v.len() < 20)) {
+            let mut b = Vec::new();
+            sub.receive_all(Duration::from_millis(20), &mut b).unwrap();
+            for s in b.iter().flat_map(|b| b.as_slice().iter()) {
+                seen.entry(s.addr).or_default().push(s.sequence);
+            }
+        }
+        assert_eq!(
+            seen.len(),
+            6,
+            "{strategy:?} {channel:?}: every node delivers"
+        );
+        for (addr, seqs) in &seen {
+            assert!(
+                seqs.len() >= 20,
+                "{strategy:?}: {addr} {} samples",
+                seqs.len()
+            );
+            assert!(
+                seqs.windows(2).all(|w| w[1] == w[0] + 1),
+                "{strategy:?}: {addr} in order"
+            );
+        }
+    }
 }
