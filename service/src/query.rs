@@ -885,8 +885,3 @@ impl<'a> QueryLoop<'a> {
         counter.fetch_add(1, Ordering::Relaxed);
     }
 }
-
-/// The address of a slot, for logs outside the loop.
-pub fn slot_addr(table: &Table, i: usize) -> SocketAddrV4 {
-    table.slots[i].addr()
-}

@@ -18,7 +18,6 @@ use flextrack_shared::body::{BodyModel, Segment};
 use flextrack_shared::bvh::Bvh;
 use flextrack_shared::math::{Rotation, quat_to_wxyz};
 use flextrack_shared::wire::{FrameType, OutputRate};
-use nalgebra::Vector3;
 use node::{Mode, Node, NodeSpec, Presence, SensorModel};
 use performer::{Activity, Execution, Performer, script_calibration};
 use pose::Gesture;
@@ -540,15 +539,6 @@ pub fn parse_frames(s: &str) -> Result<Vec<FrameType>, String> {
             Ok(t)
         })
         .collect()
-}
-
-/// The direction a bone of `seg` points in the world, for a pose.
-pub fn bone_direction(
-    body: &BodyModel,
-    world_from_segment: &Rotation,
-    seg: Segment,
-) -> Vector3<f64> {
-    (world_from_segment * body.tip(seg)).normalize()
 }
 
 /// Runs the emulator until `stop` is set, printing a status line every `status` interval.

@@ -11,7 +11,7 @@ use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
 use flextrack_shared::bvh::{Bvh, BvhAxes, SkeletonBvh, Units};
 use flextrack_shared::math::Rotation;
 use flextrack_sim::pose::{Gesture, GestureShape, gesture_pose};
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 
 /// A rig as BVH text: (name, parent, offset, channels), end sites on leaves.
 fn rig_text(joints: &[(&str, Option<&str>, [f64; 3], &str)]) -> String {
@@ -212,7 +212,6 @@ fn worst_error(rig: Bvh, body: &BodyModel, poses: &[[Rotation; SEGMENT_COUNT]]) 
     let back = Bvh::parse(&text).unwrap();
     assert_eq!(back.frames.len(), poses.len());
     let axes = BvhAxes::detect(&back, &mapping.joint_of);
-    let rest = back.rest_positions();
     let mut worst: f64 = 0.0;
     for (k, p) in poses.iter().enumerate() {
         let (_, pos) = back.forward_kinematics(&back.frames[k]);
@@ -223,7 +222,6 @@ fn worst_error(rig: Bvh, body: &BodyModel, poses: &[[Rotation; SEGMENT_COUNT]]) 
             ) else {
                 continue;
             };
-            let _ = &rest;
             // The joint's own bone: to its child on the way to the next mapped joint.
             let k = flextrack_retarget::child_toward(&back, j, c).unwrap();
             let got = axes.to_body(&(pos[k] - pos[j])).normalize();
@@ -288,7 +286,6 @@ fn a_rig_without_legs_is_a_clear_error() {
         RetargetError::MissingLimbs(vec![Segment::LeftUpperLeg, Segment::RightUpperLeg])
     );
     assert!(err.to_string().contains("upper legs"));
-    let _ = Vector3::<f64>::zeros();
 }
 
 fn python_bvh(path: &std::path::Path) -> Option<(usize, usize)> {

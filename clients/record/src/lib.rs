@@ -98,7 +98,7 @@ pub fn run(cfg: &RecordConfig, stop: &AtomicBool) -> anyhow::Result<Summary> {
             loop {
                 match rx.recv_timeout(Duration::from_millis(200)) {
                     Ok(m) => {
-                        writer.handle(m, &wc)?;
+                        writer.handle(m)?;
                         wc.written.fetch_add(1, Ordering::Relaxed);
                     }
                     Err(mpsc::RecvTimeoutError::Timeout) => {}
@@ -292,7 +292,7 @@ impl Writer {
         })
     }
 
-    fn handle(&mut self, m: Msg, _c: &Counters) -> anyhow::Result<()> {
+    fn handle(&mut self, m: Msg) -> anyhow::Result<()> {
         match m {
             Msg::Calibration(req) => {
                 if let (Some(f), Ok(cal)) = (&mut self.raw, Calibration::from_request(&req)) {
