@@ -30,8 +30,9 @@ struct Cli {
     /// Remove a node silent for longer than this (e.g. 1s, 500ms).
     #[arg(long, default_value = "1s", value_parser = parse_duration)]
     stale_after: Duration,
-    /// Query strategy.
-    #[arg(long, value_enum, default_value_t = Strategy::RoundRobin)]
+    /// Query strategy (round-robin is the paper's method; adaptive measured best on both a
+    /// shared radio and loopback, see the README's figures).
+    #[arg(long, value_enum, default_value_t = Strategy::Adaptive)]
     strategy: Strategy,
     /// Round robin: time between query bytes; other strategies: publishing period.
     #[arg(long, default_value = "1ms", value_parser = parse_duration)]
@@ -39,8 +40,9 @@ struct Cli {
     /// In-flight: shortest wait for a reply before asking again.
     #[arg(long, default_value = "2ms", value_parser = parse_duration)]
     reply_timeout: Duration,
-    /// In-flight: shortest time between two queries to one node (1ms: the JY901's fastest
-    /// output rate).
+    /// Per-node query period floor (1ms: the JY901's fastest output rate). In-flight: never
+    /// sooner than this after the last query; sequential and adaptive: an absolute per-node
+    /// schedule of one query per gap, never sooner than half a gap after the last.
     #[arg(long, default_value = "1ms", value_parser = parse_duration)]
     min_query_gap: Duration,
     /// Local address of the service's UDP socket (auto-sending nodes send here).

@@ -22,26 +22,52 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-/// The adaptive strategy's window: epochs of `EPOCH` at windows 1, 2, 4, ..., then the best
-/// for `HOLD`, then measure again. No allocation: a fixed array of candidates.
+/// The adaptive strategy's window: epochs of `EPOCH` at windows 1, 2, 4, ... and finally
+/// every active node (what in-flight does), then the best for `HOLD`, then measure again. No
+/// allocation: a fixed array of candidates.
 struct Window {
     adaptive: bool,
-    /// Index into `CANDIDATES` being measured, or `None` when holding the best.
+    /// Index of the candidate being measured, or `None` when holding the best.
     measuring: Option<usize>,
-    /// Last candidate of the current measurement: the first measurement tries them all, the
-    /// later ones only the neighbours of the best.
+    /// First and last candidate of the current measurement: the first measurement tries them
+    /// all, the later ones only the neighbours of the best.
+    first: usize,
     last: usize,
     epoch_start: Instant,
     successes: u64,
-    rates: [f64; 6],
+    rates: [f64; CANDIDATES],
     best: usize,
     /// Active nodes when the last measurement started: a change starts a new one.
     nodes: usize,
+    /// How long the best has been held since it was measured.
+    held: Duration,
 }
 
-const CANDIDATES: [usize; 6] = [1, 2, 4, 8, 16, 32];
+/// Candidates 1, 2, 4, 8, 16 and 32 (= `MAX_NODES`) queries on the air.
+const CANDIDATES: usize = MAX_NODES.trailing_zeros() as usize + 1;
 const EPOCH: Duration = Duration::from_millis(200);
+/// While holding, the rate is checked over this span (longer than an epoch: less noise).
+const CHECK: Duration = Duration::from_secs(1);
 const HOLD: Duration = Duration::from_secs(20);
+/// While holding, an epoch below this fraction of the best window's measured rate starts a
+/// new measurement.
+const DROP: f64 = 0.9;
+/// Windows whose rates differ by less than this fraction count as equally good.
+const TIE: f64 = 0.02;
+
+/// Candidate `k`'s window for `nodes` active nodes: 2^k, the last one all the nodes.
+fn candidate_window(k: usize, nodes: usize) -> usize {
+    (1usize << k).min(nodes.max(1))
+}
+
+/// Index of the last useful candidate for `nodes` nodes: the first that puts all on the air.
+fn last_candidate(nodes: usize) -> usize {
+    (nodes
+        .clamp(1, MAX_NODES)
+        .next_power_of_two()
+        .trailing_zeros() as usize)
+        .min(CANDIDATES - 1)
+}
 
 impl Window {
     fn new(adaptive: bool) -> Window {
@@ -50,15 +76,35 @@ impl Window {
             measuring: adaptive.then_some(0),
             epoch_start: Instant::now(),
             successes: 0,
-            rates: [0.0; 6],
+            rates: [0.0; CANDIDATES],
             best: 0,
             nodes: 0,
-            last: CANDIDATES.len() - 1,
+            first: 0,
+            last: 0,
+            held: Duration::ZERO,
         }
     }
 
     fn success(&mut self) {
         self.successes += 1;
+    }
+
+    /// Ends a measurement whose last candidate was `top`: the smallest window measured this time whose rate is within `TIE`
+    /// (the measurement's noise) of the best rate. Fewer queries on the air is the safe side:
+    /// on a shared medium they may collide after the schedules drift, and each waits less
+    /// in the queues. If the machine gets busier and the small window stops keeping up, the
+    /// rate falls below what was measured and a new measurement follows.
+    fn choose(&mut self, top: usize) {
+        let max = self.rates[self.first..=top]
+            .iter()
+            .copied()
+            .fold(0.0, f64::max);
+        let best = (self.first..=top)
+            .find(|&c| self.rates[c] >= (1.0 - TIE) * max)
+            .unwrap_or(self.first);
+        self.best = best;
+        self.measuring = None;
+        self.held = Duration::ZERO;
     }
 
     /// The window to use now for `nodes` active nodes.
@@ -70,47 +116,72 @@ impl Window {
             // The table changed: what was best may not be any more.
             self.nodes = nodes;
             self.measuring = Some(0);
-            self.last = CANDIDATES.len() - 1;
-            self.rates = [0.0; 6];
+            self.first = 0;
+            self.last = last_candidate(nodes);
+            self.rates = [0.0; CANDIDATES];
             self.successes = 0;
             self.epoch_start = now;
         }
-        let useful = |k: usize| CANDIDATES[k] <= nodes.max(1) || k == 0;
         let elapsed = now.duration_since(self.epoch_start);
+        let secs = elapsed.as_secs_f64();
         match self.measuring {
-            Some(k) if elapsed >= EPOCH => {
-                self.rates[k] = self.successes as f64 / elapsed.as_secs_f64();
-                self.successes = 0;
-                self.epoch_start = now;
-                let best_so_far = self.rates[..=k].iter().copied().fold(0.0, f64::max);
-                // A window clearly worse than a smaller one: larger ones will be worse still.
-                let worse = self.rates[k] < 0.8 * best_so_far;
-                if k < self.last && useful(k + 1) && !worse {
-                    self.measuring = Some(k + 1);
-                } else {
-                    // Best measured rate; ties go to the smaller window. Windows not measured
-                    // this time keep their last rate.
-                    let mut best = 0;
-                    for c in 1..CANDIDATES.len() {
-                        if useful(c) && self.rates[c] > self.rates[best] * 1.01 {
-                            best = c;
-                        }
+            Some(k) => {
+                let best_so_far = self.rates[self.first..k]
+                    .iter()
+                    .copied()
+                    .fold(0.0, f64::max);
+                // A candidate at less than half the best rate so far a quarter into its epoch
+                // is abandoned at once: on a shared medium a too-large window is very much
+                // worse, and every moment spent measuring it is lost.
+                let hopeless =
+                    elapsed >= EPOCH / 4 && (self.successes as f64) < 0.5 * best_so_far * secs;
+                if elapsed >= EPOCH || hopeless {
+                    self.rates[k] = self.successes as f64 / secs;
+                    self.successes = 0;
+                    self.epoch_start = now;
+                    // A window clearly worse than a smaller one: larger ones will be worse
+                    // still.
+                    let worse = self.rates[k] < 0.8 * best_so_far;
+                    if k < self.last && !worse {
+                        self.measuring = Some(k + 1);
+                    } else {
+                        self.choose(k);
                     }
-                    self.best = best;
-                    self.measuring = None;
                 }
             }
-            None if elapsed >= HOLD => {
-                // Measure again around the best only: the far windows are known to be worse.
+            None if elapsed >= CHECK => {
+                // Holding: the rate over `CHECK` is compared with what the best window
+                // measured. A rate clearly below it (the channel got worse, or the machine
+                // busier) and, in any case, every `HOLD`: measure again around the best only,
+                // the far windows are known to be worse.
+                let rate = self.successes as f64 / secs;
                 self.successes = 0;
                 self.epoch_start = now;
-                self.measuring = Some(self.best.saturating_sub(1));
-                self.last = (self.best + 1).min(CANDIDATES.len() - 1);
+                self.held += elapsed;
+                if rate < DROP * self.rates[self.best] || self.held >= HOLD {
+                    self.held = Duration::ZERO;
+                    self.first = self.best.saturating_sub(1);
+                    self.last = (self.best + 1).min(last_candidate(nodes));
+                    self.measuring = Some(self.first);
+                }
             }
-            _ => {}
+            None => {}
         }
-        CANDIDATES[self.measuring.unwrap_or(self.best)]
+        candidate_window(self.measuring.unwrap_or(self.best), nodes)
     }
+}
+
+/// The per-node schedule of the windowed loops: the query due at `due` went out at `sent`;
+/// the next is due one `gap` after `due` (so a loop that wakes late does not lower the rate),
+/// but never sooner than half a gap after `sent`.
+fn next_due(due: Option<Instant>, sent: Instant, gap: Duration) -> Instant {
+    (due.unwrap_or(sent) + gap).max(sent + gap / 2)
+}
+
+/// True when `run` losses in a row are less likely than 1% for exchanges lost with
+/// probability `loss`.
+fn unlikely_run(loss: f64, run: u32) -> bool {
+    run > 0 && f64::from(run) * loss.clamp(1e-3, 0.999).ln() < 0.01f64.ln()
 }
 
 /// How long a probe of an address that may hold no node occupies the schedule, at most.
@@ -127,13 +198,16 @@ pub enum Strategy {
     /// No queries: nodes in auto-send mode stream on their own.
     Passive,
     /// One query on the air at a time, the next sent the moment a reply arrives or an adaptive
-    /// timeout (smoothed round-trip time plus four deviations) expires: no two exchanges ever
+    /// timeout (smoothed round-trip time plus two deviations) expires: no two exchanges ever
     /// overlap on a shared radio medium, and no time is wasted waiting for a fixed tick.
     Sequential,
     /// Like sequential, with a window of queries on the air that the loop sizes itself: it
-    /// measures the reply rate of windows 1, 2, 4, ... for 0.2 s each, keeps the best for 20 s,
-    /// then measures the best's neighbours again. On a shared radio one query at a time wins
-    /// (overlapping exchanges collide); on a wired or switched network many at a time do.
+    /// measures the reply rate of windows 1, 2, 4, ... up to all the nodes for 0.2 s each
+    /// (abandoning a window at once when it is far worse), keeps the best, and measures the
+    /// best's neighbours again every 20 s or as soon as the rate falls 10% below what it
+    /// measured. On a shared radio one query at a time wins (overlapping exchanges collide);
+    /// on a wired or switched network many at a time do. Each node is asked on an absolute
+    /// schedule of one query per `--min-query-gap`.
     Adaptive,
 }
 
@@ -195,6 +269,10 @@ struct LocalSlot {
     sequence: u64,
     sent_at: Option<Instant>,
     last_query: Option<Instant>,
+    /// Windowed loops: when the node may be asked next, on an absolute schedule
+    /// (`due += min_query_gap`), so that a loop that wakes a little late does not lower the
+    /// node's rate below one query per gap; never sooner than half a gap after the last query.
+    due: Option<Instant>,
     decoder: Decoder,
     latest: Option<Latest>,
     rtt_ewma_us: f64,
@@ -202,6 +280,8 @@ struct LocalSlot {
     /// first reply.
     srtt_us: f64,
     rttvar_us: f64,
+    /// Windowed loops: this slot's queries that timed out since its last reply.
+    timeouts_in_row: u32,
     /// Bound segment and `sensor_from_segment` under the calibration in force.
     binding: Option<(Segment, Rotation)>,
 }
@@ -216,11 +296,13 @@ impl LocalSlot {
             sequence: 0,
             sent_at: None,
             last_query: None,
+            due: None,
             decoder: Decoder::new(),
             latest: None,
             rtt_ewma_us: 0.0,
             srtt_us: 0.0,
             rttvar_us: 0.0,
+            timeouts_in_row: 0,
             binding: None,
         }
     }
@@ -246,6 +328,8 @@ pub struct QueryLoop<'a> {
     last_tick: Option<Instant>,
     /// Sequential: the probe on the air (packed address, deadline).
     probe: Option<(u64, Instant)>,
+    /// Windowed loops: fraction of exchanges lost (timed out), smoothed over ~256.
+    exchange_loss: f64,
 }
 
 pub fn unix_ns() -> u64 {
@@ -283,6 +367,7 @@ impl<'a> QueryLoop<'a> {
             buf: Box::new([0u8; 2048]),
             last_tick: None,
             probe: None,
+            exchange_loss: 0.5,
         }
     }
 
@@ -389,7 +474,8 @@ impl<'a> QueryLoop<'a> {
 
     /// Sequential and adaptive: at most `window` queries on the air (sequential: always one);
     /// a slot is asked again the moment its reply arrives or its adaptive timeout (smoothed
-    /// round trip plus four deviations) expires.
+    /// round trip plus two deviations) expires, and its next due time (one gap after the
+    /// last due time) has come.
     fn run_windowed(&mut self, stop: &AtomicBool, adaptive: bool) {
         let period = self.cfg.interval;
         let mut next_publish = Instant::now() + period;
@@ -406,8 +492,14 @@ impl<'a> QueryLoop<'a> {
                     if self.slots[i].sent_at.is_none() {
                         // Answered.
                         window.success();
+                        self.slots[i].timeouts_in_row = 0;
+                        self.exchange_loss += (0.0 - self.exchange_loss) / 256.0;
                         *d = None;
-                    } else if now >= t || !self.slots[i].active {
+                    } else if !self.slots[i].active {
+                        *d = None;
+                    } else if now >= t {
+                        self.slots[i].timeouts_in_row += 1;
+                        self.exchange_loss += (1.0 - self.exchange_loss) / 256.0;
                         *d = None;
                     } else {
                         in_flight += 1;
@@ -422,6 +514,10 @@ impl<'a> QueryLoop<'a> {
                 }
             }
             let w = window.current(now, self.active_count());
+            self.table
+                .counters
+                .query_window
+                .store(w as u64, Ordering::Relaxed);
             let mut wake = next_publish;
             // Detection's probes take turns with the queries.
             if in_flight < w
@@ -443,14 +539,16 @@ impl<'a> QueryLoop<'a> {
                 if !self.slots[i].active || deadline[i].is_some() {
                     continue;
                 }
-                let ready = self.slots[i]
-                    .last_query
-                    .map_or(now, |t| t + self.cfg.min_query_gap);
+                let ready = self.slots[i].due.unwrap_or(now);
                 if ready > now {
                     earliest_gap = Some(earliest_gap.map_or(ready, |e: Instant| e.min(ready)));
                     continue;
                 }
                 self.query(i);
+                if let Some(sent) = self.slots[i].last_query {
+                    let s = &mut self.slots[i];
+                    s.due = Some(next_due(s.due, sent, self.cfg.min_query_gap));
+                }
                 deadline[i] = Some(Instant::now() + self.sequential_timeout(i));
                 in_flight += 1;
                 cursor = i + 1;
@@ -508,14 +606,23 @@ impl<'a> QueryLoop<'a> {
         Duration::from_micros((2.0 * slowest).clamp(300.0, PROBE_TIMEOUT.as_micros() as f64) as u64)
     }
 
-    /// Sequential: how long to wait for slot `i`'s reply.
+    /// Sequential and adaptive: how long to wait for slot `i`'s reply: the smoothed round trip
+    /// plus two mean deviations. Every lost exchange costs this much, so it is kept tight
+    /// (TCP's four deviations measured 3-10% slower on the Wi-Fi models); a reply that comes
+    /// later is still taken. But only replies that come in time correct the estimate: a node
+    /// that became slower than its timeout would never be heard again. So when a slot has
+    /// timed out more often in a row than the channel's loss would explain (chance below 1%),
+    /// its timeout is doubled until it answers (Karn's backoff, only where it is needed).
     fn sequential_timeout(&self, i: usize) -> Duration {
         let s = &self.slots[i];
         if s.srtt_us == 0.0 {
             return self.cfg.reply_timeout;
         }
-        let us = (s.srtt_us + 4.0 * s.rttvar_us).clamp(50.0, 20_000.0);
-        Duration::from_micros(us as u64)
+        let mut us = s.srtt_us + 2.0 * s.rttvar_us;
+        if unlikely_run(self.exchange_loss, s.timeouts_in_row) {
+            us *= 2.0;
+        }
+        Duration::from_micros(us.clamp(50.0, 20_000.0) as u64)
     }
 
     fn reply_timeout(&self, i: usize) -> Duration {
@@ -564,11 +671,13 @@ impl<'a> QueryLoop<'a> {
                     local.sequence = 0;
                     local.sent_at = None;
                     local.last_query = None;
+                    local.due = None;
                     local.decoder.reset();
                     local.latest = None;
                     local.rtt_ewma_us = 0.0;
                     local.srtt_us = 0.0;
                     local.rttvar_us = 0.0;
+                    local.timeouts_in_row = 0;
                 }
             }
             self.bind_slots();
@@ -883,5 +992,129 @@ impl<'a> QueryLoop<'a> {
             &self.table.counters.publish_errors
         };
         counter.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn candidates_end_with_every_node_on_the_air() {
+        let windows = |n: usize| -> Vec<usize> {
+            (0..=last_candidate(n))
+                .map(|k| candidate_window(k, n))
+                .collect()
+        };
+        assert_eq!(windows(1), [1]);
+        assert_eq!(windows(2), [1, 2]);
+        assert_eq!(windows(6), [1, 2, 4, 6]);
+        assert_eq!(windows(17), [1, 2, 4, 8, 16, 17]);
+        assert_eq!(windows(32), [1, 2, 4, 8, 16, 32]);
+        assert_eq!(windows(0), [1]);
+    }
+
+    #[test]
+    fn each_node_is_asked_once_per_gap_on_average_and_never_twice_in_half_a_gap() {
+        let gap = Duration::from_millis(1);
+        let t0 = Instant::now();
+        // Every query 50 µs late: still one per millisecond.
+        let mut due = None;
+        let mut sent = t0;
+        for k in 0..1000u32 {
+            let next = next_due(due, sent, gap);
+            due = Some(next);
+            sent = next + Duration::from_micros(50);
+            assert_eq!(next, t0 + gap * (k + 1));
+        }
+        // Very late (the window was busy): the schedule restarts half a gap after the query.
+        let late = t0 + Duration::from_millis(10);
+        assert_eq!(next_due(Some(t0), late, gap), late + gap / 2);
+        // First query: one gap later.
+        assert_eq!(next_due(None, t0, gap), t0 + gap);
+    }
+
+    #[test]
+    fn a_run_of_timeouts_is_unlikely_only_beyond_what_the_loss_explains() {
+        // Wi-Fi model: about 19% of exchanges lost; 0.19^3 < 1%.
+        assert!(!unlikely_run(0.19, 2));
+        assert!(unlikely_run(0.19, 3));
+        // Degraded channel: half lost; 0.51^7 < 1% < 0.51^6.
+        assert!(!unlikely_run(0.51, 6));
+        assert!(unlikely_run(0.51, 7));
+        assert!(!unlikely_run(0.0, 0));
+        assert!(unlikely_run(0.0, 1));
+    }
+
+    /// Runs the window against a channel whose reply rate for window `w` at simulated time
+    /// `t` (s) is `rate(w, t)`, in 100 µs steps; returns the window used at each millisecond.
+    fn drive(rate: impl Fn(usize, f64) -> f64, nodes: usize, seconds: f64) -> Vec<usize> {
+        let t0 = Instant::now();
+        let mut window = Window::new(true);
+        let mut credit = 0.0;
+        let mut used = Vec::new();
+        let steps = (seconds * 1e4) as usize;
+        for step in 0..steps {
+            let t = step as f64 * 1e-4;
+            let w = window.current(t0 + Duration::from_secs_f64(t), nodes);
+            credit += rate(w, t) * 1e-4;
+            while credit >= 1.0 {
+                window.success();
+                credit -= 1.0;
+            }
+            if step % 10 == 0 {
+                used.push(w);
+            }
+        }
+        used
+    }
+
+    #[test]
+    fn a_shared_medium_gets_one_query_at_a_time_and_bad_windows_are_left_quickly() {
+        // Radio: overlapping exchanges collide.
+        let used = drive(|w, _| if w == 1 { 2300.0 } else { 300.0 }, 17, 3.0);
+        assert_eq!(*used.last().unwrap(), 1);
+        // Larger windows are tried for a quarter epoch at most, then never again.
+        let large = used.iter().filter(|&&w| w > 1).count();
+        assert!(large <= EPOCH.as_millis() as usize / 4 + 1, "{large} ms");
+    }
+
+    #[test]
+    fn a_flat_medium_keeps_the_smallest_window_until_it_stops_keeping_up() {
+        // Switched network, 32 nodes at the 1 kHz cap: every window reaches 32000/s, until
+        // at 2 s the machine gets busy and one query at a time manages only 27000/s.
+        let rate = |w: usize, t: f64| {
+            if w == 1 && t > 2.0 {
+                27_000.0
+            } else {
+                32_000.0
+            }
+        };
+        let used = drive(rate, 32, 5.0);
+        assert_eq!(used[1900], 1);
+        assert!(*used.last().unwrap() > 1);
+    }
+
+    #[test]
+    fn a_new_node_count_starts_a_new_measurement() {
+        let t0 = Instant::now();
+        let mut window = Window::new(true);
+        // Hold window 1 after measuring a flat curve.
+        let mut t = t0;
+        for _ in 0..20_000 {
+            window.current(t, 4);
+            window.success();
+            t += Duration::from_micros(100);
+        }
+        assert!(window.measuring.is_none());
+        window.current(t, 5);
+        assert_eq!(window.measuring, Some(0));
+        assert_eq!(window.last, last_candidate(5));
+    }
+
+    #[test]
+    fn sequential_never_opens_the_window() {
+        let mut window = Window::new(false);
+        assert_eq!(window.current(Instant::now(), 32), 1);
     }
 }

@@ -75,6 +75,7 @@ pub fn run(
             loop_interval_us: cfg.interval.as_secs_f64() as f32 * 1e6,
             calibration_id: table.counters.calibration_id.load(Ordering::Relaxed),
             strategy: cfg.strategy,
+            query_window: table.counters.query_window.load(Ordering::Relaxed) as u32,
             ..Statistics::default()
         };
         let now_ns = table.now_ns();

@@ -90,6 +90,8 @@ pub struct ServiceCounters {
     pub published_skeletons: AtomicU64,
     pub publish_errors: AtomicU64,
     pub calibration_id: AtomicU64,
+    /// The windowed loops' current window (queries allowed on the air at once).
+    pub query_window: AtomicU64,
 }
 
 /// Period histogram of the query loop: bucket `i` counts periods of `i` µs, the last bucket

@@ -264,7 +264,7 @@ pub struct NodeStats {
 /// What the service measured over the last second.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.Statistics.v1")]
+#[type_name("flextrack.Statistics.v2")]
 pub struct Statistics {
     pub time_ns: u64,
     /// Length of the period these figures cover, ns.
@@ -286,8 +286,12 @@ pub struct Statistics {
     /// Id of the calibration in force, 0 when none.
     pub calibration_id: u64,
     pub count: u32,
-    /// Query strategy: 0 round-robin, 1 in-flight, 2 passive.
+    /// Query strategy: 0 round-robin, 1 in-flight, 2 passive, 3 sequential, 4 adaptive.
     pub strategy: u32,
+    /// Queries the loop allows on the air at once now (sequential 1; adaptive: the window it
+    /// measured best or is measuring; 0 for the others).
+    pub query_window: u32,
+    pub _pad: u32,
     pub nodes: [NodeStats; MAX_NODES],
 }
 

@@ -111,9 +111,11 @@ fn record_then_replay() {
         names,
         Segment::ALL.iter().map(|s| s.name()).collect::<Vec<_>>()
     );
+    // The service publishes a skeleton frame every 1 ms (adaptive strategy): the BVH says so.
+    let rate = summary.bvh_frames as f64 / 3.0;
     assert!(
-        (bvh.frame_time - 1.0 / 58.8).abs() < 0.003,
-        "Frame Time {} from the real rate",
+        (bvh.frame_time * rate - 1.0).abs() < 0.1,
+        "Frame Time {} from the real rate {rate:.1} Hz",
         bvh.frame_time
     );
     // Forward kinematics of the BVH match the skeleton frames (same order in skel.csv).

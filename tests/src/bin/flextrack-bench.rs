@@ -44,7 +44,7 @@ enum Cmd {
         /// (0: not at all).
         #[arg(long, default_value = "10,20,30,40,50", value_delimiter = ',')]
         auto_send_hz: Vec<f64>,
-        /// Measuring window per row, seconds (after 1.5 s of warm-up).
+        /// Measuring window per row, seconds (after detection has found every node, and 1.5 s more).
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
     },
@@ -129,6 +129,10 @@ struct Row {
     loss: f64,
     jain: f64,
     rtt_p50: f64,
+    /// Queries on the air at once at the end of the row (windowed strategies), else 0.
+    window: u32,
+    /// From the service's start until the statistics counted every node, s.
+    detect_s: f64,
 }
 
 fn measure(
@@ -153,7 +157,25 @@ fn measure(
     let ipc = Ipc::new(&u.topics, "bench")?;
     let sub = ipc.node_samples_subscriber()?;
     let stats = ipc.statistics_subscriber()?;
-    std::thread::sleep(Duration::from_millis(2500));
+    // Wait until detection has found every node (on a lossy channel a probe and its answer
+    // both get through only half the time: that can take a few sweeps), then let the
+    // strategy settle (the adaptive window measures for up to 1.2 s after the last change).
+    let begun = Instant::now();
+    let mut seen = Vec::new();
+    let detect_s = loop {
+        seen.clear();
+        stats.receive_all(Duration::from_millis(200), &mut seen)?;
+        if seen.last().is_some_and(|s| s.count as usize >= n) {
+            break begun.elapsed().as_secs_f64();
+        }
+        if begun.elapsed() > Duration::from_secs(30) {
+            anyhow::bail!(
+                "{n} nodes: detection found only {} in 30 s",
+                seen.last().map_or(0, |s| s.count)
+            );
+        }
+    };
+    std::thread::sleep(Duration::from_millis(1500));
     while sub.try_receive()?.is_some() {}
     let mut per: HashMap<NodeAddr, u64> = emu
         .nodes
@@ -176,6 +198,7 @@ fn measure(
     let mean = rates.iter().sum::<f64>() / rates.len().max(1) as f64;
     let mut last = Vec::new();
     stats.receive_all(Duration::from_millis(1200), &mut last)?;
+    let window = last.last().map_or(0, |s| s.query_window);
     let (loss, rtt) = last.last().map_or((f64::NAN, f64::NAN), |s| {
         let ns = s.nodes();
         let k = ns.len().max(1) as f64;
@@ -191,6 +214,8 @@ fn measure(
         loss,
         jain: jain(&rates),
         rtt_p50: rtt,
+        window,
+        detect_s,
     })
 }
 
@@ -207,7 +232,7 @@ fn acquisition(
         "acquisition on loopback, {seconds} s per row; channel wifi = the shared-medium model fitted to the paper's Figure 8"
     );
     println!(
-        "{:>5}  {:<12} {:<7} {:>11} {:>8} {:>7} {:>9} {:>9} {:>11} {:>8}",
+        "{:>5}  {:<12} {:<7} {:>11} {:>8} {:>7} {:>9} {:>9} {:>6} {:>7} {:>11} {:>8}",
         "nodes",
         "strategy",
         "channel",
@@ -216,6 +241,8 @@ fn acquisition(
         "jain",
         "total_hz",
         "rtt_us",
+        "window",
+        "found_s",
         "bound_hz",
         "paper_hz"
     );
@@ -250,18 +277,24 @@ fn acquisition(
                 };
                 let fmt = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.1}"));
                 println!(
-                    "{n:>5}  {name:<12} {ch:<7} {:>11.1} {:>8.4} {:>7.4} {:>9.0} {:>9.0} {:>11} {:>8}",
+                    "{n:>5}  {name:<12} {ch:<7} {:>11.1} {:>8.4} {:>7.4} {:>9.0} {:>9.0} {:>6} {:>7.1} {:>11} {:>8}",
                     r.per_node,
                     r.loss,
                     r.jain,
                     r.per_node * n as f64,
                     r.rtt_p50,
+                    if r.window > 0 {
+                        r.window.to_string()
+                    } else {
+                        "-".into()
+                    },
+                    r.detect_s,
                     fmt(bound),
                     fmt(paper)
                 );
                 rows.push(json!({"nodes": n, "strategy": name, "channel": ch, "per_node_hz": r.per_node,
                                  "loss": r.loss, "jain": r.jain, "total_hz": r.per_node * n as f64,
-                                 "rtt_p50_us": r.rtt_p50, "capacity_bound_hz": bound, "paper_hz": paper,
+                                 "rtt_p50_us": r.rtt_p50, "window": r.window, "detect_s": r.detect_s, "capacity_bound_hz": bound, "paper_hz": paper,
                                  "efficiency": bound.map(|b| r.per_node / b)}));
             }
         }
@@ -388,6 +421,7 @@ fn loop_bench(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
     let svc = ChildGuard::spawn(
         Command::new(bin("flextrack-service"))
             .args(u.service_args())
+            .args(["--strategy", "round-robin"])
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
     );
