@@ -4,7 +4,8 @@
 //!   (`flextrack_shared::rawlog`), append-only, flushed at least every second: a recorder killed
 //!   with `kill -9` leaves a file that reads back up to the last flush.
 //! - `--bvh FILE`: the skeleton as BVH (Y up, centimetres, the character facing +Z, T-pose rest
-//!   from the calibrated body height; `Frame Time` from the measured frame rate).
+//!   from the calibrated body height; `Frame Time` from the measured frame rate; every skeleton
+//!   frame, or `--bvh-rate HZ` of them).
 //! - `--csv FILE`: node samples as CSV; `--csv-skeleton FILE`: skeleton frames as CSV.
 //!
 //! Receiving and writing are separate threads joined by an unbounded queue: a slow disk costs
@@ -34,6 +35,9 @@ pub struct RecordConfig {
     pub bvh: Option<PathBuf>,
     pub csv: Option<PathBuf>,
     pub csv_skeleton: Option<PathBuf>,
+    /// BVH frames per second: every skeleton frame when `None` (the service publishes one
+    /// per `--interval`, 1 kHz by default); otherwise one frame per 1/rate of frame time.
+    pub bvh_rate: Option<f64>,
     pub duration: Option<Duration>,
     /// Print a status line every second.
     pub status: bool,
@@ -219,6 +223,9 @@ struct BvhOut {
     first_ns: u64,
     last_ns: u64,
     height: f32,
+    /// With `--bvh-rate`: the frame period and the time the next frame is due, ns.
+    period_ns: Option<u64>,
+    next_ns: u64,
 }
 
 struct Writer {
@@ -279,6 +286,8 @@ impl Writer {
                     first_ns: 0,
                     last_ns: 0,
                     height: 0.0,
+                    period_ns: cfg.bvh_rate.map(|hz| (1e9 / hz) as u64),
+                    next_ns: 0,
                 })
             }
             None => None,
@@ -379,6 +388,17 @@ impl BvhOut {
         let Some(w) = &mut self.writer else {
             return Ok(());
         };
+        if let Some(period) = self.period_ns {
+            // One frame per period of frame time, on an absolute schedule.
+            if self.next_ns != 0 && f.time_ns < self.next_ns {
+                return Ok(());
+            }
+            self.next_ns = if self.next_ns == 0 || f.time_ns > self.next_ns + 10 * period {
+                f.time_ns + period
+            } else {
+                self.next_ns + period
+            };
+        }
         let (p, rot) = frame_pose(f);
         let line = w.frame_values(&p, &rot);
         let mut s = String::with_capacity(line.len() * 11);
@@ -426,5 +446,43 @@ impl BvhOut {
         std::fs::rename(&tmp, &self.path)?;
         let _ = std::fs::remove_file(&self.part_path);
         Ok(self.frames)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bvh_rate_keeps_one_frame_per_period() {
+        let dir =
+            std::env::temp_dir().join(format!("flextrack-record-rate-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = RecordConfig {
+            bvh: Some(dir.join("r.bvh")),
+            bvh_rate: Some(120.0),
+            ..Default::default()
+        };
+        let mut w = Writer::open(&cfg).unwrap();
+        // Two seconds of skeleton frames at 1 kHz.
+        for k in 0..2000u64 {
+            let f = SkeletonFrame {
+                time_ns: 1_000_000_000 + k * 1_000_000,
+                body_height_m: 1.75,
+                ..SkeletonFrame::default()
+            };
+            w.handle(Msg::Skeleton(Box::new(f))).unwrap();
+        }
+        let frames = w.finish().unwrap();
+        assert!((239..=241).contains(&frames), "{frames} frames");
+        let text = std::fs::read_to_string(dir.join("r.bvh")).unwrap();
+        let bvh = flextrack_shared::bvh::Bvh::parse(&text).unwrap();
+        assert_eq!(bvh.frames.len() as u64, frames);
+        assert!(
+            (bvh.frame_time * 120.0 - 1.0).abs() < 0.01,
+            "{}",
+            bvh.frame_time
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

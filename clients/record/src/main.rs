@@ -17,6 +17,10 @@ struct Cli {
     /// The skeleton as BVH (Y up, centimetres, T-pose rest).
     #[arg(long)]
     bvh: Option<PathBuf>,
+    /// BVH frames per second (default: every skeleton frame the service publishes, 1 kHz
+    /// with its default --interval; 60 or 120 for animation tools).
+    #[arg(long)]
+    bvh_rate: Option<f64>,
     /// Node samples as CSV.
     #[arg(long)]
     csv: Option<PathBuf>,
@@ -49,12 +53,19 @@ fn main() -> ExitCode {
         eprintln!("flextrack-record: error: --duration {d}: must be a positive number of seconds");
         return ExitCode::FAILURE;
     }
+    if let Some(r) = cli.bvh_rate
+        && !(r > 0.0 && r <= 10_000.0)
+    {
+        eprintln!("flextrack-record: error: --bvh-rate {r}: must be between 0 and 10000 Hz");
+        return ExitCode::FAILURE;
+    }
     let cfg = RecordConfig {
         topics: flextrack_ipc::topics_or_default(cli.topics.as_deref()),
         raw: cli.raw,
         bvh: cli.bvh,
         csv: cli.csv,
         csv_skeleton: cli.csv_skeleton,
+        bvh_rate: cli.bvh_rate,
         duration: cli.duration.map(Duration::from_secs_f64),
         status: !cli.quiet,
     };

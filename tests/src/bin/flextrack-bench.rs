@@ -124,6 +124,9 @@ fn capacity_bound(p: &flextrack_sim::channel::ChannelParams, n: usize, cycle0_us
     q * (1.0 / (n as f64 * exchange_s)).min(1000.0)
 }
 
+/// How long a row waits for detection to find every node.
+const DETECT_LIMIT: Duration = Duration::from_secs(20);
+
 struct Row {
     per_node: f64,
     loss: f64,
@@ -131,7 +134,8 @@ struct Row {
     rtt_p50: f64,
     /// Queries on the air at once at the end of the row (windowed strategies), else 0.
     window: u32,
-    /// From the service's start until the statistics counted every node, s.
+    /// From the service's start until the statistics counted every node, s (infinite: not
+    /// all found within `DETECT_LIMIT`).
     detect_s: f64,
 }
 
@@ -168,11 +172,10 @@ fn measure(
         if seen.last().is_some_and(|s| s.count as usize >= n) {
             break begun.elapsed().as_secs_f64();
         }
-        if begun.elapsed() > Duration::from_secs(30) {
-            anyhow::bail!(
-                "{n} nodes: detection found only {} in 30 s",
-                seen.last().map_or(0, |s| s.count)
-            );
+        if begun.elapsed() > DETECT_LIMIT {
+            // A strategy that floods a shared medium drowns detection's probes too: measure
+            // what it has (the missing nodes count as 0 Hz).
+            break f64::INFINITY;
         }
     };
     std::thread::sleep(Duration::from_millis(1500));
@@ -277,7 +280,7 @@ fn acquisition(
                 };
                 let fmt = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.1}"));
                 println!(
-                    "{n:>5}  {name:<12} {ch:<7} {:>11.1} {:>8.4} {:>7.4} {:>9.0} {:>9.0} {:>6} {:>7.1} {:>11} {:>8}",
+                    "{n:>5}  {name:<12} {ch:<7} {:>11.1} {:>8.4} {:>7.4} {:>9.0} {:>9.0} {:>6} {:>7} {:>11} {:>8}",
                     r.per_node,
                     r.loss,
                     r.jain,
@@ -288,13 +291,17 @@ fn acquisition(
                     } else {
                         "-".into()
                     },
-                    r.detect_s,
+                    if r.detect_s.is_finite() {
+                        format!("{:.1}", r.detect_s)
+                    } else {
+                        format!(">{}", DETECT_LIMIT.as_secs())
+                    },
                     fmt(bound),
                     fmt(paper)
                 );
                 rows.push(json!({"nodes": n, "strategy": name, "channel": ch, "per_node_hz": r.per_node,
                                  "loss": r.loss, "jain": r.jain, "total_hz": r.per_node * n as f64,
-                                 "rtt_p50_us": r.rtt_p50, "window": r.window, "detect_s": r.detect_s, "capacity_bound_hz": bound, "paper_hz": paper,
+                                 "rtt_p50_us": r.rtt_p50, "window": r.window, "detect_s": r.detect_s.is_finite().then_some(r.detect_s), "capacity_bound_hz": bound, "paper_hz": paper,
                                  "efficiency": bound.map(|b| r.per_node / b)}));
             }
         }
