@@ -275,7 +275,6 @@ struct LocalSlot {
     due: Option<Instant>,
     decoder: Decoder,
     latest: Option<Latest>,
-    rtt_ewma_us: f64,
     /// Smoothed round-trip time and its mean deviation (Jacobson/Karels), µs; 0 before the
     /// first reply.
     srtt_us: f64,
@@ -299,7 +298,6 @@ impl LocalSlot {
             due: None,
             decoder: Decoder::new(),
             latest: None,
-            rtt_ewma_us: 0.0,
             srtt_us: 0.0,
             rttvar_us: 0.0,
             timeouts_in_row: 0,
@@ -625,8 +623,9 @@ impl<'a> QueryLoop<'a> {
         Duration::from_micros(us.clamp(50.0, 20_000.0) as u64)
     }
 
+    /// In-flight: three smoothed round trips, at least `--reply-timeout`.
     fn reply_timeout(&self, i: usize) -> Duration {
-        let adaptive = Duration::from_micros((3.0 * self.slots[i].rtt_ewma_us) as u64);
+        let adaptive = Duration::from_micros((3.0 * self.slots[i].srtt_us) as u64);
         adaptive.max(self.cfg.reply_timeout)
     }
 
@@ -674,7 +673,6 @@ impl<'a> QueryLoop<'a> {
                     local.due = None;
                     local.decoder.reset();
                     local.latest = None;
-                    local.rtt_ewma_us = 0.0;
                     local.srtt_us = 0.0;
                     local.rttvar_us = 0.0;
                     local.timeouts_in_row = 0;
@@ -883,11 +881,6 @@ impl<'a> QueryLoop<'a> {
         if rtt_us > 0 {
             shared.push_rtt(rtt_us);
             let r = f64::from(rtt_us);
-            slot.rtt_ewma_us = if slot.rtt_ewma_us == 0.0 {
-                r
-            } else {
-                0.9 * slot.rtt_ewma_us + 0.1 * r
-            };
             if slot.srtt_us == 0.0 {
                 slot.srtt_us = r;
                 slot.rttvar_us = r / 2.0;

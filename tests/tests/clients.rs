@@ -89,6 +89,7 @@ fn record_then_replay() {
         bvh: Some(dir.join("s.bvh")),
         csv: Some(dir.join("s.csv")),
         csv_skeleton: Some(dir.join("skel.csv")),
+        bvh_rate: None,
         duration: Some(Duration::from_secs(3)),
         status: false,
     };

@@ -29,7 +29,7 @@ struct Cli {
 enum Cmd {
     /// Per-node receive rate, loss and Jain's fairness index per strategy and node count.
     Acquisition {
-        #[arg(long, default_value = "1,2,4,8,12,17,24,32", value_delimiter = ',')]
+        #[arg(long, default_value = "1,2,4,6,8,12,17,24,32", value_delimiter = ',')]
         nodes: Vec<usize>,
         #[arg(
             long,
