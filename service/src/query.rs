@@ -54,6 +54,9 @@ const HOLD: Duration = Duration::from_secs(20);
 const DROP: f64 = 0.9;
 /// Windows whose rates differ by less than this fraction count as equally good.
 const TIE: f64 = 0.02;
+/// The same where no exchange is lost: differences of a few percent there are the machine's
+/// load during the epochs, and a larger window is never worse for the medium.
+const TIE_LOSSLESS: f64 = 0.06;
 
 /// Candidate `k`'s window for `nodes` active nodes: 2^k, the last one all the nodes.
 fn candidate_window(k: usize, nodes: usize) -> usize {
@@ -89,26 +92,32 @@ impl Window {
         self.successes += 1;
     }
 
-    /// Ends a measurement whose last candidate was `top`: the smallest window measured this time whose rate is within `TIE`
-    /// (the measurement's noise) of the best rate. Fewer queries on the air is the safe side:
-    /// on a shared medium they may collide after the schedules drift, and each waits less
-    /// in the queues. If the machine gets busier and the small window stops keeping up, the
-    /// rate falls below what was measured and a new measurement follows.
-    fn choose(&mut self, top: usize) {
+    /// Ends a measurement whose last candidate was `top`: among the windows measured this time
+    /// whose rates are within `TIE` (`TIE_LOSSLESS`; the measurement's noise) of the best rate, the smallest
+    /// where exchanges get lost, the largest where none do. On a medium that loses exchanges
+    /// more queries on the air risk collisions once the node schedules drift, so fewer is
+    /// safe; on one that loses none (a switched network), more queries on the air cost
+    /// nothing and leave headroom when the machine gets busier (fewer wake-ups per reply).
+    fn choose(&mut self, top: usize, lossless: bool) {
         let max = self.rates[self.first..=top]
             .iter()
             .copied()
             .fold(0.0, f64::max);
-        let best = (self.first..=top)
-            .find(|&c| self.rates[c] >= (1.0 - TIE) * max)
-            .unwrap_or(self.first);
-        self.best = best;
+        let tie = if lossless { TIE_LOSSLESS } else { TIE };
+        let good = |c: &usize| self.rates[*c] >= (1.0 - tie) * max;
+        let best = if lossless {
+            (self.first..=top).rev().find(good)
+        } else {
+            (self.first..=top).find(good)
+        };
+        self.best = best.unwrap_or(self.first);
         self.measuring = None;
         self.held = Duration::ZERO;
     }
 
-    /// The window to use now for `nodes` active nodes.
-    fn current(&mut self, now: Instant, nodes: usize) -> usize {
+    /// The window to use now for `nodes` active nodes; `lossless` when the channel has lost
+    /// (almost) no exchange lately.
+    fn current(&mut self, now: Instant, nodes: usize, lossless: bool) -> usize {
         if !self.adaptive {
             return 1;
         }
@@ -142,10 +151,19 @@ impl Window {
                     // A window clearly worse than a smaller one: larger ones will be worse
                     // still.
                     let worse = self.rates[k] < 0.8 * best_so_far;
+                    // A measurement around the best that finds its top window clearly better
+                    // goes on upwards.
+                    if k == self.last
+                        && k > self.first
+                        && k < last_candidate(nodes)
+                        && self.rates[k] > (1.0 + TIE) * best_so_far
+                    {
+                        self.last += 1;
+                    }
                     if k < self.last && !worse {
                         self.measuring = Some(k + 1);
                     } else {
-                        self.choose(k);
+                        self.choose(k, lossless);
                     }
                 }
             }
@@ -183,6 +201,15 @@ fn next_due(due: Option<Instant>, sent: Instant, gap: Duration) -> Instant {
 fn unlikely_run(loss: f64, run: u32) -> bool {
     run > 0 && f64::from(run) * loss.clamp(1e-3, 0.999).ln() < 0.01f64.ln()
 }
+
+/// Listeners of the node samples are woken at most this often (and at every publishing tick).
+const NOTIFY_EVERY: Duration = Duration::from_micros(200);
+
+/// Queries per update of the exchange-loss estimate.
+const LOSS_BLOCK: u64 = 128;
+
+/// Windowed loops: the longest a received sample waits before it is published.
+const FLUSH_AFTER: Duration = Duration::from_micros(50);
 
 /// How long a probe of an address that may hold no node occupies the schedule, at most.
 const PROBE_TIMEOUT: Duration = Duration::from_millis(2);
@@ -326,8 +353,15 @@ pub struct QueryLoop<'a> {
     last_tick: Option<Instant>,
     /// Sequential: the probe on the air (packed address, deadline).
     probe: Option<(u64, Instant)>,
-    /// Windowed loops: fraction of exchanges lost (timed out), smoothed over ~256.
+    /// Queries sent and replies to them received (late ones too), since start.
+    asked: u64,
+    answered: u64,
+    /// Fraction of exchanges that never got a reply: `loss_mark` holds `asked` and
+    /// `answered` when it was last updated (every `LOSS_BLOCK` queries).
     exchange_loss: f64,
+    loss_mark: (u64, u64),
+    /// When the node-sample listeners were last woken.
+    last_notify: Instant,
 }
 
 pub fn unix_ns() -> u64 {
@@ -365,7 +399,11 @@ impl<'a> QueryLoop<'a> {
             buf: Box::new([0u8; 2048]),
             last_tick: None,
             probe: None,
+            asked: 0,
+            answered: 0,
             exchange_loss: 0.5,
+            loss_mark: (0, 0),
+            last_notify: Instant::now(),
         }
     }
 
@@ -481,6 +519,8 @@ impl<'a> QueryLoop<'a> {
         // Slot -> deadline of its query on the air.
         let mut deadline: [Option<Instant>; MAX_NODES] = [None; MAX_NODES];
         let mut window = Window::new(adaptive);
+        // When the oldest sample of the batch was first seen.
+        let mut batch_since: Option<Instant> = None;
         while !stop.load(Ordering::Relaxed) {
             self.poll_control();
             let now = Instant::now();
@@ -491,13 +531,11 @@ impl<'a> QueryLoop<'a> {
                         // Answered.
                         window.success();
                         self.slots[i].timeouts_in_row = 0;
-                        self.exchange_loss += (0.0 - self.exchange_loss) / 256.0;
                         *d = None;
                     } else if !self.slots[i].active {
                         *d = None;
                     } else if now >= t {
                         self.slots[i].timeouts_in_row += 1;
-                        self.exchange_loss += (1.0 - self.exchange_loss) / 256.0;
                         *d = None;
                     } else {
                         in_flight += 1;
@@ -511,7 +549,8 @@ impl<'a> QueryLoop<'a> {
                     in_flight += 1;
                 }
             }
-            let w = window.current(now, self.active_count());
+            self.update_loss();
+            let w = window.current(now, self.active_count(), self.exchange_loss < 0.01);
             self.table
                 .counters
                 .query_window
@@ -564,10 +603,25 @@ impl<'a> QueryLoop<'a> {
                 wake = wake.min(t);
             }
             // Publishing happens while the queries just sent are on the air, not between a
-            // reply and the next query.
-            if Instant::now() >= next_publish {
+            // reply and the next query. Samples wait at most `FLUSH_AFTER` in the batch, and
+            // go out at once when the loop is about to wait longer than that (a shared radio:
+            // the next reply is hundreds of microseconds away); when replies come back to back
+            // (loopback, many nodes) they are published in batches, which costs less CPU.
+            // The statistics tick and the skeleton: once per interval.
+            let now = Instant::now();
+            if now >= next_publish {
                 self.publish_tick(&mut next_publish, period);
+                batch_since = None;
                 wake = wake.min(next_publish);
+            } else if self.batch.count > 0 {
+                let since = *batch_since.get_or_insert(now);
+                if now >= since + FLUSH_AFTER || wake.saturating_duration_since(now) >= FLUSH_AFTER
+                {
+                    self.flush();
+                    batch_since = None;
+                } else {
+                    wake = wake.min(since + FLUSH_AFTER);
+                }
             }
             self.receive_one_until(wake);
         }
@@ -581,8 +635,20 @@ impl<'a> QueryLoop<'a> {
         if Instant::now() > *next_publish + period * 10 {
             *next_publish = Instant::now() + period;
         }
-        self.flush();
+        self.flush_and_notify();
         self.publish_skeleton();
+    }
+
+    /// Every `LOSS_BLOCK` queries: the fraction of them that got no reply, smoothed.
+    fn update_loss(&mut self) {
+        let (asked, answered) = self.loss_mark;
+        let n = self.asked - asked;
+        if n >= LOSS_BLOCK {
+            let got = self.answered.saturating_sub(answered).min(n);
+            let lost = 1.0 - got as f64 / n as f64;
+            self.exchange_loss = 0.5 * self.exchange_loss + 0.5 * lost;
+            self.loss_mark = (self.asked, self.answered);
+        }
     }
 
     fn active_count(&self) -> usize {
@@ -645,6 +711,7 @@ impl<'a> QueryLoop<'a> {
         // Stamp before sending: on loopback the reply can be queued before send_to returns.
         let now = Instant::now();
         if self.socket.send_to(&[0u8], SocketAddr::V4(to)).is_ok() {
+            self.asked += 1;
             s.sent_at = Some(now);
             s.last_query = Some(now);
             self.table.slots[i].queries.fetch_add(1, Ordering::Relaxed);
@@ -789,10 +856,11 @@ impl<'a> QueryLoop<'a> {
             return;
         };
         let receive_time_ns = unix_ns();
-        let rtt_us = self.slots[i]
-            .sent_at
-            .take()
-            .map_or(0, |t| now.duration_since(t).as_micros() as u32);
+        let sent = self.slots[i].sent_at.take();
+        if sent.is_some() {
+            self.answered += 1;
+        }
+        let rtt_us = sent.map_or(0, |t| now.duration_since(t).as_micros() as u32);
         let solicited = rtt_us > 0 || self.cfg.strategy != Strategy::Passive;
         let before = self.slots[i].decoder.stats();
         let mut pending = NodeSample {
@@ -910,34 +978,65 @@ impl<'a> QueryLoop<'a> {
                     self.table,
                     &mut self.batch,
                     &mut self.batch_no,
+                    &mut self.last_notify,
+                    false,
                 );
                 let _ = self.batch.push(sample);
             }
         }
     }
 
+    /// Publishes the batch; listeners are woken at most every `NOTIFY_EVERY`.
     fn flush(&mut self) {
         Self::flush_batch(
             &self.samples,
             self.table,
             &mut self.batch,
             &mut self.batch_no,
+            &mut self.last_notify,
+            false,
         );
     }
 
+    /// Publishes the batch and wakes the listeners (the publishing tick).
+    fn flush_and_notify(&mut self) {
+        Self::flush_batch(
+            &self.samples,
+            self.table,
+            &mut self.batch,
+            &mut self.batch_no,
+            &mut self.last_notify,
+            true,
+        );
+    }
+
+    /// Publishes `batch`. Waking the listeners is a system call and a context switch for each
+    /// subscriber that waits, so when batches go out back to back (tens of thousands a
+    /// second) they are woken at most every `NOTIFY_EVERY`, and at every publishing tick
+    /// (`force`): a woken subscriber takes every batch waiting for it.
     fn flush_batch(
         samples: &Publishing<NodeSamples>,
         table: &Table,
         batch: &mut NodeSamples,
         batch_no: &mut u64,
+        last_notify: &mut Instant,
+        force: bool,
     ) {
+        let now = Instant::now();
+        let notify = force || now >= *last_notify + NOTIFY_EVERY;
+        if notify {
+            *last_notify = now;
+        }
         if batch.count == 0 {
+            if notify {
+                samples.notify();
+            }
             return;
         }
         batch.batch = *batch_no;
         batch.publish_time_ns = unix_ns();
         let count = u64::from(batch.count);
-        match samples.send_with(|b| *b = *batch) {
+        match samples.send_with_notify(|b| *b = *batch, notify) {
             Ok(()) => {
                 table
                     .counters
@@ -1041,7 +1140,12 @@ mod tests {
 
     /// Runs the window against a channel whose reply rate for window `w` at simulated time
     /// `t` (s) is `rate(w, t)`, in 100 µs steps; returns the window used at each millisecond.
-    fn drive(rate: impl Fn(usize, f64) -> f64, nodes: usize, seconds: f64) -> Vec<usize> {
+    fn drive(
+        rate: impl Fn(usize, f64) -> f64,
+        nodes: usize,
+        lossless: bool,
+        seconds: f64,
+    ) -> Vec<usize> {
         let t0 = Instant::now();
         let mut window = Window::new(true);
         let mut credit = 0.0;
@@ -1049,7 +1153,7 @@ mod tests {
         let steps = (seconds * 1e4) as usize;
         for step in 0..steps {
             let t = step as f64 * 1e-4;
-            let w = window.current(t0 + Duration::from_secs_f64(t), nodes);
+            let w = window.current(t0 + Duration::from_secs_f64(t), nodes, lossless);
             credit += rate(w, t) * 1e-4;
             while credit >= 1.0 {
                 window.success();
@@ -1065,7 +1169,7 @@ mod tests {
     #[test]
     fn a_shared_medium_gets_one_query_at_a_time_and_bad_windows_are_left_quickly() {
         // Radio: overlapping exchanges collide.
-        let used = drive(|w, _| if w == 1 { 2300.0 } else { 300.0 }, 17, 3.0);
+        let used = drive(|w, _| if w == 1 { 2300.0 } else { 300.0 }, 17, false, 3.0);
         assert_eq!(*used.last().unwrap(), 1);
         // Larger windows are tried for a quarter epoch at most, then never again.
         let large = used.iter().filter(|&&w| w > 1).count();
@@ -1073,19 +1177,31 @@ mod tests {
     }
 
     #[test]
-    fn a_flat_medium_keeps_the_smallest_window_until_it_stops_keeping_up() {
-        // Switched network, 32 nodes at the 1 kHz cap: every window reaches 32000/s, until
-        // at 2 s the machine gets busy and one query at a time manages only 27000/s.
-        let rate = |w: usize, t: f64| {
-            if w == 1 && t > 2.0 {
-                27_000.0
-            } else {
-                32_000.0
-            }
+    fn a_lossy_flat_medium_keeps_the_smallest_window_until_it_stops_keeping_up() {
+        // 32 nodes: every window reaches 26000/s (a fifth of the exchanges lost), until at
+        // 2 s one query at a time manages only 21000/s. A measurement around the best
+        // follows, and climbs while the top window is clearly better.
+        let rate = |w: usize, t: f64| match w {
+            1 if t > 2.0 => 21_000.0,
+            2 if t > 2.0 => 23_000.0,
+            _ => 26_000.0,
         };
-        let used = drive(rate, 32, 5.0);
+        let used = drive(rate, 32, false, 6.0);
         assert_eq!(used[1900], 1);
-        assert!(*used.last().unwrap() > 1);
+        assert_eq!(*used.last().unwrap(), 4);
+    }
+
+    #[test]
+    fn a_lossless_medium_gets_the_largest_window_that_is_as_good() {
+        let used = drive(|_, _| 32_000.0, 32, true, 3.0);
+        assert_eq!(*used.last().unwrap(), 32);
+        let used = drive(
+            |w, _| if w > 8 { 30_000.0 } else { 32_000.0 },
+            32,
+            true,
+            3.0,
+        );
+        assert_eq!(*used.last().unwrap(), 8);
     }
 
     #[test]
@@ -1095,12 +1211,12 @@ mod tests {
         // Hold window 1 after measuring a flat curve.
         let mut t = t0;
         for _ in 0..20_000 {
-            window.current(t, 4);
+            window.current(t, 4, false);
             window.success();
             t += Duration::from_micros(100);
         }
         assert!(window.measuring.is_none());
-        window.current(t, 5);
+        window.current(t, 5, false);
         assert_eq!(window.measuring, Some(0));
         assert_eq!(window.last, last_candidate(5));
     }
@@ -1108,6 +1224,6 @@ mod tests {
     #[test]
     fn sequential_never_opens_the_window() {
         let mut window = Window::new(false);
-        assert_eq!(window.current(Instant::now(), 32), 1);
+        assert_eq!(window.current(Instant::now(), 32, true), 1);
     }
 }

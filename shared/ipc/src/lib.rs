@@ -383,12 +383,28 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Publishing<T> {
     where
         T: bytemuck::Zeroable,
     {
+        self.send_with_notify(fill, true)
+    }
+
+    /// As [`Publishing::send_with`], waking the listeners only with `notify` (a publisher
+    /// that sends in bursts wakes them once per burst: see [`Publishing::notify`]).
+    pub fn send_with_notify(&self, fill: impl FnOnce(&mut T), notify: bool) -> Result<(), IpcError>
+    where
+        T: bytemuck::Zeroable,
+    {
         let sample = self.publisher.loan_uninit().map_err(|e| err("loan")(&e))?;
         let mut sample = sample.write_payload(T::zeroed());
         fill(sample.payload_mut());
         sample.send().map_err(|e| err("send")(&e))?;
-        let _ = self.notifier.notify();
+        if notify {
+            self.notify();
+        }
         Ok(())
+    }
+
+    /// Wakes the listeners: a woken subscriber takes every sample waiting for it.
+    pub fn notify(&self) {
+        let _ = self.notifier.notify();
     }
 }
 
