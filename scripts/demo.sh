@@ -35,7 +35,7 @@ pids+=($!)
 sleep 1.5
 height=$(sed -n 's/.*"body_height_m": *\([0-9.]*\).*/\1/p' "$out/truth.json")
 "$bin/flextrack-calib" run --auto --height "$height" --out "$out/calibration.json"
-"$bin/flextrack-record" --bvh "$out/session.bvh" --csv "$out/nodes.csv" --raw "$out/session.raw" --quiet &
+"$bin/flextrack-record" --bvh "$out/session.bvh" --bvh-rate 120 --csv "$out/nodes.csv" --raw "$out/session.raw" --quiet &
 pids+=($!)
 echo
 echo "demo: the skeleton is live at http://$view/ (30 Hz), recording to $out/"
