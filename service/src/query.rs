@@ -23,8 +23,8 @@ use std::sync::mpsc::{Receiver, SyncSender};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The adaptive strategy's window: epochs of `EPOCH` at windows 1, 2, 4, ... and finally
-/// every active node (what in-flight does), then the best for `HOLD`, then measure again. No
-/// allocation: a fixed array of candidates.
+/// every active node (what in-flight does), then the best, checked every `CHECK` and measured
+/// again around it on a drop or after `HOLD`. No allocation: a fixed array of candidates.
 struct Window {
     adaptive: bool,
     /// Index of the candidate being measured, or `None` when holding the best.
@@ -49,8 +49,8 @@ const EPOCH: Duration = Duration::from_millis(200);
 /// While holding, the rate is checked over this span (longer than an epoch: less noise).
 const CHECK: Duration = Duration::from_secs(1);
 const HOLD: Duration = Duration::from_secs(20);
-/// While holding, an epoch below this fraction of the best window's measured rate starts a
-/// new measurement.
+/// While holding, a `CHECK` span below this fraction of the best window's measured rate
+/// starts a new measurement.
 const DROP: f64 = 0.9;
 /// Windows whose rates differ by less than this fraction count as equally good.
 const TIE: f64 = 0.02;
