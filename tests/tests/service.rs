@@ -231,7 +231,14 @@ fn a_subscriber_receives_every_sample_in_order() {
 
 #[test]
 fn a_stopped_subscriber_does_not_slow_another() {
-    let rig = Rig::start("sigstop", 17, |_| {});
+    // Round robin: its rate is set by the 1 ms tick, not by how much CPU the machine has left
+    // (a running subscriber and the other tests compete for it), so a change is coupling.
+    let rig = Rig::start_with(
+        "sigstop",
+        17,
+        |_| {},
+        |s| s.strategy = flextrack_service::query::Strategy::RoundRobin,
+    );
     let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
     let sub = ipc.node_samples_subscriber().unwrap();
     let other = ChildGuard::spawn(
