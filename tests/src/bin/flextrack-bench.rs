@@ -54,6 +54,12 @@ enum Cmd {
         nodes: usize,
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
+        /// Channel model: none (plain loopback), wifi, wifi-degraded.
+        #[arg(long, default_value = "none")]
+        channel: String,
+        /// Query strategy of the service.
+        #[arg(long, default_value = "adaptive")]
+        strategy: String,
     },
     /// Classification time of a 17-node calibration (features, scores, assignment, strapping).
     Calibration {
@@ -222,6 +228,23 @@ fn measure(
     })
 }
 
+/// The channel models the benches run: none (plain loopback), wifi, wifi-degraded.
+fn channel_params(name: &str) -> anyhow::Result<Option<flextrack_sim::channel::ChannelParams>> {
+    use flextrack_sim::channel::ChannelParams;
+    Ok(match name {
+        "none" => None,
+        "wifi" => Some(ChannelParams::wifi()),
+        // A worse room: a third of the packets lost, nodes three times slower to answer.
+        "wifi-degraded" => Some(ChannelParams {
+            loss: 0.3,
+            proc_delay_us: 300.0,
+            proc_jitter_us: 75.0,
+            ..ChannelParams::wifi()
+        }),
+        other => anyhow::bail!("unknown channel {other:?} (none, wifi, wifi-degraded)"),
+    })
+}
+
 fn acquisition(
     nodes: &[usize],
     strategies: &[String],
@@ -256,18 +279,7 @@ fn acquisition(
     let loopback_rtt = 1e6 / (base.per_node * 32.0);
     println!("one exchange on plain loopback (sequential, 32 nodes): {loopback_rtt:.1} us");
     for ch in channels {
-        let params = match ch.as_str() {
-            "none" => None,
-            "wifi" => Some(ChannelParams::wifi()),
-            // A worse room: a third of the packets lost, nodes three times slower to answer.
-            "wifi-degraded" => Some(ChannelParams {
-                loss: 0.3,
-                proc_delay_us: 300.0,
-                proc_jitter_us: 75.0,
-                ..ChannelParams::wifi()
-            }),
-            other => anyhow::bail!("unknown channel {other:?}"),
-        };
+        let params = channel_params(ch)?;
         for name in strategies {
             let strat = strategy(name)?;
             for &n in nodes {
@@ -346,9 +358,16 @@ fn acquisition(
     Ok(json!({"acquisition": rows, "auto_send": auto_rows, "loopback_exchange_us": loopback_rtt}))
 }
 
-fn latency(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
+fn latency(
+    nodes: usize,
+    seconds: f64,
+    channel: &str,
+    strat: Strategy,
+) -> anyhow::Result<serde_json::Value> {
+    let params = channel_params(channel)?;
     println!(
-        "latency: node reply received by the service -> visible to a subscriber in another thread"
+        "latency: node reply received by the service -> visible to a subscriber in another thread ({nodes} nodes, {}, channel {channel})",
+        strat.name()
     );
     println!(
         "{:<10} {:<10} {:>9} {:>9} {:>9} {:>8}",
@@ -357,10 +376,23 @@ fn latency(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
     let mut rows = Vec::new();
     for mode in ["busy-poll", "waitset"] {
         let u = unique("bench-lat");
-        let emu = flextrack_sim::Emulator::start(&u.sim(nodes))?;
-        let svc = InProcessService::start(u.service());
+        let emu = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
+            channel: params,
+            ..u.sim(nodes)
+        })?;
+        let mut cfg = u.service();
+        cfg.strategy = strat;
+        if params.is_some() {
+            // As in `acquisition`: probe the nodes' address pool, not the whole /24.
+            cfg.scan[0].prefix = if nodes <= 30 { 27 } else { 26 };
+        }
+        let svc = InProcessService::start(cfg);
         let ipc = Ipc::new(&u.topics, "bench")?;
-        std::thread::sleep(Duration::from_millis(1500));
+        std::thread::sleep(Duration::from_millis(if params.is_some() {
+            4000
+        } else {
+            1500
+        }));
         let cal = emu.truth.calibration();
         ipc.send_calibration(&cal.to_request()?, Duration::from_secs(2))?
             .context("the service did not answer the calibration")?;
@@ -544,7 +576,12 @@ fn main() -> anyhow::Result<()> {
             auto_send_hz,
             seconds,
         } => acquisition(&nodes, &strategies, &channels, &auto_send_hz, seconds)?,
-        Cmd::Latency { nodes, seconds } => latency(nodes, seconds)?,
+        Cmd::Latency {
+            nodes,
+            seconds,
+            channel,
+            strategy: strat,
+        } => latency(nodes, seconds, &channel, strategy(&strat)?)?,
         Cmd::Loop { nodes, seconds } => loop_bench(nodes, seconds)?,
         Cmd::Calibration { sessions } => calibration(sessions)?,
     };
