@@ -635,7 +635,7 @@ impl<'a> QueryLoop<'a> {
         if Instant::now() > *next_publish + period * 10 {
             *next_publish = Instant::now() + period;
         }
-        self.flush_and_notify();
+        self.flush_with(true);
         self.publish_skeleton();
     }
 
@@ -988,25 +988,18 @@ impl<'a> QueryLoop<'a> {
 
     /// Publishes the batch; listeners are woken at most every `NOTIFY_EVERY`.
     fn flush(&mut self) {
-        Self::flush_batch(
-            &self.samples,
-            self.table,
-            &mut self.batch,
-            &mut self.batch_no,
-            &mut self.last_notify,
-            false,
-        );
+        self.flush_with(false);
     }
 
-    /// Publishes the batch and wakes the listeners (the publishing tick).
-    fn flush_and_notify(&mut self) {
+    /// Publishes the batch; with `force` (the publishing tick) the listeners are woken too.
+    fn flush_with(&mut self, force: bool) {
         Self::flush_batch(
             &self.samples,
             self.table,
             &mut self.batch,
             &mut self.batch_no,
             &mut self.last_notify,
-            true,
+            force,
         );
     }
 
