@@ -28,12 +28,8 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = match flextrack_ipc::stop_on_signals() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("flextrack-dump: error: installing the Ctrl-C handler: {e}");
-            return ExitCode::FAILURE;
-        }
+    let Some(stop) = flextrack_ipc::stop_on_signals_or_report("flextrack-dump") else {
+        return ExitCode::FAILURE;
     };
     let cfg = DumpConfig {
         topics: flextrack_ipc::topics_or_default(cli.topics.as_deref()),

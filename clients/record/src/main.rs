@@ -40,12 +40,8 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = match flextrack_ipc::stop_on_signals() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("flextrack-record: error: {e}");
-            return ExitCode::FAILURE;
-        }
+    let Some(stop) = flextrack_ipc::stop_on_signals_or_report("flextrack-record") else {
+        return ExitCode::FAILURE;
     };
     if let Some(d) = cli.duration
         && !(d > 0.0 && d.is_finite())

@@ -20,12 +20,8 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = match flextrack_ipc::stop_on_signals() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("flextrack-view: error: {e}");
-            return ExitCode::FAILURE;
-        }
+    let Some(stop) = flextrack_ipc::stop_on_signals_or_report("flextrack-view") else {
+        return ExitCode::FAILURE;
     };
     let cfg = ViewConfig {
         topics: flextrack_ipc::topics_or_default(cli.topics.as_deref()),

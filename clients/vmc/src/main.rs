@@ -27,12 +27,8 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let stop = match flextrack_ipc::stop_on_signals() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("flextrack-vmc: error: {e}");
-            return ExitCode::FAILURE;
-        }
+    let Some(stop) = flextrack_ipc::stop_on_signals_or_report("flextrack-vmc") else {
+        return ExitCode::FAILURE;
     };
     if !(cli.rate > 0.0 && cli.rate.is_finite()) {
         eprintln!(

@@ -449,6 +449,20 @@ pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>
     Ok(stop)
 }
 
+/// [`stop_on_signals`] for a program's `main`: when the handler cannot be installed, says so
+/// on stderr as `program: error: …` and returns `None` (the caller exits with failure).
+pub fn stop_on_signals_or_report(
+    program: &str,
+) -> Option<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    match stop_on_signals() {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!("{program}: error: installing the Ctrl-C handler: {e}");
+            None
+        }
+    }
+}
+
 /// The topics a client's `--topics PREFIX` names, else [`default_topics`].
 pub fn topics_or_default(prefix: Option<&str>) -> Topics {
     prefix.map(Topics::new).unwrap_or_else(default_topics)
