@@ -242,3 +242,37 @@ pub fn eventually<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Opt
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// Joints and frames of a BVH file as Python's `bvh` package reads it (an independent reader).
+/// `None` when the package is missing outside CI (`scripts/test.sh` installs it); in CI, or on
+/// any other failure, the test fails.
+pub fn python_bvh(path: &std::path::Path) -> Option<(usize, usize)> {
+    let script = "import sys\nfrom bvh import Bvh\nm = Bvh(open(sys.argv[1]).read())\nprint(len(m.get_joints_names()), m.nframes)\n";
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(path)
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        if err.contains("No module named") && std::env::var_os("CI").is_none() {
+            eprintln!(
+                "python bvh module missing: skipping the independent reader (scripts/test.sh installs it)"
+            );
+            return None;
+        }
+        panic!("python bvh failed: {err}");
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut it = text.split_whitespace().map(|v| v.parse::<usize>().unwrap());
+    Some((it.next()?, it.next()?))
+}
+
+/// The emulator's time (s since its start) at a Unix timestamp the service wrote (ns).
+pub fn emulator_time(emu: &Emulator, unix_ns: u64) -> f64 {
+    let now_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    emu.now() - now_ns.saturating_sub(unix_ns) as f64 / 1e9
+}

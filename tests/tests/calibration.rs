@@ -12,7 +12,7 @@ use flextrack_ipc::Ipc;
 use flextrack_shared::body::Segment;
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_sim::follow::Reactions;
-use flextrack_tests::{InProcessService, unique};
+use flextrack_tests::{InProcessService, emulator_time, unique};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
@@ -95,13 +95,7 @@ fn calibration_binds_every_node_and_drives_the_skeleton() {
     let f = frames
         .last()
         .expect("skeleton frames after the calibration");
-    let t_frame = emu.now()
-        - (std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_nanos() as u64
-            - f.time_ns) as f64
-            / 1e9;
+    let t_frame = emulator_time(&emu, f.time_ns);
     let mut errors = Vec::new();
     for seg in Segment::ALL {
         let p = f.segment(seg);

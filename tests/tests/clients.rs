@@ -17,8 +17,8 @@ use flextrack_shared::bvh::{Bvh, SkeletonBvh, Units};
 use flextrack_shared::frame::NodeSample;
 use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
 use flextrack_shared::rawlog;
-use flextrack_tests::{ChildGuard, Rig, bin, eventually, unique};
-use std::path::{Path, PathBuf};
+use flextrack_tests::{ChildGuard, Rig, bin, emulator_time, eventually, python_bvh, unique};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
@@ -52,29 +52,6 @@ fn calibrate(rig: &Rig) -> Ipc {
         .expect("answer");
     assert_eq!(r.accepted, 1, "{}", r.reason());
     ipc
-}
-
-fn python_bvh(path: &Path) -> Option<(usize, usize)> {
-    let script = "import sys\nfrom bvh import Bvh\nm = Bvh(open(sys.argv[1]).read())\nprint(len(m.get_joints_names()), m.nframes)\n";
-    let out = Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(path)
-        .output()
-        .ok()?;
-    if !out.status.success() {
-        let err = String::from_utf8_lossy(&out.stderr);
-        if err.contains("No module named") && std::env::var_os("CI").is_none() {
-            eprintln!(
-                "python bvh module missing: skipping the independent reader (scripts/test.sh installs it)"
-            );
-            return None;
-        }
-        panic!("python bvh failed: {err}");
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut it = text.split_whitespace().map(|v| v.parse::<usize>().unwrap());
-    Some((it.next()?, it.next()?))
 }
 
 #[test]
@@ -486,12 +463,6 @@ fn bvh_motion_file_is_reproduced() {
         .collect();
     let writer = SkeletonBvh::new(&body, Units::Centimetres, rec.frame_time);
     let face = flextrack_shared::math::yaw_rotation(-rig.emulator.truth.heading_deg.to_radians());
-    let now_unix = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as f64
-        / 1e9;
-    let now_emu = rig.emulator.now();
     let mut worst: f64 = 0.0;
     let mut sum = 0.0;
     let mut n = 0.0;
@@ -503,7 +474,7 @@ fn bvh_motion_file_is_reproduced() {
                 .parse::<f64>()
                 .unwrap()
                 / 1e6;
-            let t_emu = now_emu - (now_unix - t_ns / 1e9) - age;
+            let t_emu = emulator_time(&rig.emulator, t_ns as u64) - age;
             let truth = face * rig.emulator.performer.sample(t_emu).world_from_segment[seg.index()];
             let e = angle_between(&rot[seg.index()], &truth).to_degrees();
             worst = worst.max(e);

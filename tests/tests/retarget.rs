@@ -11,6 +11,7 @@ use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
 use flextrack_shared::bvh::{Bvh, BvhAxes, SkeletonBvh, Units};
 use flextrack_shared::math::Rotation;
 use flextrack_sim::pose::{Gesture, GestureShape, gesture_pose};
+use flextrack_tests::python_bvh;
 use nalgebra::Point3;
 
 /// A rig as BVH text: (name, parent, offset, channels), end sites on leaves.
@@ -286,27 +287,6 @@ fn a_rig_without_legs_is_a_clear_error() {
         RetargetError::MissingLimbs(vec![Segment::LeftUpperLeg, Segment::RightUpperLeg])
     );
     assert!(err.to_string().contains("upper legs"));
-}
-
-fn python_bvh(path: &std::path::Path) -> Option<(usize, usize)> {
-    let script = "import sys\nfrom bvh import Bvh\nm = Bvh(open(sys.argv[1]).read())\nprint(len(m.get_joints_names()), m.nframes)\n";
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(path)
-        .output()
-        .ok()?;
-    if !out.status.success() {
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            err.contains("No module named") && std::env::var_os("CI").is_none(),
-            "python bvh failed: {err}"
-        );
-        return None;
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut it = text.split_whitespace().map(|v| v.parse::<usize>().unwrap());
-    Some((it.next()?, it.next()?))
 }
 
 #[test]

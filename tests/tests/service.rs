@@ -21,7 +21,7 @@ use flextrack_shared::frame::{NodeAddr, NodeSample, Statistics, TableEvent, tabl
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_shared::wire::Frame;
 use flextrack_sim::Motion;
-use flextrack_tests::{ChildGuard, Rig, bin, eventually, unique};
+use flextrack_tests::{ChildGuard, Rig, bin, emulator_time, eventually, unique};
 use std::collections::{HashMap, HashSet};
 use std::net::{SocketAddrV4, UdpSocket};
 use std::process::{Command, Stdio};
@@ -88,15 +88,7 @@ fn stale_nodes_leave_and_come_back() {
             .count()
             >= 2
     });
-    let at = |e: &TableEvent| {
-        rig.emulator.epoch.elapsed().as_secs_f64() - {
-            let now_ns = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .unwrap()
-                .as_nanos() as u64;
-            (now_ns - e.time_ns) as f64 / 1e9
-        }
-    };
+    let at = |e: &TableEvent| emulator_time(&rig.emulator, e.time_ns);
     let mine: Vec<(u8, f64)> = got
         .iter()
         .filter(|e| e.addr.to_string() == node3)
@@ -322,13 +314,7 @@ fn calibration_over_request_response_drives_the_skeleton() {
         .collect();
     assert!(frames.len() > 20, "{} skeleton frames", frames.len());
     let f = frames.last().unwrap();
-    let t_frame = rig.emulator.now()
-        - (std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_nanos() as u64
-            - f.time_ns) as f64
-            / 1e9;
+    let t_frame = emulator_time(&rig.emulator, f.time_ns);
     for seg in Segment::ALL {
         let p = f.segment(seg);
         assert_eq!(p.valid, 1, "{seg}");
