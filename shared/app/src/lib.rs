@@ -57,8 +57,22 @@ where
     C: clap::Parser,
     E: Into<Box<dyn Error + Send + Sync + 'static>>,
 {
+    main_with_log(program, "info", run)
+}
+
+/// As [`main_with`], with another default log filter (`RUST_LOG` still wins), e.g.
+/// `info,zenoh=error` for a program whose libraries log every retry.
+pub fn main_with_log<C, E>(
+    program: &str,
+    default_filter: &str,
+    run: impl FnOnce(C, StopFlag) -> Result<(), E>,
+) -> ExitCode
+where
+    C: clap::Parser,
+    E: Into<Box<dyn Error + Send + Sync + 'static>>,
+{
     let cli = C::parse();
-    init_tracing("info");
+    init_tracing(default_filter);
     let stop = match stop_on_signals() {
         Ok(s) => s,
         Err(e) => {

@@ -1,0 +1,317 @@
+//! The capture host's side: iceoryx2 topics out to Zenoh; prompts and queries back in.
+
+use crate::{
+    Attachment, BridgeError, Query, Topic, WireValue, check_endpoint, check_prefix, encoding_of,
+    key, peer_count, zenoh_config, zerr,
+};
+use flextrack_ipc::{Ipc, Publishing, Subscribing};
+use flextrack_shared::frame::{
+    CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, NodeCommandResponse,
+    Topics,
+};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+/// What `flextrack-bridge export` does.
+#[derive(Debug, Clone)]
+pub struct ExportConfig {
+    /// The local topics to export.
+    pub topics: Topics,
+    /// Zenoh endpoints to listen on, `tcp/ADDR:PORT`.
+    pub listen: Vec<String>,
+    /// Extra endpoints to connect to (another peer or a router), usually none.
+    pub connect: Vec<String>,
+    /// How long a forwarded request waits for the local service.
+    pub request_timeout: Duration,
+    /// Progress line every this long (zero: none).
+    pub report_every: Duration,
+}
+
+/// What an export run carried.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ExportSummary {
+    /// Samples published to Zenoh, per [`Topic::FORWARD`] topic.
+    pub published: [u64; 6],
+    /// Prompts carried back into the local iceoryx2.
+    pub prompts_in: u64,
+    /// Requests forwarded to the local service.
+    pub requests: u64,
+    /// Samples from Zenoh that were refused (wrong type, wrong length).
+    pub refused: u64,
+}
+
+struct Forward<T: WireValue + 'static> {
+    sub: Subscribing<T>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    seq: u64,
+}
+
+impl<T: WireValue + 'static> Forward<T> {
+    fn new(
+        session: &zenoh::Session,
+        prefix: &str,
+        topic: Topic,
+        sub: Subscribing<T>,
+    ) -> Result<Forward<T>, BridgeError> {
+        let k = key(prefix, topic.suffix());
+        // Node samples and skeleton frames are the stream: sent at once (express), and a slow
+        // link holds the exporter back (Block) rather than dropping inside Zenoh; what the
+        // exporter's own iceoryx2 buffer then loses shows as a gap on the far side.
+        let publisher = session
+            .declare_publisher(k.clone())
+            .encoding(encoding_of(topic.type_name()))
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(zerr(format!("publisher on {k}")))?;
+        Ok(Forward {
+            sub,
+            publisher,
+            seq: 0,
+        })
+    }
+
+    /// Sends every sample waiting; returns how many.
+    fn drain(&mut self, epoch: u64) -> Result<u64, BridgeError> {
+        let mut n = 0;
+        while let Some(v) = self.sub.try_receive()? {
+            let att = Attachment {
+                epoch,
+                seq: self.seq,
+            };
+            self.seq += 1;
+            // A send fails only when the session is closing.
+            if let Err(e) = self
+                .publisher
+                .put(v.wire_bytes().to_vec())
+                .attachment(att.to_bytes().to_vec())
+                .wait()
+            {
+                tracing::debug!("put: {e}");
+            }
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Runs the exporter until `stop`.
+pub fn export(cfg: &ExportConfig, stop: &AtomicBool) -> Result<ExportSummary, BridgeError> {
+    let prefix = cfg.topics.prefix().to_owned();
+    check_prefix(&prefix)?;
+    for e in cfg.listen.iter().chain(&cfg.connect) {
+        check_endpoint(e)?;
+    }
+    let session = zenoh::open(zenoh_config(&cfg.listen, &cfg.connect)?)
+        .wait()
+        .map_err(zerr(format!("listening on {}", cfg.listen.join(", "))))?;
+    let epoch = flextrack_app::unix_ns();
+    tracing::info!(
+        "exporting {prefix}/* as {}/* on {} (epoch {epoch})",
+        key(&prefix, "").trim_end_matches('/'),
+        cfg.listen.join(", ")
+    );
+
+    let ipc = Ipc::new(&cfg.topics, "bridge-export")?;
+    let mut samples = Forward::new(
+        &session,
+        &prefix,
+        Topic::NodeSamples,
+        ipc.node_samples_subscriber()?,
+    )?;
+    let mut skeleton = Forward::new(
+        &session,
+        &prefix,
+        Topic::Skeleton,
+        ipc.skeleton_subscriber()?,
+    )?;
+    let mut events = Forward::new(
+        &session,
+        &prefix,
+        Topic::TableEvents,
+        ipc.table_events_subscriber()?,
+    )?;
+    let mut stats = Forward::new(
+        &session,
+        &prefix,
+        Topic::Statistics,
+        ipc.statistics_subscriber()?,
+    )?;
+    let mut current = Forward::new(
+        &session,
+        &prefix,
+        Topic::CalibrationCurrent,
+        ipc.calibration_current_subscriber()?,
+    )?;
+    let mut rig = Forward::new(&session, &prefix, Topic::Rig, ipc.rig_subscriber()?)?;
+
+    // Prompts from a calibration run on another host, into the local iceoryx2.
+    let prompts_out: Publishing<CalibrationPrompt> = ipc.prompts_publisher()?;
+    let prompts_key = key(&prefix, Topic::Prompts.suffix());
+    let prompts_in = session
+        .declare_subscriber(prompts_key.clone())
+        .wait()
+        .map_err(zerr(format!("subscriber on {prompts_key}")))?;
+
+    let mut summary = ExportSummary::default();
+    let requests = std::thread::scope(|scope| -> Result<u64, BridgeError> {
+        let forwarder = scope.spawn(|| forward_requests(cfg, &session, stop));
+        let mut peers = 0;
+        let mut last_check = Instant::now();
+        let mut last_report = Instant::now();
+        let mut since_report = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            samples.sub.wait(Duration::from_millis(2));
+            let n = samples.drain(epoch)?;
+            since_report += n;
+            summary.published[0] += n;
+            summary.published[1] += skeleton.drain(epoch)?;
+            summary.published[2] += events.drain(epoch)?;
+            summary.published[3] += stats.drain(epoch)?;
+            summary.published[4] += current.drain(epoch)?;
+            summary.published[5] += rig.drain(epoch)?;
+            while let Ok(Some(s)) = prompts_in.try_recv() {
+                match CalibrationPrompt::from_wire(&s.payload().to_bytes()) {
+                    Some(p) => {
+                        let _ = prompts_out.send_copy(p);
+                        summary.prompts_in += 1;
+                    }
+                    None => {
+                        summary.refused += 1;
+                        tracing::warn!(
+                            "refused a prompt of {} bytes from {prompts_key} (a {} is {} bytes)",
+                            s.payload().len(),
+                            Topic::Prompts.type_name(),
+                            std::mem::size_of::<CalibrationPrompt>()
+                        );
+                    }
+                }
+            }
+            if last_check.elapsed() >= Duration::from_millis(250) {
+                last_check = Instant::now();
+                let now = peer_count(&session);
+                if now != peers {
+                    tracing::info!("{now} peer(s) connected");
+                    peers = now;
+                }
+                ipc.cleanup_dead_nodes();
+                // Late subscribers on the calibration-in-force topic get its history.
+                prompts_out.update_connections();
+            }
+            if !cfg.report_every.is_zero() && last_report.elapsed() >= cfg.report_every {
+                let dt = last_report.elapsed().as_secs_f64();
+                last_report = Instant::now();
+                tracing::info!(
+                    "{:.0} node-sample batches/s to {peers} peer(s); {} skeleton frames in all",
+                    since_report as f64 / dt,
+                    summary.published[1]
+                );
+                since_report = 0;
+            }
+        }
+        forwarder.join().unwrap_or(Ok(0))
+    })?;
+    summary.requests = requests;
+    Ok(summary)
+}
+
+/// Answers the importers' calibration and node-control queries through the local service.
+fn forward_requests(
+    cfg: &ExportConfig,
+    session: &zenoh::Session,
+    stop: &AtomicBool,
+) -> Result<u64, BridgeError> {
+    let prefix = cfg.topics.prefix();
+    let ipc = Ipc::new(&cfg.topics, "bridge-export-requests")?;
+    let cal_key = key(prefix, Query::Calibration.suffix());
+    let ctl_key = key(prefix, Query::NodeControl.suffix());
+    let cal = session
+        .declare_queryable(cal_key.clone())
+        .wait()
+        .map_err(zerr(format!("queryable on {cal_key}")))?;
+    let ctl = session
+        .declare_queryable(ctl_key.clone())
+        .wait()
+        .map_err(zerr(format!("queryable on {ctl_key}")))?;
+    let mut n = 0;
+    while !stop.load(Ordering::Relaxed) {
+        let mut idle = true;
+        while let Ok(Some(q)) = cal.try_recv() {
+            idle = false;
+            n += 1;
+            let bytes = q
+                .payload()
+                .map(|p| p.to_bytes().to_vec())
+                .unwrap_or_default();
+            let resp = match CalibrationRequest::from_wire(&bytes) {
+                None => CalibrationResponse::new(
+                    false,
+                    0,
+                    &format!(
+                        "the bridge refused a request of {} bytes (a {} is {} bytes)",
+                        bytes.len(),
+                        Query::Calibration.request_type(),
+                        std::mem::size_of::<CalibrationRequest>()
+                    ),
+                ),
+                Some(req) => match ipc.send_calibration(&req, cfg.request_timeout) {
+                    Ok(Some(r)) => r,
+                    Ok(None) => CalibrationResponse::new(
+                        false,
+                        0,
+                        &format!(
+                            "no flextrack service answered on {} of the capture host",
+                            cfg.topics.calibration()
+                        ),
+                    ),
+                    Err(e) => CalibrationResponse::new(false, 0, &e.to_string()),
+                },
+            };
+            reply(&q, &cal_key, Query::Calibration, resp.wire_bytes());
+        }
+        while let Ok(Some(q)) = ctl.try_recv() {
+            idle = false;
+            n += 1;
+            let bytes = q
+                .payload()
+                .map(|p| p.to_bytes().to_vec())
+                .unwrap_or_default();
+            let refused = |msg: &str| {
+                let mut r = NodeCommandResponse::default();
+                r.refused = 1;
+                flextrack_shared::frame::put_text(&mut r.message, msg);
+                r
+            };
+            let resp = match NodeCommand::from_wire(&bytes) {
+                None => refused(&format!(
+                    "the bridge refused a request of {} bytes (a {} is {} bytes)",
+                    bytes.len(),
+                    Query::NodeControl.request_type(),
+                    std::mem::size_of::<NodeCommand>()
+                )),
+                Some(req) => match ipc.send_node_command(&req, cfg.request_timeout) {
+                    Ok(Some(r)) => r,
+                    Ok(None) => refused("no flextrack service answered on the capture host"),
+                    Err(e) => refused(&e.to_string()),
+                },
+            };
+            reply(&q, &ctl_key, Query::NodeControl, resp.wire_bytes());
+        }
+        if idle {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    Ok(n)
+}
+
+fn reply(q: &zenoh::query::Query, k: &str, which: Query, bytes: &[u8]) {
+    if let Err(e) = q
+        .reply(k.to_owned(), bytes.to_vec())
+        .encoding(encoding_of(which.response_type()))
+        .wait()
+    {
+        tracing::warn!("could not answer a query on {k}: {e}");
+    }
+}

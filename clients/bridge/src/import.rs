@@ -1,0 +1,446 @@
+//! The far host's side: Zenoh into this host's iceoryx2; prompts and requests back out.
+
+use crate::{
+    Attachment, BridgeError, KEY_ROOT, Query, Topic, WireValue, check_endpoint, check_prefix,
+    encoding_of, key, peer_count, schema_of, zenoh_config, zerr,
+};
+use flextrack_ipc::{Ipc, Publishing};
+use flextrack_shared::frame::{
+    CalibrationRequest, CalibrationResponse, NodeAddr, NodeCommand, NodeCommandResponse,
+    NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Topics,
+};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannel;
+use zenoh::sample::Sample;
+
+/// What `flextrack-bridge import` does.
+#[derive(Debug, Clone)]
+pub struct ImportConfig {
+    /// Endpoints of the exporter, `tcp/ADDR:PORT`.
+    pub connect: Vec<String>,
+    /// The exporter's prefix (the capture host's `--topics`).
+    pub remote_prefix: String,
+    /// The topics to publish into on this host.
+    pub topics: Topics,
+    /// How long a forwarded request waits for the capture host.
+    pub request_timeout: Duration,
+    /// Progress line every this long (zero: none).
+    pub report_every: Duration,
+}
+
+/// What an import run carried and lost.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ImportSummary {
+    /// Samples republished, per [`Topic::FORWARD`] topic.
+    pub received: [u64; 6],
+    /// Samples the exporter took but that never arrived here (from the attachments' sequence
+    /// numbers), per topic.
+    pub lost: [u64; 6],
+    /// Node samples missing from the per-node sequence numbers (what the far side's clients
+    /// would report as missing), counted across exporter restarts too.
+    pub node_samples_lost: u64,
+    /// Skeleton frames missing from the frame counter.
+    pub frames_lost: u64,
+    /// Samples refused: wrong type name (another layout version), wrong length, unknown key.
+    pub refused: u64,
+    /// Times the exporter restarted (a new epoch).
+    pub exporter_restarts: u64,
+    /// Gaps reported (a link cut, a restart).
+    pub gaps: u64,
+}
+
+/// Per-topic continuity.
+#[derive(Debug, Default)]
+struct Continuity {
+    epoch: u64,
+    next_seq: u64,
+    last_arrival: Option<Instant>,
+}
+
+struct Outputs {
+    samples: Publishing<NodeSamples>,
+    skeleton: Publishing<SkeletonFrame>,
+    events: Publishing<TableEvent>,
+    stats: Publishing<Statistics>,
+    current: Publishing<CalibrationRequest>,
+    rig: Publishing<RigFrame>,
+}
+
+struct Importer {
+    outputs: Outputs,
+    summary: ImportSummary,
+    continuity: [Continuity; 6],
+    node_seq: HashMap<NodeAddr, u64>,
+    last_frame: Option<u64>,
+    last_batch: Option<u64>,
+    warned_types: Vec<String>,
+    remote: String,
+}
+
+fn index(t: Topic) -> usize {
+    Topic::FORWARD.iter().position(|&f| f == t).unwrap_or(0)
+}
+
+impl Importer {
+    fn handle(&mut self, s: &Sample) -> Result<(), BridgeError> {
+        let k = s.key_expr().as_str();
+        let Some(topic) = k
+            .strip_prefix(&self.remote)
+            .and_then(Topic::from_suffix)
+            .filter(|t| *t != Topic::Prompts)
+        else {
+            // Our own prompts come back through the subscription: not an error.
+            if !k.ends_with(Topic::Prompts.suffix()) {
+                self.refuse(format!("{k}: not a flextrack topic this bridge knows"));
+            }
+            return Ok(());
+        };
+        let schema = schema_of(s.encoding()).unwrap_or_default();
+        if schema != topic.type_name() {
+            self.refuse(format!(
+                "{k}: the capture host sends {}, this bridge carries {}: run the same flextrack version on both hosts",
+                if schema.is_empty() { "samples without a type name" } else { &schema },
+                topic.type_name()
+            ));
+            return Ok(());
+        }
+        let bytes = s.payload().to_bytes();
+        let i = index(topic);
+        let ok = match topic {
+            Topic::NodeSamples => {
+                let v = NodeSamples::from_wire(&bytes);
+                if let Some(b) = &v {
+                    self.check_batch(b);
+                }
+                publish(&self.outputs.samples, v)?
+            }
+            Topic::Skeleton => {
+                let v = SkeletonFrame::from_wire(&bytes);
+                if let Some(f) = &v {
+                    self.check_frame(f);
+                }
+                publish(&self.outputs.skeleton, v)?
+            }
+            Topic::TableEvents => publish(&self.outputs.events, TableEvent::from_wire(&bytes))?,
+            Topic::Statistics => publish(&self.outputs.stats, Statistics::from_wire(&bytes))?,
+            Topic::CalibrationCurrent => {
+                publish(&self.outputs.current, CalibrationRequest::from_wire(&bytes))?
+            }
+            Topic::Rig => publish(&self.outputs.rig, RigFrame::from_wire(&bytes))?,
+            Topic::Prompts => true,
+        };
+        if !ok {
+            self.refuse(format!(
+                "{k}: a sample of {} bytes is not a {}",
+                bytes.len(),
+                topic.type_name()
+            ));
+            return Ok(());
+        }
+        self.summary.received[i] += 1;
+        if let Some(a) = s
+            .attachment()
+            .and_then(|a| Attachment::from_bytes(&a.to_bytes()))
+        {
+            self.check_seq(topic, a);
+        }
+        Ok(())
+    }
+
+    fn refuse(&mut self, why: String) {
+        self.summary.refused += 1;
+        if !self.warned_types.contains(&why) {
+            tracing::warn!("refused: {why}");
+            self.warned_types.push(why);
+        }
+    }
+
+    fn check_seq(&mut self, topic: Topic, a: Attachment) {
+        let c = &mut self.continuity[index(topic)];
+        let now = Instant::now();
+        let quiet = c
+            .last_arrival
+            .map_or(0.0, |t| now.duration_since(t).as_secs_f64());
+        if c.last_arrival.is_none() {
+            tracing::info!(
+                "{}: streaming from the exporter (epoch {}, from its sample {})",
+                topic.suffix(),
+                a.epoch,
+                a.seq
+            );
+        } else if a.epoch != c.epoch {
+            self.summary.exporter_restarts += 1;
+            self.summary.gaps += 1;
+            tracing::warn!(
+                "{}: the exporter restarted (epoch {} -> {}) after {quiet:.2} s without data; streaming again",
+                topic.suffix(),
+                c.epoch,
+                a.epoch
+            );
+        } else if a.seq > c.next_seq {
+            let lost = a.seq - c.next_seq;
+            self.summary.lost[index(topic)] += lost;
+            self.summary.gaps += 1;
+            tracing::warn!(
+                "{}: {lost} sample(s) lost between the exporter and here ({:.2} s without data); streaming again",
+                topic.suffix(),
+                quiet
+            );
+        }
+        c.epoch = a.epoch;
+        c.next_seq = a.seq + 1;
+        c.last_arrival = Some(now);
+    }
+
+    /// Per-node sequence numbers: what the far side's recorder will call missing.
+    fn check_batch(&mut self, b: &NodeSamples) {
+        if let Some(last) = self.last_batch
+            && b.batch <= last
+        {
+            tracing::warn!(
+                "nodes/samples: the capture host's service restarted (batch {last} -> {})",
+                b.batch
+            );
+            self.node_seq.clear();
+        }
+        self.last_batch = Some(b.batch);
+        let mut lost = 0;
+        for s in b.as_slice() {
+            if let Some(prev) = self.node_seq.insert(s.addr, s.sequence)
+                && s.sequence > prev + 1
+            {
+                lost += s.sequence - prev - 1;
+            }
+        }
+        if lost > 0 {
+            self.summary.node_samples_lost += lost;
+            tracing::warn!(
+                "nodes/samples: {lost} node sample(s) missing before batch {} (per-node sequence numbers; {} in all)",
+                b.batch,
+                self.summary.node_samples_lost
+            );
+        }
+    }
+
+    fn check_frame(&mut self, f: &SkeletonFrame) {
+        if let Some(last) = self.last_frame
+            && f.frame > last + 1
+        {
+            self.summary.frames_lost += f.frame - last - 1;
+        }
+        self.last_frame = Some(f.frame);
+    }
+}
+
+/// Publishes `v` when it decoded; false when it did not.
+fn publish<T: WireValue + bytemuck::Zeroable + 'static>(
+    out: &Publishing<T>,
+    v: Option<T>,
+) -> Result<bool, BridgeError> {
+    match v {
+        Some(v) => {
+            out.send_with(|slot| *slot = v)?;
+            Ok(true)
+        }
+        None => Ok(false),
+    }
+}
+
+/// Runs the importer until `stop`.
+pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, BridgeError> {
+    check_prefix(&cfg.remote_prefix)?;
+    check_prefix(cfg.topics.prefix())?;
+    for e in &cfg.connect {
+        check_endpoint(e)?;
+    }
+    let where_to = cfg.connect.join(", ");
+    tracing::info!(
+        "connecting to {where_to} for {}/** (retrying until it answers); publishing under {}/",
+        key(&cfg.remote_prefix, "").trim_end_matches('/'),
+        cfg.topics.prefix()
+    );
+    let session = zenoh::open(zenoh_config(&[], &cfg.connect)?)
+        .wait()
+        .map_err(zerr(format!("connecting to {where_to}")))?;
+
+    let ipc = Ipc::new(&cfg.topics, "bridge-import")?;
+    let outputs = Outputs {
+        samples: ipc.node_samples_publisher()?,
+        skeleton: ipc.skeleton_publisher()?,
+        events: ipc.table_events_publisher()?,
+        stats: ipc.statistics_publisher()?,
+        current: ipc.calibration_current_publisher()?,
+        rig: ipc.rig_publisher()?,
+    };
+    let all = format!("{KEY_ROOT}/{}/**", cfg.remote_prefix);
+    let sub = session
+        .declare_subscriber(all.clone())
+        .with(FifoChannel::new(16_384))
+        .wait()
+        .map_err(zerr(format!("subscriber on {all}")))?;
+    let mut imp = Importer {
+        outputs,
+        summary: ImportSummary::default(),
+        continuity: Default::default(),
+        node_seq: HashMap::new(),
+        last_frame: None,
+        last_batch: None,
+        warned_types: Vec::new(),
+        remote: key(&cfg.remote_prefix, ""),
+    };
+
+    std::thread::scope(|scope| -> Result<(), BridgeError> {
+        let back = scope.spawn(|| serve_requests(cfg, &session, stop));
+        let mut peers = 0;
+        let mut link_down_since = Some(Instant::now());
+        let mut last_check = Instant::now();
+        let mut last_report = Instant::now();
+        let mut reported = ImportSummary::default();
+        let mut said_waiting = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            if let Ok(Some(s)) = sub.recv_timeout(Duration::from_millis(50)) {
+                imp.handle(&s)?;
+                while let Ok(Some(s)) = sub.try_recv() {
+                    imp.handle(&s)?;
+                }
+            }
+            if last_check.elapsed() >= Duration::from_millis(100) {
+                last_check = Instant::now();
+                let now = peer_count(&session);
+                if now > 0 && peers == 0 {
+                    let waited = link_down_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                    tracing::info!("connected to {where_to} (after {waited:.2} s)");
+                    link_down_since = None;
+                } else if now == 0 && peers > 0 {
+                    tracing::warn!("lost the link to {where_to}; reconnecting");
+                    link_down_since = Some(Instant::now());
+                    said_waiting = Instant::now();
+                } else if now == 0 && said_waiting.elapsed() >= Duration::from_secs(5) {
+                    said_waiting = Instant::now();
+                    let t = link_down_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                    tracing::warn!(
+                        "still connecting to {where_to} ({t:.0} s): is `flextrack-bridge export --listen` running there?"
+                    );
+                }
+                peers = now;
+                ipc.cleanup_dead_nodes();
+                imp.outputs.current.update_connections();
+                imp.outputs.events.update_connections();
+            }
+            if !cfg.report_every.is_zero() && last_report.elapsed() >= cfg.report_every {
+                let dt = last_report.elapsed().as_secs_f64();
+                last_report = Instant::now();
+                let s = &imp.summary;
+                tracing::info!(
+                    "{:.0} node-sample batches/s, {:.0} skeleton frames/s; lost so far: {} samples, {} frames",
+                    (s.received[0] - reported.received[0]) as f64 / dt,
+                    (s.received[1] - reported.received[1]) as f64 / dt,
+                    s.node_samples_lost,
+                    s.frames_lost
+                );
+                reported = s.clone();
+            }
+        }
+        back.join().unwrap_or(Ok(()))
+    })?;
+    Ok(imp.summary)
+}
+
+/// Serves this host's calibration and node-control request-responses by asking the capture
+/// host, and sends this host's calibration prompts there.
+fn serve_requests(
+    cfg: &ImportConfig,
+    session: &zenoh::Session,
+    stop: &AtomicBool,
+) -> Result<(), BridgeError> {
+    let ipc = Ipc::new(&cfg.topics, "bridge-import-requests")?;
+    let cal = ipc.calibration_server()?;
+    let ctl = ipc.node_control_server()?;
+    let prompts = ipc.prompts_subscriber()?;
+    let prompts_key = key(&cfg.remote_prefix, Topic::Prompts.suffix());
+    let prompts_out = session
+        .declare_publisher(prompts_key.clone())
+        .encoding(encoding_of(Topic::Prompts.type_name()))
+        .wait()
+        .map_err(zerr(format!("publisher on {prompts_key}")))?;
+    let mut seq = 0u64;
+    let epoch = flextrack_app::unix_ns();
+    while !stop.load(Ordering::Relaxed) {
+        while let Ok(Some(active)) = cal.receive() {
+            let req = *active.payload();
+            let resp =
+                ask::<CalibrationResponse>(cfg, session, Query::Calibration, req.wire_bytes())
+                    .unwrap_or_else(|why| CalibrationResponse::new(false, 0, &why));
+            if let Ok(r) = active.loan_uninit() {
+                let _ = r.write_payload(resp).send();
+            }
+        }
+        while let Ok(Some(active)) = ctl.receive() {
+            let req: NodeCommand = *active.payload();
+            let resp =
+                ask::<NodeCommandResponse>(cfg, session, Query::NodeControl, req.wire_bytes())
+                    .unwrap_or_else(|why| {
+                        let mut r = NodeCommandResponse::default();
+                        r.refused = 1;
+                        flextrack_shared::frame::put_text(&mut r.message, &why);
+                        r
+                    });
+            if let Ok(r) = active.loan_uninit() {
+                let _ = r.write_payload(resp).send();
+            }
+        }
+        while let Ok(Some(p)) = prompts.try_receive() {
+            let a = Attachment { epoch, seq };
+            seq += 1;
+            let _ = prompts_out
+                .put(p.wire_bytes().to_vec())
+                .attachment(a.to_bytes().to_vec())
+                .wait();
+        }
+        prompts.wait(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
+/// Sends a request to the capture host as a Zenoh query and decodes the first answer.
+fn ask<R: WireValue>(
+    cfg: &ImportConfig,
+    session: &zenoh::Session,
+    which: Query,
+    req: &[u8],
+) -> Result<R, String> {
+    let k = key(&cfg.remote_prefix, which.suffix());
+    let replies = session
+        .get(k.clone())
+        .payload(req.to_vec())
+        .encoding(encoding_of(which.request_type()))
+        .timeout(cfg.request_timeout)
+        .wait()
+        .map_err(|e| format!("the bridge could not ask {k}: {e}"))?;
+    let deadline = Instant::now() + cfg.request_timeout + Duration::from_millis(500);
+    while Instant::now() < deadline {
+        match replies.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(reply)) => {
+                return match reply.result() {
+                    Ok(s) => R::from_wire(&s.payload().to_bytes()).ok_or_else(|| {
+                        format!(
+                            "the capture host answered {k} with {} bytes, not a {}",
+                            s.payload().len(),
+                            which.response_type()
+                        )
+                    }),
+                    Err(e) => Err(format!("the capture host's bridge failed on {k}: {e:?}")),
+                };
+            }
+            Ok(None) => continue,
+            Err(_) => break,
+        }
+    }
+    Err(format!(
+        "no answer on {k} within {:.0} s: is the capture host's `flextrack-bridge export` connected?",
+        cfg.request_timeout.as_secs_f64()
+    ))
+}

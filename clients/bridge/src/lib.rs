@@ -1,0 +1,419 @@
+//! `flextrack-bridge`: carries flextrack's topics from one host's iceoryx2 to another's over
+//! Zenoh, so that the recorder, the VMC bridge, the viewer, the retargeter and Python clients
+//! run unchanged on a machine that is not the capture PC.
+//!
+//! - `export` (capture host) subscribes to the topics under its prefix and publishes each
+//!   sample under the key `flextrack/<prefix>/<topic>` ([`Topic::suffix`]), listening on a TCP
+//!   endpoint.
+//! - `import` (any other host) connects to it, subscribes to `flextrack/<remote prefix>/**` and
+//!   republishes every sample into its own iceoryx2 under another prefix. It serves the
+//!   calibration and node-control request-responses there and forwards them back as Zenoh
+//!   queries; the calibration tool's prompts travel back too, so a calibration run on the far
+//!   host drives a prompt-following performer on the capture host.
+//!
+//! Encoding on the wire ([`docs/topics.md`](../../docs/topics.md), "Zenoh"): the payload is the
+//! type's own little-endian `repr(C)` bytes (node-sample batches cut after the last used
+//! sample); the encoding is `application/octet-stream;<type name>` (e.g.
+//! `flextrack.NodeSamples.v2`); the attachment is 16 bytes, the exporter's epoch and a
+//! per-topic sequence number ([`Attachment`]), from which the importer counts what a link cut or
+//! a restart lost.
+//!
+//! Both sides are peers with multicast and gossip scouting off: they talk only to the
+//! endpoints named on the command line.
+
+mod export;
+mod import;
+
+pub use export::{ExportConfig, ExportSummary, export};
+pub use import::{ImportConfig, ImportSummary, import};
+
+use bytemuck::{Pod, Zeroable};
+use flextrack_ipc::IpcError;
+use flextrack_shared::frame::{
+    CalibrationPrompt, CalibrationRequest, CalibrationResponse, MAX_NODES, NodeCommand,
+    NodeCommandResponse, NodeSample, NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent,
+};
+use std::fmt::Debug;
+
+/// First part of every key expression.
+pub const KEY_ROOT: &str = "flextrack";
+
+/// Why the bridge stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("zenoh: {what}: {detail}")]
+    Zenoh { what: String, detail: String },
+    #[error(
+        "{0:?} cannot be part of a Zenoh key expression (no '*', '$', '?', '#', empty parts or leading/trailing '/')"
+    )]
+    BadPrefix(String),
+    #[error(
+        "{0:?} is not a Zenoh TCP endpoint of the form tcp/ADDR:PORT (e.g. tcp/127.0.0.1:7447)"
+    )]
+    BadEndpoint(String),
+}
+
+pub(crate) fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> BridgeError {
+    let what = what.into();
+    move |e| BridgeError::Zenoh {
+        what,
+        detail: e.to_string(),
+    }
+}
+
+/// A publish-subscribe topic the bridge carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    NodeSamples,
+    Skeleton,
+    TableEvents,
+    Statistics,
+    CalibrationCurrent,
+    Rig,
+    /// The calibration tool's prompts: carried from the importing host back to the capture host.
+    Prompts,
+}
+
+impl Topic {
+    /// Topics carried from the capture host to the importing hosts.
+    pub const FORWARD: [Topic; 6] = [
+        Topic::NodeSamples,
+        Topic::Skeleton,
+        Topic::TableEvents,
+        Topic::Statistics,
+        Topic::CalibrationCurrent,
+        Topic::Rig,
+    ];
+
+    /// The topic's service name after the prefix; the key expression's last part.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Topic::NodeSamples => "nodes/samples",
+            Topic::Skeleton => "skeleton",
+            Topic::TableEvents => "nodes/events",
+            Topic::Statistics => "stats",
+            Topic::CalibrationCurrent => "calibration/current",
+            Topic::Rig => "rig",
+            Topic::Prompts => "calibration/prompts",
+        }
+    }
+
+    pub fn from_suffix(s: &str) -> Option<Topic> {
+        Topic::FORWARD
+            .into_iter()
+            .chain([Topic::Prompts])
+            .find(|t| t.suffix() == s)
+    }
+
+    /// The iceoryx2 type name of the payload (also the Zenoh encoding's schema).
+    pub fn type_name(self) -> &'static str {
+        match self {
+            Topic::NodeSamples => type_name::<NodeSamples>(),
+            Topic::Skeleton => type_name::<SkeletonFrame>(),
+            Topic::TableEvents => type_name::<TableEvent>(),
+            Topic::Statistics => type_name::<Statistics>(),
+            Topic::CalibrationCurrent => type_name::<CalibrationRequest>(),
+            Topic::Rig => type_name::<RigFrame>(),
+            Topic::Prompts => type_name::<CalibrationPrompt>(),
+        }
+    }
+}
+
+/// The request-responses the importer serves and forwards back as Zenoh queries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Query {
+    Calibration,
+    NodeControl,
+}
+
+impl Query {
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Query::Calibration => "calibration",
+            Query::NodeControl => "nodes/control",
+        }
+    }
+
+    pub fn request_type(self) -> &'static str {
+        match self {
+            Query::Calibration => type_name::<CalibrationRequest>(),
+            Query::NodeControl => type_name::<NodeCommand>(),
+        }
+    }
+
+    pub fn response_type(self) -> &'static str {
+        match self {
+            Query::Calibration => type_name::<CalibrationResponse>(),
+            Query::NodeControl => type_name::<NodeCommandResponse>(),
+        }
+    }
+}
+
+pub(crate) fn type_name<T: iceoryx2::prelude::ZeroCopySend>() -> &'static str {
+    // SAFETY-free: `type_name` is an unsafe fn only because iceoryx2 trusts its result.
+    #[allow(unsafe_code)]
+    unsafe {
+        <T as iceoryx2::prelude::ZeroCopySend>::type_name()
+    }
+}
+
+/// `flextrack/<prefix>/<suffix>`.
+pub fn key(prefix: &str, suffix: &str) -> String {
+    format!("{KEY_ROOT}/{prefix}/{suffix}")
+}
+
+/// Checks that `prefix` can be a chunk sequence of a key expression.
+pub fn check_prefix(prefix: &str) -> Result<(), BridgeError> {
+    let ok = !prefix.is_empty()
+        && prefix
+            .split('/')
+            .all(|c| !c.is_empty() && !c.contains(['*', '$', '?', '#']));
+    if ok {
+        Ok(())
+    } else {
+        Err(BridgeError::BadPrefix(prefix.to_owned()))
+    }
+}
+
+/// Checks `tcp/HOST:PORT` (the only transport this build carries).
+pub fn check_endpoint(e: &str) -> Result<(), BridgeError> {
+    let bad = || BridgeError::BadEndpoint(e.to_owned());
+    let rest = e.strip_prefix("tcp/").ok_or_else(bad)?;
+    let (host, port) = rest.rsplit_once(':').ok_or_else(bad)?;
+    if host.is_empty() || port.parse::<u16>().is_err() {
+        return Err(bad());
+    }
+    Ok(())
+}
+
+/// The 16-byte attachment of every sample: the exporter's epoch (its start time, ns since the
+/// Unix epoch: a new value means the exporter restarted) and the topic's sequence number (from 0
+/// at the exporter's start, one per sample it took from iceoryx2). Little-endian.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Attachment {
+    pub epoch: u64,
+    pub seq: u64,
+}
+
+impl Attachment {
+    pub const LEN: usize = 16;
+
+    pub fn to_bytes(self) -> [u8; 16] {
+        let mut b = [0; 16];
+        b[..8].copy_from_slice(&self.epoch.to_le_bytes());
+        b[8..].copy_from_slice(&self.seq.to_le_bytes());
+        b
+    }
+
+    pub fn from_bytes(b: &[u8]) -> Option<Attachment> {
+        let b: &[u8; 16] = b.try_into().ok()?;
+        let (e, s) = b.split_at(8);
+        Some(Attachment {
+            epoch: u64::from_le_bytes(e.try_into().ok()?),
+            seq: u64::from_le_bytes(s.try_into().ok()?),
+        })
+    }
+}
+
+/// Encoding string of a topic's samples: `application/octet-stream;<type name>`.
+pub fn encoding_of(type_name: &str) -> zenoh::bytes::Encoding {
+    zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(type_name)
+}
+
+/// The type name an encoding names (its schema), if any.
+pub fn schema_of(e: &zenoh::bytes::Encoding) -> Option<String> {
+    e.to_string().split_once(';').map(|(_, s)| s.to_owned())
+}
+
+/// A payload type the bridge carries: its wire bytes and their inverse.
+pub trait WireValue: Pod + Zeroable + Debug + Copy + iceoryx2::prelude::ZeroCopySend {
+    /// The bytes sent: the whole value by default.
+    fn wire_bytes(&self) -> &[u8] {
+        bytemuck::bytes_of(self)
+    }
+
+    /// The value back from `bytes`; `None` when the length is not one this type can have.
+    fn from_wire(bytes: &[u8]) -> Option<Self> {
+        bytemuck::try_pod_read_unaligned(bytes).ok()
+    }
+}
+
+impl WireValue for SkeletonFrame {}
+impl WireValue for TableEvent {}
+impl WireValue for Statistics {}
+impl WireValue for CalibrationRequest {}
+impl WireValue for CalibrationResponse {}
+impl WireValue for RigFrame {}
+impl WireValue for CalibrationPrompt {}
+impl WireValue for NodeCommand {}
+impl WireValue for NodeCommandResponse {}
+
+/// Bytes of a node-sample batch before its first sample.
+pub const NODE_SAMPLES_HEADER: usize = std::mem::offset_of!(NodeSamples, samples);
+
+/// Node-sample batches are cut after the last used sample (1-3 of the 32 slots are used at
+/// 17 nodes): `24 + 96 * count` bytes instead of 3,096.
+impl WireValue for NodeSamples {
+    fn wire_bytes(&self) -> &[u8] {
+        let n = (self.count as usize).min(MAX_NODES);
+        let all = bytemuck::bytes_of(self);
+        &all[..NODE_SAMPLES_HEADER + n * std::mem::size_of::<NodeSample>()]
+    }
+
+    fn from_wire(bytes: &[u8]) -> Option<NodeSamples> {
+        let per = std::mem::size_of::<NodeSample>();
+        let body = bytes.len().checked_sub(NODE_SAMPLES_HEADER)?;
+        if body % per != 0 || body / per > MAX_NODES {
+            return None;
+        }
+        let mut b = NodeSamples::zeroed();
+        bytemuck::bytes_of_mut(&mut b)[..bytes.len()].copy_from_slice(bytes);
+        (b.count as usize == body / per).then_some(b)
+    }
+}
+
+/// The Zenoh configuration both sides use: a peer that talks only to the endpoints given
+/// (multicast and gossip scouting off), retrying lost connections every 100-500 ms.
+pub(crate) fn zenoh_config(
+    listen: &[String],
+    connect: &[String],
+) -> Result<zenoh::Config, BridgeError> {
+    fn list(v: &[String]) -> String {
+        let items: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
+        format!("[{}]", items.join(","))
+    }
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_owned()),
+        ("scouting/multicast/enabled", "false".to_owned()),
+        ("scouting/gossip/enabled", "false".to_owned()),
+        ("listen/endpoints", list(listen)),
+        ("connect/endpoints", list(connect)),
+        ("connect/timeout_ms", "-1".to_owned()),
+        ("connect/exit_on_failure", "false".to_owned()),
+        (
+            "connect/retry",
+            "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5}".to_owned(),
+        ),
+    ] {
+        c.insert_json5(k, &v)
+            .map_err(zerr(format!("config {k} = {v}")))?;
+    }
+    Ok(c)
+}
+
+/// How many peers the session is connected to.
+pub(crate) fn peer_count(session: &zenoh::Session) -> usize {
+    use zenoh::Wait;
+    session.info().peers_zid().wait().count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_the_prefix_and_the_service_names() {
+        let t = flextrack_shared::frame::Topics::new("studio");
+        for topic in Topic::FORWARD.into_iter().chain([Topic::Prompts]) {
+            let service = format!("studio/{}", topic.suffix());
+            assert!(
+                [
+                    t.node_samples(),
+                    t.skeleton(),
+                    t.table_events(),
+                    t.statistics(),
+                    t.calibration_current(),
+                    t.rig(),
+                    t.calibration_prompts()
+                ]
+                .contains(&service),
+                "{service}"
+            );
+            assert_eq!(Topic::from_suffix(topic.suffix()), Some(topic));
+        }
+        assert_eq!(
+            format!("studio/{}", Query::Calibration.suffix()),
+            t.calibration()
+        );
+        assert_eq!(
+            format!("studio/{}", Query::NodeControl.suffix()),
+            t.node_control()
+        );
+        assert_eq!(key("studio", "skeleton"), "flextrack/studio/skeleton");
+        assert_eq!(Topic::from_suffix("nodes/other"), None);
+    }
+
+    #[test]
+    fn prefixes_and_endpoints_are_checked() {
+        assert!(check_prefix("flextrack").is_ok());
+        assert!(check_prefix("site/a").is_ok());
+        for bad in ["", "a/*", "a//b", "/a", "x$y", "q?", "h#"] {
+            assert!(check_prefix(bad).is_err(), "{bad}");
+        }
+        assert!(check_endpoint("tcp/127.0.0.1:7447").is_ok());
+        assert!(check_endpoint("tcp/localhost:7447").is_ok());
+        for bad in [
+            "127.0.0.1:7447",
+            "udp/127.0.0.1:1",
+            "tcp/127.0.0.1",
+            "tcp/:1",
+            "tcp/h:99999",
+        ] {
+            assert!(check_endpoint(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn node_sample_batches_travel_cut_and_come_back_whole() {
+        let mut b = NodeSamples::zeroed();
+        b.batch = 77;
+        for i in 0..3u16 {
+            let _ = b.push(NodeSample {
+                slot: i,
+                sequence: u64::from(i) * 10,
+                ..NodeSample::default()
+            });
+        }
+        let wire = b.wire_bytes().to_vec();
+        assert_eq!(wire.len(), 24 + 3 * std::mem::size_of::<NodeSample>());
+        let back = NodeSamples::from_wire(&wire).expect("decodes");
+        assert_eq!(bytemuck::bytes_of(&back), bytemuck::bytes_of(&b));
+        // A count that disagrees with the length, a torn sample, too many samples: refused.
+        let mut lying = wire.clone();
+        lying[16] = 5;
+        assert!(NodeSamples::from_wire(&lying).is_none());
+        assert!(NodeSamples::from_wire(&wire[..wire.len() - 1]).is_none());
+        assert!(NodeSamples::from_wire(&wire[..10]).is_none());
+        let full = vec![0u8; 24 + 33 * std::mem::size_of::<NodeSample>()];
+        assert!(NodeSamples::from_wire(&full).is_none());
+    }
+
+    #[test]
+    fn other_payloads_must_have_their_exact_size() {
+        let f = SkeletonFrame::zeroed();
+        let wire = f.wire_bytes();
+        assert_eq!(wire.len(), std::mem::size_of::<SkeletonFrame>());
+        assert!(SkeletonFrame::from_wire(wire).is_some());
+        assert!(SkeletonFrame::from_wire(&wire[1..]).is_none());
+        assert!(Statistics::from_wire(wire).is_none());
+    }
+
+    #[test]
+    fn attachments_round_trip_and_encodings_name_the_type() {
+        let a = Attachment {
+            epoch: 1_700_000_000_000_000_000,
+            seq: 42,
+        };
+        assert_eq!(Attachment::from_bytes(&a.to_bytes()), Some(a));
+        assert_eq!(Attachment::from_bytes(&[0; 15]), None);
+        let e = encoding_of("flextrack.NodeSamples.v2");
+        assert_eq!(schema_of(&e).as_deref(), Some("flextrack.NodeSamples.v2"));
+        assert_eq!(
+            e.to_string(),
+            "application/octet-stream;flextrack.NodeSamples.v2"
+        );
+    }
+}

@@ -1,0 +1,284 @@
+//! The Zenoh bridge end to end (issue 14): two prefixes on one machine stand for two hosts,
+//! joined by `flextrack-bridge export` and `import` processes over loopback TCP.
+//!
+//! - `the_far_side_sees_what_the_near_side_sees`: every node-sample batch and skeleton frame
+//!   the near side published while both ran arrives on the far side, byte for byte; a
+//!   calibration sent on the far side reaches the service and comes back in the skeleton.
+//! - `either_bridge_killed_the_stream_resumes_and_the_gap_is_reported`: `kill -9` of the
+//!   exporter, then of the importer; after each restart the far side streams again, and the
+//!   importer says what the gap lost.
+//! - `a_bridge_pointed_at_nothing_retries_and_says_where`.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use flextrack_bridge::WireValue;
+use flextrack_ipc::Ipc;
+use flextrack_shared::frame::Topics;
+use flextrack_tests::{ChildGuard, Rig, bin, eventually};
+use std::collections::HashMap;
+use std::net::SocketAddrV4;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn temp_file(tag: &str) -> PathBuf {
+    std::env::temp_dir().join(format!(
+        "ft-bridge-{tag}-{}-{}.log",
+        std::process::id(),
+        flextrack_app::unix_ns()
+    ))
+}
+
+fn export(topics: &Topics, endpoint: &str, log: &Path) -> ChildGuard {
+    ChildGuard::spawn(
+        Command::new(bin("flextrack-bridge"))
+            .args(["export", "--topics", topics.prefix(), "--listen", endpoint])
+            .args(["--report-every", "60min"])
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(log).unwrap()),
+    )
+}
+
+fn import(remote: &Topics, local: &Topics, endpoint: &str, log: &Path) -> ChildGuard {
+    ChildGuard::spawn(
+        Command::new(bin("flextrack-bridge"))
+            .args(["import", "--connect", endpoint])
+            .args([
+                "--remote-topics",
+                remote.prefix(),
+                "--topics",
+                local.prefix(),
+            ])
+            .args(["--report-every", "60min"])
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(log).unwrap()),
+    )
+}
+
+/// A TCP endpoint on the test's own loopback address (the service's, which only uses UDP).
+fn endpoint(addr: SocketAddrV4) -> String {
+    format!("tcp/{addr}")
+}
+
+fn far_topics(near: &Topics) -> Topics {
+    Topics::new(&format!("{}-far", near.prefix()))
+}
+
+fn calibrated_rig(tag: &str, nodes: usize) -> Rig {
+    let rig = Rig::start(tag, nodes, |c| c.motion = flextrack_sim::Motion::Walk);
+    let ipc = Ipc::new(&rig.unique.topics, "test").unwrap();
+    let ev = ipc.table_events_subscriber().unwrap();
+    let mut seen = Vec::new();
+    eventually(Duration::from_secs(5), || {
+        ev.receive_all(Duration::from_millis(20), &mut seen)
+            .unwrap();
+        (seen.len() >= nodes).then_some(())
+    })
+    .expect("nodes detected");
+    rig
+}
+
+#[test]
+fn the_far_side_sees_what_the_near_side_sees() {
+    let rig = calibrated_rig("bridge-eq", 6);
+    let near = rig.unique.topics.clone();
+    let far = far_topics(&near);
+    let ep = endpoint(rig.unique.service_addr);
+    let (elog, ilog) = (temp_file("eq-export"), temp_file("eq-import"));
+    let _exporter = export(&near, &ep, &elog);
+    let _importer = import(&near, &far, &ep, &ilog);
+
+    let near_ipc = Ipc::new(&near, "test-near").unwrap();
+    let far_ipc = Ipc::new(&far, "test-far").unwrap();
+    let (near_s, near_k) = (
+        near_ipc.node_samples_subscriber().unwrap(),
+        near_ipc.skeleton_subscriber().unwrap(),
+    );
+    let (far_s, far_k) = (
+        far_ipc.node_samples_subscriber().unwrap(),
+        far_ipc.skeleton_subscriber().unwrap(),
+    );
+    // The far side streams.
+    eventually(Duration::from_secs(15), || far_s.try_receive().unwrap())
+        .expect("node samples on the far side");
+
+    // A calibration sent on the far side reaches the service.
+    let cal = rig.emulator.truth.calibration().to_request();
+    let r = far_ipc
+        .send_calibration(&cal, Duration::from_secs(10))
+        .unwrap()
+        .expect("an answer through the bridge");
+    assert_eq!(r.accepted, 1, "{}", r.reason());
+
+    let mut near_batches: HashMap<u64, Vec<u8>> = HashMap::new();
+    let mut far_batches: Vec<(u64, Vec<u8>)> = Vec::new();
+    let mut near_frames: HashMap<u64, Vec<u8>> = HashMap::new();
+    let mut far_frames: Vec<(u64, Vec<u8>, u64)> = Vec::new();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(4) {
+        far_s.wait(Duration::from_millis(1));
+        while let Some(b) = near_s.try_receive().unwrap() {
+            near_batches.insert(b.batch, b.wire_bytes().to_vec());
+        }
+        while let Some(f) = near_k.try_receive().unwrap() {
+            near_frames.insert(f.frame, bytemuck::bytes_of(&f).to_vec());
+        }
+        while let Some(b) = far_s.try_receive().unwrap() {
+            far_batches.push((b.batch, b.wire_bytes().to_vec()));
+        }
+        while let Some(f) = far_k.try_receive().unwrap() {
+            far_frames.push((f.frame, bytemuck::bytes_of(&f).to_vec(), f.calibration_id));
+        }
+    }
+    // Let the last samples in flight arrive.
+    std::thread::sleep(Duration::from_millis(300));
+    while let Some(b) = far_s.try_receive().unwrap() {
+        far_batches.push((b.batch, b.wire_bytes().to_vec()));
+    }
+    while let Some(f) = far_k.try_receive().unwrap() {
+        far_frames.push((f.frame, bytemuck::bytes_of(&f).to_vec(), f.calibration_id));
+    }
+
+    // Every batch the near side saw after the far side's first is on the far side, in order,
+    // with the same bytes.
+    assert!(near_batches.len() > 1000, "{} batches", near_batches.len());
+    let far_map: HashMap<u64, &Vec<u8>> = far_batches.iter().map(|(n, b)| (*n, b)).collect();
+    let first = far_batches.first().map(|b| b.0).unwrap();
+    let last = far_batches.last().map(|b| b.0).unwrap();
+    let mut compared = 0;
+    for (n, bytes) in &near_batches {
+        if (first..=last).contains(n) {
+            let f = far_map
+                .get(n)
+                .unwrap_or_else(|| panic!("batch {n} missing on the far side"));
+            // The used part: the samples and the header (the slots after `count` are not data).
+            assert!(*f == bytes, "batch {n} differs");
+            compared += 1;
+        }
+    }
+    assert!(compared > 1000, "{compared} batches compared");
+    assert!(
+        far_batches.windows(2).all(|w| w[1].0 == w[0].0 + 1),
+        "far-side batches not contiguous"
+    );
+    // Skeleton frames likewise, and they carry the calibration sent from the far side.
+    let first = far_frames
+        .first()
+        .map(|f| f.0)
+        .expect("skeleton frames on the far side");
+    let mut compared = 0;
+    for (n, bytes, _) in &far_frames {
+        if let Some(b) = near_frames.get(n) {
+            assert!(b == bytes, "frame {n} differs");
+            compared += 1;
+        }
+    }
+    let last = far_frames.last().map(|f| f.0).unwrap();
+    for n in near_frames.keys() {
+        assert!(
+            !(first..=last).contains(n) || far_frames.iter().any(|f| f.0 == *n),
+            "frame {n} missing on the far side"
+        );
+    }
+    assert!(compared > 300, "{compared} frames compared");
+    assert!(far_frames.iter().all(|f| f.2 == r.calibration_id));
+}
+
+fn streams(far: &Ipc, timeout: Duration) -> Option<Duration> {
+    let sub = far.node_samples_subscriber().unwrap();
+    while sub.try_receive().unwrap().is_some() {}
+    let t = Instant::now();
+    eventually(timeout, || sub.try_receive().unwrap()).map(|_| t.elapsed())
+}
+
+fn log_text(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_default()
+}
+
+#[test]
+fn either_bridge_killed_the_stream_resumes_and_the_gap_is_reported() {
+    let rig = calibrated_rig("bridge-kill", 4);
+    let near = rig.unique.topics.clone();
+    let far = far_topics(&near);
+    let ep = endpoint(rig.unique.service_addr);
+    let (elog, ilog) = (temp_file("kill-export"), temp_file("kill-import"));
+    let mut exporter = export(&near, &ep, &elog);
+    let mut importer = import(&near, &far, &ep, &ilog);
+    let far_ipc = Ipc::new(&far, "test-far").unwrap();
+    streams(&far_ipc, Duration::from_secs(15)).expect("streaming before the kills");
+
+    // The exporter dies; the far side goes quiet, and comes back with a new exporter.
+    exporter.signal("KILL");
+    exporter
+        .wait_timeout(Duration::from_secs(5))
+        .expect("exporter gone");
+    std::thread::sleep(Duration::from_millis(500));
+    let elog2 = temp_file("kill-export2");
+    let _exporter = export(&near, &ep, &elog2);
+    streams(&far_ipc, Duration::from_secs(15)).expect("streaming after the exporter restarted");
+    let text = eventually(Duration::from_secs(5), || {
+        let t = log_text(&ilog);
+        t.contains("the exporter restarted").then_some(t)
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "the importer did not report the restart:\n{}",
+            log_text(&ilog)
+        )
+    });
+    assert!(
+        text.contains("node sample(s) missing"),
+        "the importer did not count the samples lost in the gap:\n{text}"
+    );
+
+    // The importer dies; a new one publishes again on the far side.
+    importer.signal("KILL");
+    importer
+        .wait_timeout(Duration::from_secs(5))
+        .expect("importer gone");
+    let ilog2 = temp_file("kill-import2");
+    let _importer = import(&near, &far, &ep, &ilog2);
+    streams(&far_ipc, Duration::from_secs(15)).expect("streaming after the importer restarted");
+    for p in [&elog, &ilog, &elog2, &ilog2] {
+        let _ = std::fs::remove_file(p);
+    }
+}
+
+#[test]
+fn a_bridge_pointed_at_nothing_retries_and_says_where() {
+    let u = flextrack_tests::unique("bridge-nothing");
+    // Nothing listens on the test's own address.
+    let ep = endpoint(u.service_addr);
+    let log = temp_file("nothing");
+    let mut importer = import(&u.topics, &far_topics(&u.topics), &ep, &log);
+    let said = eventually(Duration::from_secs(10), || {
+        let t = log_text(&log);
+        t.contains(&format!("connecting to {ep}")).then_some(t)
+    });
+    assert!(
+        said.is_some(),
+        "no 'connecting to {ep}' line:\n{}",
+        log_text(&log)
+    );
+    // It keeps trying rather than exiting.
+    assert!(
+        importer.wait_timeout(Duration::from_secs(2)).is_none(),
+        "the importer exited:\n{}",
+        log_text(&log)
+    );
+    let t = eventually(Duration::from_secs(10), || {
+        let t = log_text(&log);
+        t.contains("still connecting to").then_some(t)
+    });
+    assert!(t.is_some(), "no retry message:\n{}", log_text(&log));
+    let _ = std::fs::remove_file(&log);
+
+    // Bad flags are refused with the reason.
+    let out = Command::new(bin("flextrack-bridge"))
+        .args(["import", "--connect", "127.0.0.1:7447"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("tcp/ADDR:PORT"), "{err}");
+}
