@@ -28,6 +28,11 @@ if ! python3 -c "import bvh" >/dev/null 2>&1; then
     python3 -m pip install -q bvh || echo "scripts/test.sh: pip install bvh failed; the independent BVH reader will be skipped" >&2
 fi
 
+if ! python3 -c "import zenoh" >/dev/null 2>&1; then
+    echo "scripts/test.sh: installing eclipse-zenoh 1.10.2 (PyPI) for the Zenoh bridge test"
+    python3 -m pip install -q eclipse-zenoh==1.10.2 || echo "scripts/test.sh: pip install eclipse-zenoh failed; the Python Zenoh test will be skipped" >&2
+fi
+
 # The node firmware's portable core is built for this machine (g++, make: Debian's
 # build-essential) and tested; the end-to-end tests run its host build as the nodes.
 if ! command -v g++ >/dev/null 2>&1 || ! command -v make >/dev/null 2>&1; then

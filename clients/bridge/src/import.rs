@@ -78,6 +78,8 @@ struct Importer {
     last_batch: Option<u64>,
     warned_types: Vec<String>,
     remote: String,
+    /// The encoding each [`Topic::FORWARD`] topic must carry (compared without formatting).
+    encodings: [zenoh::bytes::Encoding; 6],
 }
 
 fn index(t: Topic) -> usize {
@@ -98,8 +100,9 @@ impl Importer {
             }
             return Ok(());
         };
-        let schema = schema_of(s.encoding()).unwrap_or_default();
-        if schema != topic.type_name() {
+        let i = index(topic);
+        if *s.encoding() != self.encodings[i] {
+            let schema = schema_of(s.encoding()).unwrap_or_default();
             self.refuse(format!(
                 "{k}: the capture host sends {}, this bridge carries {}: run the same flextrack version on both hosts",
                 if schema.is_empty() { "samples without a type name" } else { &schema },
@@ -108,7 +111,6 @@ impl Importer {
             return Ok(());
         }
         let bytes = s.payload().to_bytes();
-        let i = index(topic);
         let ok = match topic {
             Topic::NodeSamples => {
                 let v = NodeSamples::from_wire(&bytes);
@@ -290,6 +292,7 @@ pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, Br
         last_batch: None,
         warned_types: Vec::new(),
         remote: key(&cfg.remote_prefix, ""),
+        encodings: Topic::FORWARD.map(|t| encoding_of(t.type_name())),
     };
 
     std::thread::scope(|scope| -> Result<(), BridgeError> {

@@ -5,6 +5,8 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+
+mod bridge;
 use flextrack_ipc::Ipc;
 use flextrack_service::Strategy;
 use flextrack_shared::frame::NodeAddr;
@@ -79,6 +81,17 @@ enum Cmd {
         nodes: usize,
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
+    },
+    /// Two prefixes joined by flextrack-bridge export/import over loopback TCP: equality,
+    /// added latency, CPU per 1,000 node samples, recovery after kill -9 of either side.
+    Bridge {
+        #[arg(long, default_value_t = 17)]
+        nodes: usize,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// kill -9 and restarts, alternating exporter and importer.
+        #[arg(long, default_value_t = 4)]
+        kills: usize,
     },
 }
 
@@ -657,6 +670,11 @@ fn main() -> anyhow::Result<()> {
             sensor_rate,
         } => latency(nodes, seconds, &channel, strategy(&strat)?, sensor_rate)?,
         Cmd::Loop { nodes, seconds } => loop_bench(nodes, seconds)?,
+        Cmd::Bridge {
+            nodes,
+            seconds,
+            kills,
+        } => bridge::bridge(nodes, seconds, kills)?,
         Cmd::Calibration { sessions } => calibration(sessions)?,
     };
     if let Some(path) = cli.json {
