@@ -114,14 +114,18 @@ class SegmentPose(_Payload):
 
 
 class SkeletonFrame(_Payload):
-    TYPE_NAME = "flextrack.SkeletonFrame.v3"
+    TYPE_NAME = "flextrack.SkeletonFrame.v4"
     _fields_ = [
         ("frame", u64),
         ("time_ns", u64),
         ("calibration_id", u64),
         ("body_height_m", f32),
         ("heading_deg", f32),
-        ("_reserved", f32),
+        ("root_position_m", f32 * 3),
+        ("floor_m", f32),
+        ("contacts", u8),
+        ("root_phase", u8),
+        ("_pad", u8 * 2),
         ("segments", SegmentPose * SEGMENT_COUNT),
     ]
 

@@ -19,10 +19,11 @@ use crate::calibration::LoopCalibration;
 use crate::skeleton::{self, SegmentInput};
 use flextrack_app::unix_ns;
 use flextrack_ipc::Ipc;
-use flextrack_shared::body::SEGMENT_COUNT;
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
 use flextrack_shared::calibration::Calibration;
 use flextrack_shared::frame::{NodeAddr, NodeSample, NodeSamples, Topics, sample_flags};
-use flextrack_shared::math::quat_from_wxyz_f32;
+use flextrack_shared::locomotion::{GRAVITY, RootEstimator, SpecificForce};
+use flextrack_shared::math::{Rotation, quat_from_wxyz_f32};
 use flextrack_shared::rawlog::{self, Record, Step};
 use std::collections::HashMap;
 use std::io::Read as _;
@@ -320,7 +321,12 @@ pub fn run(
     let last_id = AtomicU64::new(0);
     let mut cal: Option<LoopCalibration> = calibration.map(|c| LoopCalibration::new(c, &last_id));
     let fixed_calibration = cal.is_some();
-    let mut latest: HashMap<NodeAddr, (flextrack_shared::math::Rotation, Instant)> = HashMap::new();
+    let mut latest: HashMap<NodeAddr, Latest> = HashMap::new();
+    let mut root = Box::new(RootEstimator::new(
+        &cal.as_ref()
+            .map_or_else(|| BodyModel::from_height(1.75), |c| c.body.clone()),
+    ));
+    let started = Instant::now();
     let mut summary = ReplaySummary::default();
     let mut pacer = Pacer::default();
     let mut start: Option<Instant> = None;
@@ -346,7 +352,9 @@ pub fn run(
                 match Calibration::from_json(&json) {
                     Ok(c) => {
                         latest.clear();
-                        cal = Some(LoopCalibration::new(&c, &last_id));
+                        let lc = LoopCalibration::new(&c, &last_id);
+                        root.set_body(&lc.body);
+                        cal = Some(lc);
                     }
                     Err(e) => {
                         summary.invalid_calibrations += 1;
@@ -371,7 +379,14 @@ pub fn run(
                     // Everything due so far goes out before waiting.
                     publish(&mut batch, &mut batch_no, &mut summary);
                     if let Some(c) = &cal {
-                        publish_skeleton(&skeleton_pub, c, &latest, &mut frame_no, &mut summary);
+                        publish_skeleton(
+                            &skeleton_pub,
+                            c,
+                            &latest,
+                            (&mut root, started),
+                            &mut frame_no,
+                            &mut summary,
+                        );
                     }
                     if !wait_until(due, stop) {
                         break;
@@ -383,7 +398,11 @@ pub fn run(
                 if s.has(sample_flags::HAS_QUATERNION)
                     && cal.as_ref().is_some_and(|c| c.binding_of(s.addr).is_some())
                 {
-                    latest.insert(s.addr, (quat_from_wxyz_f32(s.quat_wxyz), Instant::now()));
+                    let q = quat_from_wxyz_f32(s.quat_wxyz);
+                    let force = s
+                        .has(sample_flags::HAS_ACCELERATION)
+                        .then(|| q * nalgebra::Vector3::from(s.acc_g.map(f64::from)) * GRAVITY);
+                    latest.insert(s.addr, (q, force, Instant::now()));
                 }
                 if batch.push(s).is_err() {
                     publish(&mut batch, &mut batch_no, &mut summary);
@@ -396,7 +415,14 @@ pub fn run(
     summary.stopped = stop.load(Ordering::Relaxed);
     publish(&mut batch, &mut batch_no, &mut summary);
     if let Some(c) = &cal {
-        publish_skeleton(&skeleton_pub, c, &latest, &mut frame_no, &mut summary);
+        publish_skeleton(
+            &skeleton_pub,
+            c,
+            &latest,
+            (&mut root, started),
+            &mut frame_no,
+            &mut summary,
+        );
     }
     let counts = reader.decoder.counts;
     summary.truncated_bytes = counts.truncated_bytes;
@@ -428,27 +454,42 @@ pub fn run(
     Ok(summary)
 }
 
+/// A node's latest orientation, specific force (world, m/s²) and when it came.
+type Latest = (Rotation, Option<nalgebra::Vector3<f64>>, Instant);
+
 fn publish_skeleton(
     out: &flextrack_ipc::Publishing<flextrack_shared::frame::SkeletonFrame>,
     cal: &LoopCalibration,
-    latest: &HashMap<NodeAddr, (flextrack_shared::math::Rotation, Instant)>,
+    latest: &HashMap<NodeAddr, Latest>,
+    (root, started): (&mut RootEstimator, Instant),
     frame_no: &mut u64,
     summary: &mut ReplaySummary,
 ) {
     let now = Instant::now();
     let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
+    let mut force = SpecificForce::NONE;
     for &(a, seg, sensor_from_segment) in &cal.bindings {
-        if let Some((q, at)) = latest.get(&a) {
+        if let Some((q, f, at)) = latest.get(&a) {
             inputs[seg.index()] = Some((
                 q * sensor_from_segment,
                 a,
                 now.duration_since(*at).as_micros() as u32,
             ));
+            match seg {
+                Segment::Pelvis => force.pelvis = *f,
+                Segment::LeftFoot => force.left_foot = *f,
+                Segment::RightFoot => force.right_foot = *f,
+                _ => {}
+            }
         }
     }
-    let n = *frame_no;
+    let clock = skeleton::FrameClock {
+        frame_no: *frame_no,
+        time_ns: unix_ns(),
+        t_s: now.duration_since(started).as_secs_f64(),
+    };
     if out
-        .send_with(|f| skeleton::fill(f, cal, &inputs, n, unix_ns()))
+        .send_with(|f| skeleton::fill(f, cal, &inputs, root, &force, &clock))
         .is_ok()
     {
         summary.skeletons += 1;

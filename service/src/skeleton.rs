@@ -1,44 +1,97 @@
 //! The skeleton frame from the latest orientation of every bound node: each segment's
 //! `world_from_segment = world_from_sensor * sensor_from_segment`; segments without a node keep
-//! their parent's orientation (the T-pose relative to it); positions by forward kinematics with
-//! the pelvis fixed at its standing height. Stack only: the query loop calls it.
+//! their parent's orientation (the T-pose relative to it); the root (pelvis) position from foot
+//! contact (`flextrack_shared::locomotion`: the stance foot's sole locked to the floor, the
+//! pelvis carried by the leg chain), positions by forward kinematics from it. Stack only: the
+//! query loop calls it.
 
 use crate::calibration::LoopCalibration;
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
-use flextrack_shared::frame::{NodeAddr, SegmentPose, SkeletonFrame};
+use flextrack_shared::frame::{NodeAddr, SegmentPose, SkeletonFrame, contact, root_phase};
+use flextrack_shared::locomotion::{Phase, RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, quat_to_wxyz_f32};
 use nalgebra::Point3;
 
 /// One segment's input: `world_from_segment`, the node it came from, the sample's age (µs).
 pub type SegmentInput = Option<(Rotation, NodeAddr, u32)>;
 
-/// Fills `f` (every field) from the inputs.
+/// The leg segments: without a node on any of them the root cannot walk, and stays pinned.
+const LEGS: [Segment; 6] = [
+    Segment::LeftUpperLeg,
+    Segment::LeftLowerLeg,
+    Segment::LeftFoot,
+    Segment::RightUpperLeg,
+    Segment::RightLowerLeg,
+    Segment::RightFoot,
+];
+
+/// What one frame needs besides the segments.
+pub struct FrameClock {
+    pub frame_no: u64,
+    /// ns since the Unix epoch.
+    pub time_ns: u64,
+    /// Monotonic seconds (the root estimate's clock).
+    pub t_s: f64,
+}
+
+/// Fills `f` (every field) from the inputs, advancing the root estimate.
 pub fn fill(
     f: &mut SkeletonFrame,
     cal: &LoopCalibration,
     inputs: &[SegmentInput; SEGMENT_COUNT],
-    frame_no: u64,
-    time_ns: u64,
+    root: &mut RootEstimator,
+    force: &SpecificForce,
+    clock: &FrameClock,
 ) {
     let mut world = [Rotation::identity(); SEGMENT_COUNT];
+    let mut live = [false; SEGMENT_COUNT];
     for seg in Segment::ALL {
-        world[seg.index()] = match (inputs[seg.index()], seg.parent()) {
+        let i = seg.index();
+        live[i] = inputs[i].is_some();
+        world[i] = match (inputs[i], seg.parent()) {
             (Some((r, _, _)), _) => r,
             (None, Some(p)) => world[p.index()],
             (None, None) => Rotation::identity(),
         };
     }
-    let pelvis = Point3::from(cal.body.offset(Segment::Pelvis));
-    let fk = cal.body.forward_kinematics(&pelvis, &world);
-    f.frame = frame_no;
-    f.time_ns = time_ns;
+    let walking = LEGS.iter().any(|s| live[s.index()]);
+    let (origins, phase, contacts, floor) = if walking {
+        let out = root.update(clock.t_s, &world, &live, force);
+        let phase = match out.phase {
+            Phase::Standing => root_phase::STANDING,
+            Phase::Walking => root_phase::WALKING,
+            Phase::Crouch => root_phase::CROUCH,
+            Phase::Flight => root_phase::FLIGHT,
+        };
+        let contacts = (if out.contact[0] {
+            contact::LEFT_FOOT
+        } else {
+            0
+        }) | (if out.contact[1] {
+            contact::RIGHT_FOOT
+        } else {
+            0
+        });
+        (out.pose.origins, phase, contacts, out.floor_z)
+    } else {
+        let pelvis = Point3::from(cal.body.offset(Segment::Pelvis));
+        let fk = cal.body.forward_kinematics(&pelvis, &world);
+        (fk.origins, root_phase::PINNED, 0, 0.0)
+    };
+    let p = origins[Segment::Pelvis.index()];
+    f.frame = clock.frame_no;
+    f.time_ns = clock.time_ns;
     f.calibration_id = cal.id;
     f.body_height_m = cal.body.height_m as f32;
     f.heading_deg = cal.heading_deg;
-    f._reserved = 0.0;
+    f.root_position_m = [p.x as f32, p.y as f32, p.z as f32];
+    f.floor_m = floor as f32;
+    f.contacts = contacts;
+    f.root_phase = phase;
+    f._pad = [0; 2];
     for seg in Segment::ALL {
         let i = seg.index();
-        let o = fk.origins[i];
+        let o = origins[i];
         let (source, age, valid) = match inputs[i] {
             Some((_, a, age)) => (a, age, 1),
             None => (NodeAddr::UNSET, 0, 0),

@@ -197,7 +197,7 @@ pub const STALE_AFTER_US: u32 = 50_000;
 /// The 17-segment skeleton, once per query cycle after calibration.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.SkeletonFrame.v3")]
+#[type_name("flextrack.SkeletonFrame.v4")]
 pub struct SkeletonFrame {
     /// Frame counter, from 0 when the service starts; a gap means lost frames.
     pub frame: u64,
@@ -210,7 +210,17 @@ pub struct SkeletonFrame {
     /// Direction the subject faced in the calibration's T-pose, degrees counter-clockwise from
     /// north: a viewer turns the skeleton by minus this to show it from the front.
     pub heading_deg: f32,
-    pub _reserved: f32,
+    /// The root (pelvis origin, mid-hip) in the world, metres, ENU: carried by the stance
+    /// foot's leg chain from where tracking started (x = y = 0 on the floor), so the body walks
+    /// through the room; equals `segments[Pelvis].position_m`.
+    pub root_position_m: [f32; 3],
+    /// Height (world z) of the floor the feet stand on, metres, learned from the feet.
+    pub floor_m: f32,
+    /// Feet on the floor: bit 0 left, bit 1 right ([`contact`]).
+    pub contacts: u8,
+    /// What the root estimate is doing: [`root_phase`].
+    pub root_phase: u8,
+    pub _pad: [u8; 2],
     /// Segments in [`Segment`] id order.
     pub segments: [SegmentPose; SEGMENT_COUNT],
 }
@@ -219,6 +229,27 @@ impl Default for SkeletonFrame {
     fn default() -> SkeletonFrame {
         SkeletonFrame::zeroed()
     }
+}
+
+/// Bits of [`SkeletonFrame::contacts`].
+pub mod contact {
+    pub const LEFT_FOOT: u8 = 1;
+    pub const RIGHT_FOOT: u8 = 1 << 1;
+}
+
+/// Values of [`SkeletonFrame::root_phase`].
+pub mod root_phase {
+    /// No estimate (no calibration yet, or both legs without nodes): the pelvis stands at its
+    /// standing height above the start point.
+    pub const PINNED: u8 = 0;
+    /// On the floor, the pelvis not moving horizontally.
+    pub const STANDING: u8 = 1;
+    /// On the floor, moving.
+    pub const WALKING: u8 = 2;
+    /// On the floor, the pelvis well below its standing height (crouch, squat, sitting).
+    pub const CROUCH: u8 = 3;
+    /// Both feet off the floor (a jump): a ballistic estimate.
+    pub const FLIGHT: u8 = 4;
 }
 
 /// A skeleton frame turned so that the subject faces north (`+y`, ENU): every segment's
@@ -751,7 +782,7 @@ mod tests {
             [
                 "flextrack.NodeSample.v2",
                 "flextrack.NodeSamples.v2",
-                "flextrack.SkeletonFrame.v3"
+                "flextrack.SkeletonFrame.v4"
             ]
         );
     }

@@ -14,7 +14,9 @@
 pub mod body;
 pub mod bvh;
 pub mod calibration;
+pub mod drift;
 pub mod frame;
+pub mod locomotion;
 pub mod math;
 pub mod pose;
 pub mod rawlog;

@@ -120,7 +120,11 @@ fn listing() -> String {
             calibration_id,
             body_height_m,
             heading_deg,
-            _reserved,
+            root_position_m,
+            floor_m,
+            contacts,
+            root_phase,
+            _pad,
             segments
         }
     );

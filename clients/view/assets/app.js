@@ -5,6 +5,12 @@
 const canvas = document.getElementById("view");
 const ctx = canvas.getContext("2d");
 let yaw = 0, pitch = 0.15, dragging = null, last = null, frames = 0;
+const path = [];
+function pathLength() {
+  let d = 0;
+  for (let i = 1; i < path.length; i++) d += Math.hypot(path[i][0] - path[i - 1][0], path[i][1] - path[i - 1][1]);
+  return d;
+}
 
 canvas.addEventListener("mousedown", e => { dragging = [e.clientX, e.clientY, yaw, pitch]; });
 window.addEventListener("mouseup", () => { dragging = null; });
@@ -31,13 +37,31 @@ function draw(state) {
   ctx.fillRect(0, 0, canvas.width, canvas.height);
   const segs = state.segments || [];
   const centre = segs.length ? [segs[0].origin[0], segs[0].origin[1]] : [0, 0];
-  // Floor grid.
+  const root = state.root || null;
+  const floor = root ? root.floor[2] : 0;
+  // Floor grid fixed in the room (0.5 m squares): the body walks over it.
   ctx.strokeStyle = "#1e2630"; ctx.lineWidth = 1;
-  for (let i = -3; i <= 3; i++) {
-    let a = project([centre[0] + i * 0.5, centre[1] - 1.5, 0], centre), b = project([centre[0] + i * 0.5, centre[1] + 1.5, 0], centre);
+  const gx = Math.round(centre[0] / 0.5) * 0.5, gy = Math.round(centre[1] / 0.5) * 0.5;
+  for (let i = -4; i <= 4; i++) {
+    let a = project([gx + i * 0.5, gy - 2, floor], centre), b = project([gx + i * 0.5, gy + 2, floor], centre);
     ctx.beginPath(); ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]); ctx.stroke();
-    a = project([centre[0] - 1.5, centre[1] + i * 0.5, 0], centre); b = project([centre[0] + 1.5, centre[1] + i * 0.5, 0], centre);
+    a = project([gx - 2, gy + i * 0.5, floor], centre); b = project([gx + 2, gy + i * 0.5, floor], centre);
     ctx.beginPath(); ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]); ctx.stroke();
+  }
+  // The path walked: the root on the floor, a point every 5 cm, the last 2,000.
+  if (root) {
+    const p = root.floor, lastp = path.length ? path[path.length - 1] : null;
+    if (!lastp || Math.hypot(p[0] - lastp[0], p[1] - lastp[1]) > 0.05) {
+      path.push(p);
+      if (path.length > 2000) path.shift();
+    }
+    ctx.strokeStyle = "#2e7d32"; ctx.lineWidth = 2;
+    ctx.beginPath();
+    path.forEach((q, i) => { const a = project([q[0], q[1], floor], centre); if (i) ctx.lineTo(a[0], a[1]); else ctx.moveTo(a[0], a[1]); });
+    ctx.stroke();
+    ctx.fillStyle = "#9ab"; ctx.font = "13px system-ui";
+    ctx.fillText(root.phase + (root.contacts[0] ? "  L" : "  -") + (root.contacts[1] ? "R" : "-") +
+      "  walked " + pathLength().toFixed(1) + " m", 20, canvas.height - 16);
   }
   ctx.lineCap = "round";
   for (const s of segs) {

@@ -9,7 +9,9 @@
 use axum::body::Bytes;
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::body::{BodyModel, Segment};
-use flextrack_shared::frame::{CalibrationRequest, SkeletonFrame, Statistics, Topics};
+use flextrack_shared::frame::{
+    CalibrationRequest, SkeletonFrame, Statistics, Topics, contact, root_phase,
+};
 use serde_json::{Value, json};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -144,9 +146,25 @@ pub(crate) fn state_json(
                 .collect()
         })
         .unwrap_or_default();
+    // The root on the floor (facing north, as the segments) and what the feet do.
+    let root = frame.map(|f| {
+        let p = f.facing_north().origin(Segment::Pelvis);
+        json!({
+            "floor": [p.x, p.y, f.floor_m],
+            "contacts": [f.contacts & contact::LEFT_FOOT != 0, f.contacts & contact::RIGHT_FOOT != 0],
+            "phase": match f.root_phase {
+                root_phase::STANDING => "standing",
+                root_phase::WALKING => "walking",
+                root_phase::CROUCH => "crouch",
+                root_phase::FLIGHT => "flight",
+                _ => "pinned",
+            },
+        })
+    });
     json!({
         "frame": frame.map(|f| f.frame),
         "segments": segments,
+        "root": root,
         "nodes": nodes,
         "skeleton_hz": skeleton_hz,
         "calibration": cal.map(|c| json!({

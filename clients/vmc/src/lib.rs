@@ -2,7 +2,8 @@
 //! the stream VSeeFace, Warudo, EVMC4U (Unity), VMC4UE (Unreal) and VMC4B (Blender) receive.
 //!
 //! Every tick (`--rate`, default 60 Hz, at most 200 Hz so that popular receivers are not
-//! flooded) one OSC bundle carries `/VMC/Ext/Root/Pos`, one `/VMC/Ext/Bone/Pos` per Unity
+//! flooded) one OSC bundle carries `/VMC/Ext/Root/Pos` (the point on the floor under the hips:
+//! the body's walk through the room), one `/VMC/Ext/Bone/Pos` per Unity
 //! HumanBodyBones bone with its local pose (relative to its parent), `/VMC/Ext/OK` and
 //! `/VMC/Ext/T`.
 //!
@@ -73,10 +74,13 @@ pub fn bones(f: &SkeletonFrame) -> (Vector3<f64>, Vec<VmcBone>) {
     let world = pose.world_from_segment;
     let body = BodyModel::from_height(f64::from(f.body_height_m.max(0.5)));
     let hips = pose.origin(Segment::Pelvis).coords;
+    // The root walks on the floor under the hips (VMC's Root/Pos); the Hips bone is placed
+    // relative to it, at the pelvis height above the floor.
+    let root = Vector3::new(hips.x, hips.y, f64::from(f.floor_m));
     let mut out = Vec::with_capacity(SEGMENT_COUNT + 2);
     for s in Segment::ALL {
         let (local, offset) = match s.parent() {
-            None => (world[s.index()], hips),
+            None => (world[s.index()], hips - root),
             Some(par) => (
                 world[par.index()].inverse() * world[s.index()],
                 body.offset(s),
@@ -104,7 +108,7 @@ pub fn bones(f: &SkeletonFrame) -> (Vector3<f64>, Vec<VmcBone>) {
         position: to_unity_position(&body.offset(Segment::Head)),
         rotation: identity,
     });
-    (hips, out)
+    (root, out)
 }
 
 fn msg(addr: &str, args: Vec<OscType>) -> OscPacket {
@@ -116,15 +120,16 @@ fn msg(addr: &str, args: Vec<OscType>) -> OscPacket {
 
 /// The OSC bundle of one frame; `t` is the sender's time in seconds.
 pub fn bundle(f: &SkeletonFrame, t: f32) -> OscPacket {
-    let (_, bones) = bones(f);
+    let (root, bones) = bones(f);
+    let root = to_unity_position(&root);
     let mut content = Vec::with_capacity(bones.len() + 3);
     content.push(msg(
         "/VMC/Ext/Root/Pos",
         vec![
             OscType::String("root".into()),
-            OscType::Float(0.0),
-            OscType::Float(0.0),
-            OscType::Float(0.0),
+            OscType::Float(root[0]),
+            OscType::Float(root[1]),
+            OscType::Float(root[2]),
             OscType::Float(0.0),
             OscType::Float(0.0),
             OscType::Float(0.0),
@@ -330,6 +335,31 @@ mod tests {
 
     fn from_unity(q: [f32; 4]) -> Rotation {
         flextrack_shared::math::quat_from_wxyz_f32([q[3], -q[0], -q[2], -q[1]])
+    }
+
+    #[test]
+    fn the_root_walks_on_the_floor_under_the_hips() {
+        let mut f = SkeletonFrame {
+            body_height_m: 1.8,
+            floor_m: 0.02,
+            ..SkeletonFrame::default()
+        };
+        for s in Segment::ALL {
+            f.segments[s.index()].orientation_wxyz = [1.0, 0.0, 0.0, 0.0];
+        }
+        f.segments[Segment::Pelvis.index()].position_m = [1.5, -2.0, 0.97];
+        let (root, bones) = bones(&f);
+        assert!(
+            (root - Vector3::new(1.5, -2.0, 0.02)).norm() < 1e-6,
+            "{root}"
+        );
+        let hips = bones.iter().find(|b| b.name == "Hips").map(|b| b.position);
+        // Unity: (x, z, y) — the hips straight above the root.
+        let h = hips.unwrap_or_default();
+        assert!(
+            h[0].abs() < 1e-6 && (h[1] - 0.95).abs() < 1e-6 && h[2].abs() < 1e-6,
+            "{h:?}"
+        );
     }
 
     #[test]

@@ -26,8 +26,9 @@ use crate::table::{self, Table};
 use batch::Batch;
 use flextrack_app::unix_ns;
 use flextrack_ipc::Publishing;
-use flextrack_shared::body::{SEGMENT_COUNT, Segment};
-use flextrack_shared::frame::{MAX_NODES, NodeAddr, NodeSamples, SkeletonFrame};
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
+use flextrack_shared::frame::{MAX_NODES, NodeAddr, NodeSamples, STALE_AFTER_US, SkeletonFrame};
+use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
 use flextrack_shared::math::Rotation;
 use flextrack_shared::wire::{self, Decoder};
 use std::net::{SocketAddr, UdpSocket};
@@ -70,6 +71,9 @@ pub(crate) struct LoopConfig {
 #[derive(Clone, Copy)]
 struct Latest {
     world_from_sensor: Rotation,
+    /// Specific force in the world frame, m/s² (`world_from_sensor * acc_g * g`), when the
+    /// sample carried the acceleration frame: the root estimate tells a jump by it.
+    force_world: Option<nalgebra::Vector3<f64>>,
     at: Instant,
 }
 
@@ -213,6 +217,12 @@ pub struct QueryLoop<'a> {
     version_seen: u64,
     batch: Batch,
     frame_no: u64,
+    /// Root translation from foot contact, across calibrations.
+    root: Box<RootEstimator>,
+    /// Whether a calibration has placed the root yet.
+    root_placed: bool,
+    /// The root estimate's clock starts here.
+    started: Instant,
     scratch: Decoder,
     buf: Box<[u8; 2048]>,
     last_tick: Option<Instant>,
@@ -249,6 +259,9 @@ impl<'a> QueryLoop<'a> {
             version_seen: u64::MAX,
             batch: Batch::new(),
             frame_no: 0,
+            root: Box::new(RootEstimator::new(&BodyModel::from_height(1.75))),
+            root_placed: false,
+            started: Instant::now(),
             scratch: Decoder::new(),
             buf: Box::new([0u8; 2048]),
             last_tick: None,
@@ -437,6 +450,12 @@ impl<'a> QueryLoop<'a> {
         }
         if let Ok(new) = self.out.calibrations.try_recv() {
             self.table.set_calibration_id(new.id);
+            // A new calibration (a reset, a re-binding) keeps the body where it is.
+            self.root.set_body(&new.body);
+            if !self.root_placed {
+                self.root.reset_on_floor(0.0, 0.0, 0.0);
+                self.root_placed = true;
+            }
             if let Some(old) = self.calibration.replace(new) {
                 // Hand the old one back so that it is freed outside the loop.
                 let _ = self.out.retired.try_send(old);
@@ -471,23 +490,40 @@ impl<'a> QueryLoop<'a> {
         };
         let now = Instant::now();
         let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
+        let mut force = SpecificForce::NONE;
         for s in self.slots.iter() {
             let (Some((seg, sensor_from_segment)), Some(latest), true) =
                 (s.binding, s.latest, s.active)
             else {
                 continue;
             };
+            let age = now.duration_since(latest.at);
             inputs[seg.index()] = Some((
                 latest.world_from_sensor * sensor_from_segment,
                 s.node_addr,
-                now.duration_since(latest.at).as_micros() as u32,
+                age.as_micros() as u32,
             ));
+            // Only current accelerations tell a flight.
+            let f = latest
+                .force_world
+                .filter(|_| age.as_micros() < u128::from(STALE_AFTER_US));
+            match seg {
+                Segment::Pelvis => force.pelvis = f,
+                Segment::LeftFoot => force.left_foot = f,
+                Segment::RightFoot => force.right_foot = f,
+                _ => {}
+            }
         }
-        let frame_no = self.frame_no;
+        let clock = skeleton::FrameClock {
+            frame_no: self.frame_no,
+            time_ns: unix_ns(),
+            t_s: now.duration_since(self.started).as_secs_f64(),
+        };
+        let root = &mut self.root;
         let result = self
             .out
             .skeleton
-            .send_with(|f| skeleton::fill(f, cal, &inputs, frame_no, unix_ns()));
+            .send_with(|f| skeleton::fill(f, cal, &inputs, root, &force, &clock));
         self.frame_no += 1;
         match result {
             Ok(()) => self.table.count_skeleton(),

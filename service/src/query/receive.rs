@@ -6,6 +6,7 @@ use super::{Latest, PROBE_ANSWER_WINDOW, QueryLoop, Strategy, decode};
 use crate::table::{self, pack};
 use flextrack_app::unix_ns;
 use flextrack_shared::frame::{NodeSample, sample_flags};
+use flextrack_shared::locomotion::GRAVITY;
 use flextrack_shared::math::quat_from_wxyz_f32;
 use flextrack_shared::wire::OutputRate;
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
@@ -186,8 +187,14 @@ impl QueryLoop<'_> {
                 shared.set_sensor_hz(hz);
             }
             if fresh && sample.has(sample_flags::HAS_QUATERNION) {
+                let world_from_sensor = quat_from_wxyz_f32(sample.quat_wxyz);
                 slot.latest = Some(Latest {
-                    world_from_sensor: quat_from_wxyz_f32(sample.quat_wxyz),
+                    world_from_sensor,
+                    force_world: sample.has(sample_flags::HAS_ACCELERATION).then(|| {
+                        world_from_sensor
+                            * nalgebra::Vector3::from(sample.acc_g.map(f64::from))
+                            * GRAVITY
+                    }),
                     at: now,
                 });
             }

@@ -1,0 +1,727 @@
+//! Heading drift correction for the skeleton (issue #13, "heading that stays true").
+//!
+//! The JY901's fused yaw drifts, each node on its own (about 0.5 deg/min either way), and
+//! magnetic disturbance indoors adds steps or ramps of 10-40 deg on a few nodes for tens of
+//! seconds. Tilt is held by gravity; heading is not. What ties the headings together is the body:
+//! when the subject stands still in a neutral posture (T-pose, arms hanging, relaxed standing),
+//! every segment's forward axis (`y`, see [`crate::body`]) points the way the subject faces. A
+//! rotation about the forward axis (an arm hanging down instead of out) leaves that axis where
+//! it is, so one heading definition serves every neutral posture: the horizontal direction of the
+//! segment's `y` axis ([`crate::math::heading_of`]).
+//!
+//! [`DriftCorrector::update`], once per skeleton frame:
+//!
+//! 1. **Rest.** Every live segment must turn slower than [`DriftConfig::rest_rate_rad_s`] for
+//!    [`DriftConfig::rest_settle_s`]. In motion nothing changes (the corrections are frozen,
+//!    never a jump); the settle time keeps the end of a movement out.
+//! 2. **Consensus.** The robust heading of the body: the median of the corrected headings of the
+//!    pelvis, sternum, thighs and shanks (the segments that face forward in any standing
+//!    posture), as the mean of those within 3 deg of their median (fading out by 6 deg; one
+//!    that was further off rejoins only once it is back within 0.5 deg): the mean averages the
+//!    nodes' independent drifts, the median keeps a segment that is far off out of it. With
+//!    fewer than three of those live, the other segments vote too.
+//! 3. **Pull.** Each live segment whose corrected heading deviates from the consensus by less
+//!    than a gate ([`DriftConfig::gate_rad`]; [`DriftConfig::extremity_gate_rad`] for head,
+//!    hands and feet, which are often turned on purpose) is pulled back with the time constant
+//!    [`DriftConfig::time_constant_s`], full strength up to half the gate and fading to nothing
+//!    at the gate, never faster than [`DriftConfig::max_rate_rad_s`]. A head turned to look
+//!    around, or a foot turned out far, is left alone; drift, which grows slowly, is always
+//!    inside the gate.
+//!
+//! The output is one yaw per segment (radians, about the world vertical, ENU `z`), applied on
+//! the left: `corrected = yaw_rotation(c[i]) * world_from_segment[i]`. What the corrector can
+//! not see is the drift common to all nodes (the consensus itself moves with their mean drift,
+//! about 0.5 deg/min divided by the square root of the number of nodes); `flextrack-calib reset`
+//! re-anchors that.
+//!
+//! Real time: the corrector holds fixed-size arrays only; [`DriftCorrector::update`] does not
+//! allocate, lock or do I/O, and never panics. Non-live segments, non-finite rotations, rates or
+//! times are ignored (a non-live segment keeps its correction for when its node comes back).
+
+use crate::body::{SEGMENT_COUNT, Segment};
+use crate::math::{Rotation, yaw_rotation};
+use std::f64::consts::{PI, TAU};
+
+/// The corrector's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriftConfig {
+    /// A segment turning slower than this is still, rad/s (the node's gyro, magnitude).
+    pub rest_rate_rad_s: f64,
+    /// How long every live segment must be still before corrections move, seconds.
+    pub rest_settle_s: f64,
+    /// Time constant of the pull towards the consensus, seconds.
+    pub time_constant_s: f64,
+    /// Fastest a correction may change, rad/s.
+    pub max_rate_rad_s: f64,
+    /// Pelvis, sternum, shoulders, arms, legs: a heading further than this from the consensus
+    /// is left alone, radians (the pull fades from half of it).
+    pub gate_rad: f64,
+    /// Head, hands and feet: the same, smaller (they are often turned on purpose), radians.
+    pub extremity_gate_rad: f64,
+    /// Two frames further apart than this (a stall, a pause) restart the rest detection,
+    /// seconds.
+    pub max_gap_s: f64,
+}
+
+impl Default for DriftConfig {
+    fn default() -> DriftConfig {
+        DriftConfig {
+            rest_rate_rad_s: 0.1,
+            rest_settle_s: 0.75,
+            time_constant_s: 20.0,
+            max_rate_rad_s: 2f64.to_radians(),
+            gate_rad: 40f64.to_radians(),
+            extremity_gate_rad: 25f64.to_radians(),
+            max_gap_s: 0.5,
+        }
+    }
+}
+
+/// The segments that face forward in any standing posture: the consensus is theirs.
+const CORE: [Segment; 6] = [
+    Segment::Pelvis,
+    Segment::Sternum,
+    Segment::LeftUpperLeg,
+    Segment::LeftLowerLeg,
+    Segment::RightUpperLeg,
+    Segment::RightLowerLeg,
+];
+
+/// Fewest voters for a consensus (below it, every live segment votes; below two, nothing moves).
+const MIN_CORE_VOTERS: usize = 3;
+/// Voters this close to the median count fully in the consensus's mean, radians; beyond, less,
+/// and not at all from twice as far.
+const AGREE_RAD: f64 = 3.0 * PI / 180.0;
+/// A voter left out of the mean (further than `2 * AGREE_RAD`) rejoins within this, radians.
+const REJOIN_RAD: f64 = 0.5 * PI / 180.0;
+/// A segment's forward axis must be at least this horizontal (the sine of 60 deg from the
+/// vertical is 0.87; 0.5 is 30 deg from it) for its heading to count.
+const MIN_HORIZONTAL: f64 = 0.5;
+/// The voters' headings must agree at least this much (mean resultant length) to be a posture.
+const MIN_AGREEMENT: f64 = 0.5;
+
+fn is_extremity(s: Segment) -> bool {
+    matches!(
+        s,
+        Segment::Head
+            | Segment::LeftHand
+            | Segment::RightHand
+            | Segment::LeftFoot
+            | Segment::RightFoot
+    )
+}
+
+fn wrap(a: f64) -> f64 {
+    let w = (a + PI).rem_euclid(TAU) - PI;
+    if w.is_finite() { w } else { 0.0 }
+}
+
+/// Heading (radians, 0 north, counter-clockwise) of a segment's forward axis, when it is
+/// horizontal enough to mean something.
+fn forward_heading(r: &Rotation) -> Option<f64> {
+    let f = r * nalgebra::Vector3::y();
+    let h = (f.x * f.x + f.y * f.y).sqrt();
+    (h.is_finite() && h >= MIN_HORIZONTAL).then(|| (-f.x).atan2(f.y))
+}
+
+fn finite_rotation(r: &Rotation) -> bool {
+    r.coords.iter().all(|c| c.is_finite())
+}
+
+/// How much a voter `d` from the median counts in the consensus's mean.
+fn agreement(d: f64) -> f64 {
+    let d = d.abs();
+    if d <= AGREE_RAD {
+        1.0
+    } else if d < 2.0 * AGREE_RAD {
+        2.0 - d / AGREE_RAD
+    } else {
+        0.0
+    }
+}
+
+/// How much of the pull a deviation gets: all of it up to half the gate, fading to none at it.
+fn weight(deviation: f64, gate: f64) -> f64 {
+    let d = deviation.abs();
+    if gate.is_nan() || gate <= 0.0 || d >= gate {
+        0.0
+    } else if d <= 0.5 * gate {
+        1.0
+    } else {
+        2.0 * (1.0 - d / gate)
+    }
+}
+
+/// The heading drift corrector of one skeleton. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct DriftCorrector {
+    cfg: DriftConfig,
+    /// Yaw per segment, radians, in `(-π, π]`.
+    corrections: [f64; SEGMENT_COUNT],
+    last_t: Option<f64>,
+    /// When every live segment became still (this rest), seconds.
+    still_since: Option<f64>,
+    /// Whether the last frame moved corrections.
+    correcting: bool,
+    /// Voters kept out of the consensus's mean until they are back.
+    outlier: [bool; SEGMENT_COUNT],
+}
+
+impl Default for DriftCorrector {
+    fn default() -> DriftCorrector {
+        DriftCorrector::new(DriftConfig::default())
+    }
+}
+
+impl DriftCorrector {
+    pub fn new(cfg: DriftConfig) -> DriftCorrector {
+        DriftCorrector {
+            cfg,
+            corrections: [0.0; SEGMENT_COUNT],
+            last_t: None,
+            still_since: None,
+            correcting: false,
+            outlier: [false; SEGMENT_COUNT],
+        }
+    }
+
+    pub fn config(&self) -> &DriftConfig {
+        &self.cfg
+    }
+
+    /// Forgets everything (a new calibration: its strapping already re-aligned the headings).
+    pub fn reset(&mut self) {
+        self.corrections = [0.0; SEGMENT_COUNT];
+        self.last_t = None;
+        self.still_since = None;
+        self.correcting = false;
+        self.outlier = [false; SEGMENT_COUNT];
+    }
+
+    /// One skeleton frame. `t_s`: monotonic seconds. Per segment (index [`Segment::index`]):
+    /// `world_from_segment` after strapping (before any correction), whether it comes from a
+    /// live node, and the node's angular rate magnitude (rad/s). Returns the yaw corrections,
+    /// radians about the world vertical, to apply on the left:
+    /// `yaw_rotation(c[i]) * world_from_segment[i]`.
+    pub fn update(
+        &mut self,
+        t_s: f64,
+        world_from_segment: &[Rotation; SEGMENT_COUNT],
+        live: &[bool; SEGMENT_COUNT],
+        rate_rad_s: &[f64; SEGMENT_COUNT],
+    ) -> &[f64; SEGMENT_COUNT] {
+        self.correcting = false;
+        if !t_s.is_finite() {
+            self.still_since = None;
+            return &self.corrections;
+        }
+        let dt = self.last_t.map_or(0.0, |l| t_s - l);
+        self.last_t = Some(t_s);
+        if !(0.0..=self.cfg.max_gap_s).contains(&dt) {
+            // Back in time, or a pause: nobody knows what happened in between.
+            self.still_since = None;
+            return &self.corrections;
+        }
+        let mut usable = [false; SEGMENT_COUNT];
+        let mut moving = false;
+        for i in 0..SEGMENT_COUNT {
+            usable[i] =
+                live[i] && rate_rad_s[i].is_finite() && finite_rotation(&world_from_segment[i]);
+            if usable[i] && rate_rad_s[i].abs() > self.cfg.rest_rate_rad_s {
+                moving = true;
+            }
+        }
+        if moving || !usable.iter().any(|u| *u) {
+            self.still_since = None;
+            return &self.corrections;
+        }
+        let since = *self.still_since.get_or_insert(t_s);
+        if t_s - since < self.cfg.rest_settle_s || dt <= 0.0 {
+            return &self.corrections;
+        }
+        // Corrected headings (a yaw on the left adds to the heading).
+        let mut heading = [f64::NAN; SEGMENT_COUNT];
+        for s in Segment::ALL {
+            let i = s.index();
+            if usable[i]
+                && let Some(h) = forward_heading(&world_from_segment[i])
+            {
+                heading[i] = wrap(h + self.corrections[i]);
+            }
+        }
+        let Some(consensus) = consensus(&heading, &mut self.outlier) else {
+            return &self.corrections;
+        };
+        let alpha = 1.0 - (-dt / self.cfg.time_constant_s.max(1e-3)).exp();
+        let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
+        for s in Segment::ALL {
+            let i = s.index();
+            if !heading[i].is_finite() {
+                continue;
+            }
+            let deviation = wrap(heading[i] - consensus);
+            let gate = if is_extremity(s) {
+                self.cfg.extremity_gate_rad
+            } else {
+                self.cfg.gate_rad
+            };
+            let step = (-weight(deviation, gate) * deviation * alpha).clamp(-max_step, max_step);
+            if step.is_finite() && step != 0.0 {
+                self.corrections[i] = wrap(self.corrections[i] + step);
+                self.correcting = true;
+            }
+        }
+        &self.corrections
+    }
+
+    /// The yaw corrections, radians (see [`DriftCorrector::update`]).
+    pub fn corrections(&self) -> &[f64; SEGMENT_COUNT] {
+        &self.corrections
+    }
+
+    /// Segment `s`'s correction as a rotation, to apply on the left of its `world_from_segment`.
+    pub fn correction(&self, s: Segment) -> Rotation {
+        yaw_rotation(self.corrections[s.index()])
+    }
+
+    /// Applies the corrections in place to the live segments (apply before filling segments
+    /// without a node from their parents).
+    pub fn apply(
+        &self,
+        world_from_segment: &mut [Rotation; SEGMENT_COUNT],
+        live: &[bool; SEGMENT_COUNT],
+    ) {
+        for i in 0..SEGMENT_COUNT {
+            if live[i] && self.corrections[i] != 0.0 {
+                world_from_segment[i] = yaw_rotation(self.corrections[i]) * world_from_segment[i];
+            }
+        }
+    }
+
+    /// Whether the subject has been at rest for the settle time (as of the last frame).
+    pub fn at_rest(&self) -> bool {
+        match (self.still_since, self.last_t) {
+            (Some(s), Some(t)) => t - s >= self.cfg.rest_settle_s,
+            _ => false,
+        }
+    }
+
+    /// Whether the last frame moved any correction.
+    pub fn correcting(&self) -> bool {
+        self.correcting
+    }
+}
+
+/// The robust heading of the body from the corrected headings (NaN: no vote), radians.
+/// `outlier`: which voters are kept out of the mean (updated: out beyond
+/// `2 * AGREE_RAD` from the median, back in within `REJOIN_RAD`).
+fn consensus(heading: &[f64; SEGMENT_COUNT], outlier: &mut [bool; SEGMENT_COUNT]) -> Option<f64> {
+    let votes = |pick: &dyn Fn(Segment) -> bool,
+                 out: &mut [f64; SEGMENT_COUNT],
+                 who: &mut [usize; SEGMENT_COUNT]|
+     -> usize {
+        let mut n = 0;
+        for s in Segment::ALL {
+            let h = heading[s.index()];
+            if h.is_finite() && pick(s) {
+                out[n] = h;
+                who[n] = s.index();
+                n += 1;
+            }
+        }
+        n
+    };
+    let mut v = [0.0; SEGMENT_COUNT];
+    let mut who = [0usize; SEGMENT_COUNT];
+    let mut n = votes(&|s| CORE.contains(&s), &mut v, &mut who);
+    if n < MIN_CORE_VOTERS {
+        n = votes(&|s| !is_extremity(s), &mut v, &mut who);
+    }
+    if n < MIN_CORE_VOTERS {
+        n = votes(&|_| true, &mut v, &mut who);
+    }
+    if n < 2 {
+        return None;
+    }
+    let (v, who) = (&mut v[..n], &who[..n]);
+    let (sin, cos) = v
+        .iter()
+        .fold((0.0, 0.0), |(s, c), h| (s + h.sin(), c + h.cos()));
+    if (sin * sin + cos * cos).sqrt() < MIN_AGREEMENT * n as f64 {
+        return None;
+    }
+    let centre = sin.atan2(cos);
+    for h in v.iter_mut() {
+        *h = wrap(*h - centre);
+    }
+    let mut sorted = [0.0; SEGMENT_COUNT];
+    let sorted = &mut sorted[..n];
+    sorted.copy_from_slice(v);
+    sorted.sort_unstable_by(f64::total_cmp);
+    let median = if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+    };
+    // The mean of the voters that agree with the median: the mean averages the nodes'
+    // independent drifts (the median alone would follow the majority's sign of drift). A voter
+    // that was far off rejoins only once it has been pulled back close (else, on its way
+    // back, it would drag the others towards it).
+    let (mut sum, mut weights) = (0.0, 0.0);
+    for (d, &i) in v.iter().zip(who) {
+        let off = (*d - median).abs();
+        if off > 2.0 * AGREE_RAD {
+            outlier[i] = true;
+        } else if off < REJOIN_RAD {
+            outlier[i] = false;
+        }
+        if !outlier[i] {
+            let k = agreement(off);
+            sum += k * d;
+            weights += k;
+        }
+    }
+    let refined = if weights > 0.0 { sum / weights } else { median };
+    let c = wrap(centre + refined);
+    c.is_finite().then_some(c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::heading_of;
+    use crate::pose::{arms_down, rot_x, rot_y, rot_z};
+
+    const N: usize = SEGMENT_COUNT;
+
+    /// A small deterministic generator (no dependency): uniform in [0, 1).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// The standing subject facing `heading` (radians), arms hanging, swaying slightly.
+    fn standing(heading: f64, t: f64) -> [Rotation; N] {
+        let pose = arms_down(80.0);
+        let sway = rot_x(0.5 * (TAU * 0.3 * t).sin()) * rot_y(0.3 * (TAU * 0.23 * t).sin());
+        let mut w = [Rotation::identity(); N];
+        for s in Segment::ALL {
+            w[s.index()] = yaw_rotation(heading) * sway * pose.get(s);
+        }
+        w
+    }
+
+    /// Moving (phase `u` in 0..1): arms and legs swinging.
+    fn moving(heading: f64, u: f64) -> [Rotation; N] {
+        let mut w = standing(heading, 0.0);
+        let swing = 35.0 * (TAU * 3.0 * u).sin();
+        for (s, sign) in [
+            (Segment::LeftUpperArm, 1.0),
+            (Segment::LeftForearm, 1.0),
+            (Segment::RightUpperArm, -1.0),
+            (Segment::RightForearm, -1.0),
+            (Segment::LeftUpperLeg, -1.0),
+            (Segment::LeftLowerLeg, -1.0),
+            (Segment::RightUpperLeg, 1.0),
+            (Segment::RightLowerLeg, 1.0),
+        ] {
+            w[s.index()] *= rot_x(sign * swing);
+        }
+        w
+    }
+
+    fn heading_error_deg(corrected: &Rotation, truth: &Rotation) -> Option<f64> {
+        Some(wrap(heading_of(corrected)? - heading_of(truth)?).to_degrees())
+    }
+
+    /// Magnetic disturbance (radians) of segment `i` at `t`: a 25 deg ramp on the left forearm,
+    /// a -35 deg step on the sternum, 15 deg on the right foot, each for tens of seconds.
+    fn disturbance(i: usize, t: f64) -> f64 {
+        let ramp = |t0: f64, t1: f64, t2: f64, t3: f64, deg: f64| -> f64 {
+            let f = if t < t0 || t >= t3 {
+                0.0
+            } else if t < t1 {
+                (t - t0) / (t1 - t0)
+            } else if t < t2 {
+                1.0
+            } else {
+                (t3 - t) / (t3 - t2)
+            };
+            f * deg.to_radians()
+        };
+        match Segment::from_id(i as u8) {
+            Some(Segment::LeftForearm) => ramp(100.0, 110.0, 140.0, 150.0, 25.0),
+            Some(Segment::Sternum) => ramp(300.0, 300.01, 340.0, 340.01, -35.0),
+            Some(Segment::RightFoot) => ramp(425.0, 430.0, 465.0, 470.0, 15.0),
+            _ => 0.0,
+        }
+    }
+
+    /// 10 minutes: 40 s standing, 20 s moving (turning 70 deg, limbs swinging), repeated; every
+    /// node drifts 0.5 deg/min, each its own way (and, with `disturbed`, the disturbances
+    /// above). Returns the mean |heading error| (deg) over all frames, over the last rest, and
+    /// the worst frame's mean, with or without the corrector.
+    fn ten_minutes(correct: bool, disturbed: bool) -> (f64, f64, f64) {
+        let mut rng = Lcg(7);
+        let drift: [f64; N] = std::array::from_fn(|_| {
+            let sign = if rng.next() < 0.5 { -1.0 } else { 1.0 };
+            sign * 0.5f64.to_radians() / 60.0
+        });
+        let mut c = DriftCorrector::default();
+        let live = [true; N];
+        let rate = 100.0;
+        let (mut sum, mut frames, mut last_rest, mut last_frames, mut worst) =
+            (0.0, 0usize, 0.0, 0usize, 0.0f64);
+        let total = 600.0;
+        let mut k = 0u64;
+        loop {
+            let t = k as f64 / rate;
+            if t > total {
+                break;
+            }
+            k += 1;
+            let cycle = (t / 60.0).floor();
+            let phase = t - 60.0 * cycle;
+            let base = 70f64.to_radians() * cycle + 0.3;
+            let (truth, rates) = if phase < 40.0 {
+                (standing(base, t), [0.01; N])
+            } else {
+                let u = (phase - 40.0) / 20.0;
+                (moving(base + 70f64.to_radians() * u, u), [1.5; N])
+            };
+            let measured: [Rotation; N] = std::array::from_fn(|i| {
+                let d = if disturbed { disturbance(i, t) } else { 0.0 };
+                yaw_rotation(drift[i] * t + d) * truth[i]
+            });
+            let corr = if correct {
+                *c.update(t, &measured, &live, &rates)
+            } else {
+                [0.0; N]
+            };
+            let mut err = 0.0;
+            let mut m = 0;
+            for i in 0..N {
+                if let Some(e) =
+                    heading_error_deg(&(yaw_rotation(corr[i]) * measured[i]), &truth[i])
+                {
+                    err += e.abs();
+                    m += 1;
+                }
+            }
+            let mean = err / m.max(1) as f64;
+            sum += mean;
+            frames += 1;
+            worst = worst.max(mean);
+            if t > total - 20.0 - 40.0 && phase < 40.0 {
+                last_rest += mean;
+                last_frames += 1;
+            }
+        }
+        (
+            sum / frames as f64,
+            last_rest / last_frames.max(1) as f64,
+            worst,
+        )
+    }
+
+    #[test]
+    fn ten_minutes_of_drift_stay_within_three_degrees() {
+        let (with_mean, with_end, with_worst) = ten_minutes(true, false);
+        let (without_mean, without_end, without_worst) = ten_minutes(false, false);
+        eprintln!(
+            "drift only, mean heading error over 10 min: with correction {with_mean:.2} deg \
+             (last rest {with_end:.2}, worst frame {with_worst:.2}); without {without_mean:.2} \
+             deg (last rest {without_end:.2}, worst frame {without_worst:.2})"
+        );
+        assert!(with_mean <= 3.0, "{with_mean}");
+        assert!(with_worst <= 3.0, "{with_worst}");
+        assert!(with_end < 0.5 * without_end, "{with_end} vs {without_end}");
+        let (with_mean, with_end, with_worst) = ten_minutes(true, true);
+        let (without_mean, without_end, without_worst) = ten_minutes(false, true);
+        eprintln!(
+            "drift and disturbances, mean heading error over 10 min: with correction \
+             {with_mean:.2} deg (last rest {with_end:.2}, worst frame {with_worst:.2}); without \
+             {without_mean:.2} deg (last rest {without_end:.2}, worst frame {without_worst:.2})"
+        );
+        assert!(with_mean <= 3.0, "{with_mean}");
+        assert!(with_mean < without_mean, "{with_mean} vs {without_mean}");
+    }
+
+    #[test]
+    fn a_step_during_rest_is_pulled_back_gradually() {
+        let rate = 200.0;
+        let live = [true; N];
+        let rates = [0.02; N];
+        let mut c = DriftCorrector::default();
+        let step_at = 5.0;
+        let sternum = Segment::Sternum.index();
+        let mut prev = [0.0; N];
+        let mut largest_change = 0.0f64;
+        let mut err_at = Vec::new();
+        for k in 0..(150.0 * rate) as u64 {
+            let t = k as f64 / rate;
+            let truth = standing(1.0, t);
+            let mut measured = truth;
+            if t >= step_at {
+                measured[sternum] = yaw_rotation(30f64.to_radians()) * truth[sternum];
+            }
+            let corr = *c.update(t, &measured, &live, &rates);
+            for i in 0..N {
+                largest_change = largest_change.max(wrap(corr[i] - prev[i]).abs().to_degrees());
+            }
+            prev = corr;
+            if k % (10 * rate as u64) == 0 {
+                let e = heading_error_deg(
+                    &(yaw_rotation(corr[sternum]) * measured[sternum]),
+                    &truth[sternum],
+                )
+                .unwrap_or(f64::NAN);
+                err_at.push((t, e));
+            }
+        }
+        eprintln!("sternum error after a 30 deg step (t, deg): {err_at:.1?}");
+        eprintln!("largest change of a correction in one frame: {largest_change:.4} deg");
+        assert!(largest_change <= 0.1, "{largest_change}");
+        let (_, end) = err_at.last().copied().unwrap_or((0.0, f64::NAN));
+        assert!(end.abs() < 1.0, "sternum still {end} deg off");
+        // Gradually: still most of the step a few seconds after it.
+        let early = err_at.iter().find(|(t, _)| *t >= 10.0).map_or(0.0, |e| e.1);
+        assert!(early > 20.0, "{early}");
+        // The others were not dragged along.
+        for s in Segment::ALL {
+            if s != Segment::Sternum {
+                assert!(c.corrections()[s.index()].abs().to_degrees() < 0.5, "{s}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_head_turned_far_is_left_alone() {
+        let live = [true; N];
+        let rates = [0.02; N];
+        let mut c = DriftCorrector::default();
+        for k in 0..(60.0 * 100.0) as u64 {
+            let t = k as f64 / 100.0;
+            let mut w = standing(-2.0, t);
+            let h = Segment::Head.index();
+            w[h] *= rot_z(35.0);
+            c.update(t, &w, &live, &rates);
+        }
+        assert!(c.at_rest());
+        assert_eq!(c.corrections()[Segment::Head.index()], 0.0);
+    }
+
+    #[test]
+    fn in_motion_the_corrections_are_frozen() {
+        let live = [true; N];
+        let mut c = DriftCorrector::default();
+        let lf = Segment::LeftUpperLeg.index();
+        // Rest with a 10 deg offset on one leg: corrections move.
+        let mut t = 0.0;
+        while t < 20.0 {
+            let mut w = standing(0.5, t);
+            w[lf] = yaw_rotation(0.17) * w[lf];
+            c.update(t, &w, &live, &[0.01; N]);
+            t += 0.005;
+        }
+        let frozen = *c.corrections();
+        assert!(frozen[lf].abs() > 0.01, "{frozen:?}");
+        // Motion (one segment is enough), with the headings all over the place: nothing moves,
+        // nor in the settle time after it.
+        while t < 40.0 {
+            let u = (t - 20.0) / 20.0;
+            let mut w = moving(0.5 + 2.0 * u, u);
+            w[lf] = yaw_rotation(0.5) * w[lf];
+            let mut rates = [0.01; N];
+            rates[Segment::RightHand.index()] = 0.3;
+            assert_eq!(c.update(t, &w, &live, &rates), &frozen);
+            assert!(!c.correcting());
+            t += 0.005;
+        }
+        let end = t;
+        while t < end + 0.7 {
+            let w = standing(0.5, t);
+            assert_eq!(c.update(t, &w, &live, &[0.01; N]), &frozen);
+            t += 0.005;
+        }
+        while t < end + 1.0 {
+            c.update(t, &standing(0.5, t), &live, &[0.01; N]);
+            t += 0.005;
+        }
+        assert_ne!(
+            c.corrections(),
+            &frozen,
+            "corrections resume after the settle time"
+        );
+        c.reset();
+        assert_eq!(c.corrections(), &[0.0; N]);
+        assert!(!c.at_rest());
+    }
+
+    #[test]
+    fn nan_and_missing_inputs_are_harmless() {
+        let mut c = DriftCorrector::default();
+        let nan_q = Rotation::new_unchecked(nalgebra::Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
+        let inf_q =
+            Rotation::new_unchecked(nalgebra::Quaternion::new(f64::INFINITY, 1.0, 0.0, 0.0));
+        let mut rng = Lcg(99);
+        let mut t = 0.0;
+        for k in 0..20_000u64 {
+            let mut w = standing(0.1, t);
+            let mut live = [true; N];
+            let mut rates = [0.01; N];
+            for i in 0..N {
+                let r = rng.next();
+                if r < 0.1 {
+                    w[i] = nan_q;
+                } else if r < 0.15 {
+                    w[i] = inf_q;
+                } else if r < 0.2 {
+                    rates[i] = f64::NAN;
+                } else if r < 0.25 {
+                    rates[i] = f64::INFINITY;
+                } else if r < 0.35 {
+                    live[i] = false;
+                } else if r < 0.4 {
+                    w[i] = yaw_rotation(0.3) * w[i];
+                }
+            }
+            if k % 997 == 0 {
+                live = [false; N];
+            }
+            let tt = match k % 1500 {
+                0 => f64::NAN,
+                1 => f64::INFINITY,
+                2 => t - 1.0,
+                _ => t,
+            };
+            let out = c.update(tt, &w, &live, &rates);
+            assert!(
+                out.iter().all(|v| v.is_finite() && v.abs() <= PI),
+                "{out:?}"
+            );
+            let mut applied = w;
+            c.apply(&mut applied, &live);
+            for i in 0..N {
+                if live[i] && finite_rotation(&w[i]) {
+                    assert!(finite_rotation(&applied[i]));
+                }
+            }
+            t += 0.005;
+        }
+        // Nothing live at all, and every segment pointing straight up (no heading).
+        let up = [rot_x(90.0); N];
+        for k in 0..400 {
+            let out = c.update(200.0 + k as f64 * 0.005, &up, &[true; N], &[0.0; N]);
+            assert!(out.iter().all(|v| v.is_finite()));
+        }
+        let out = c.update(300.0, &[nan_q; N], &[false; N], &[f64::NAN; N]);
+        assert!(out.iter().all(|v| v.is_finite()));
+    }
+}
