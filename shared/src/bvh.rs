@@ -535,7 +535,20 @@ fn parse_hierarchy(tk: &mut Tokens<'_>) -> Result<Vec<Joint>, BvhError> {
     let mut parent = None;
     loop {
         // A joint's head: name, `{`, OFFSET, optional CHANNELS.
-        let (line, name) = tk.next("joint name")?;
+        // A name may hold spaces (`Bip01 L Thigh`): every token up to `{` on its line.
+        let (line, first) = tk.next("joint name")?;
+        let mut name = first.to_owned();
+        loop {
+            let mut ahead = *tk;
+            match ahead.token() {
+                Some((l, t)) if l == line && t != "{" => {
+                    name.push(' ');
+                    name.push_str(t);
+                    *tk = ahead;
+                }
+                _ => break,
+            }
+        }
         if joints.len() == MAX_JOINTS {
             return Err(BvhError::TooManyJoints { line });
         }
@@ -571,7 +584,7 @@ fn parse_hierarchy(tk: &mut Tokens<'_>) -> Result<Vec<Joint>, BvhError> {
         let index = joints.len();
         let n = channels.len();
         joints.push(Joint {
-            name: name.to_owned(),
+            name,
             parent,
             offset,
             first_channel: channel_count,
@@ -610,38 +623,70 @@ fn parse_hierarchy(tk: &mut Tokens<'_>) -> Result<Vec<Joint>, BvhError> {
         }
     }
 }
-/// Joint names a file may use for each segment, most specific first, compared without case and
-/// without a namespace prefix (`mixamorig:LeftArm` is `leftarm`). Covers this project's own
-/// names, CMU / MotionBuilder (`LeftArm`, `LeftForeArm`, `LeftUpLeg`, `LeftLeg`), Mixamo, and
-/// Unity HumanBodyBones (`Hips`, `LeftUpperArm`, `LeftLowerArm`, `LeftLowerLeg`).
+/// Joint names a file may use for each segment, most specific first (as written in the common
+/// families; the mapping compares them without case, separators, namespace or rig prefix, and
+/// reads the side from `Left`/`Right`, `L`/`R`, `l`/`r` or a `.L`/`_R` suffix). Covers this
+/// project's own names, Mixamo / MotionBuilder / CMU (`LeftArm`, `LeftForeArm`, `LeftUpLeg`,
+/// `LeftLeg`), Unity HumanBodyBones (`LeftUpperArm`, `LeftLowerArm`, `LeftLowerLeg`), the
+/// Biovision family (`LeftCollar`, `LeftShoulder` = upper arm, `LeftElbow`, `LeftWrist`,
+/// `LeftHip`, `LeftKnee`, `LeftAnkle`), Poser/DAZ (`lCollar`, `lShldr`, `lThigh`, `lShin`) and
+/// 3ds Max Biped (`Bip01 L Clavicle`, `Bip01 L UpperArm`, `Bip01 L Thigh`, `Bip01 L Calf`).
+/// `LeftShoulder` is listed twice: it is the clavicle when the file also names an upper arm,
+/// else the upper arm (see [`SegmentMapping::by_name`]).
 pub fn segment_name_candidates(s: Segment) -> &'static [&'static str] {
     use Segment::*;
     match s {
-        Pelvis => &["pelvis", "hips", "hip", "root"],
+        Pelvis => &["Pelvis", "Hips", "Hip", "Root"],
         Sternum => &[
-            "sternum",
-            "spine2",
-            "upperchest",
-            "chest",
-            "spine1",
-            "thorax",
-            "spine",
+            "Sternum",
+            "UpperChest",
+            "Chest",
+            "Spine2",
+            "Thorax",
+            "Spine1",
+            "Spine",
         ],
-        Head => &["head"],
-        LeftShoulder => &["leftshoulder", "leftcollar", "lcollar", "leftclavicle"],
-        LeftUpperArm => &["leftupperarm", "leftarm", "lshldr"],
-        LeftForearm => &["leftforearm", "leftlowerarm", "lforearm"],
-        LeftHand => &["lefthand", "lhand"],
-        RightShoulder => &["rightshoulder", "rightcollar", "rcollar", "rightclavicle"],
-        RightUpperArm => &["rightupperarm", "rightarm", "rshldr"],
-        RightForearm => &["rightforearm", "rightlowerarm", "rforearm"],
-        RightHand => &["righthand", "rhand"],
-        LeftUpperLeg => &["leftupperleg", "leftupleg", "leftthigh", "lthigh"],
-        LeftLowerLeg => &["leftlowerleg", "leftleg", "leftshin", "lshin"],
-        LeftFoot => &["leftfoot", "lfoot"],
-        RightUpperLeg => &["rightupperleg", "rightupleg", "rightthigh", "rthigh"],
-        RightLowerLeg => &["rightlowerleg", "rightleg", "rightshin", "rshin"],
-        RightFoot => &["rightfoot", "rfoot"],
+        Head => &["Head"],
+        LeftShoulder => &["LeftClavicle", "LeftCollar", "LeftShoulder"],
+        LeftUpperArm => &[
+            "LeftUpperArm",
+            "LeftArm",
+            "LeftUpArm",
+            "lShldr",
+            "LeftShoulder",
+        ],
+        LeftForearm => &["LeftForearm", "LeftLowerArm", "LeftLowArm", "LeftElbow"],
+        LeftHand => &["LeftHand", "LeftWrist"],
+        RightShoulder => &["RightClavicle", "RightCollar", "RightShoulder"],
+        RightUpperArm => &[
+            "RightUpperArm",
+            "RightArm",
+            "RightUpArm",
+            "rShldr",
+            "RightShoulder",
+        ],
+        RightForearm => &["RightForearm", "RightLowerArm", "RightLowArm", "RightElbow"],
+        RightHand => &["RightHand", "RightWrist"],
+        LeftUpperLeg => &["LeftUpperLeg", "LeftUpLeg", "LeftThigh", "LeftHip"],
+        LeftLowerLeg => &[
+            "LeftLowerLeg",
+            "LeftLeg",
+            "LeftLowLeg",
+            "LeftShin",
+            "LeftCalf",
+            "LeftKnee",
+        ],
+        LeftFoot => &["LeftFoot", "LeftAnkle"],
+        RightUpperLeg => &["RightUpperLeg", "RightUpLeg", "RightThigh", "RightHip"],
+        RightLowerLeg => &[
+            "RightLowerLeg",
+            "RightLeg",
+            "RightLowLeg",
+            "RightShin",
+            "RightCalf",
+            "RightKnee",
+        ],
+        RightFoot => &["RightFoot", "RightAnkle"],
     }
 }
 
@@ -654,25 +699,390 @@ pub fn normalized_joint_name(name: &str) -> String {
         .to_ascii_lowercase()
 }
 
-/// Which joint of a file drives each segment, found by name.
+/// Which joint of a file drives each segment, found by name ([`SegmentMapping::by_name`]).
 pub fn map_segments_by_name(bvh: &Bvh) -> [Option<usize>; SEGMENT_COUNT] {
-    let names: Vec<String> = bvh
-        .joints
-        .iter()
-        .map(|j| normalized_joint_name(&j.name))
-        .collect();
-    let mut map = [None; SEGMENT_COUNT];
-    for s in Segment::ALL {
-        for cand in segment_name_candidates(s) {
-            if let Some(i) = names.iter().position(|n| n == cand)
-                && !map.contains(&Some(i))
-            {
-                map[s.index()] = Some(i);
-                break;
+    SegmentMapping::by_name(bvh).joint_of
+}
+
+/// The naming convention a file's joint names follow, as far as the mapping could tell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointNaming {
+    /// This project's segment names (`Pelvis`, `Sternum`, `LeftUpperArm`, `LeftUpperLeg`).
+    Flextrack,
+    /// Mixamo (`mixamorig:` prefix): `LeftShoulder` is the clavicle, `LeftArm` the upper arm.
+    Mixamo,
+    /// CMU / MotionBuilder: `LeftShoulder` clavicle, `LeftArm`, `LeftUpLeg`, `LeftLeg`.
+    Cmu,
+    /// Unity HumanBodyBones: `LeftShoulder` clavicle, `LeftUpperArm`, `LeftLowerArm`.
+    Unity,
+    /// Joints named after the joint, not the bone: `LeftCollar` the clavicle, `LeftShoulder`
+    /// the upper arm, `LeftElbow`, `LeftWrist`, `LeftHip`, `LeftKnee`, `LeftAnkle` (Biovision).
+    Biovision,
+    /// Poser / DAZ: `hip`, `abdomen`, `chest`, `lCollar`, `lShldr`, `lForeArm`, `lThigh`, `lShin`.
+    Poser,
+    /// 3ds Max Biped: `Bip01 Pelvis`, `Bip01 L Clavicle`, `Bip01 L UpperArm`, `Bip01 L Calf`.
+    Biped,
+    /// None of the above (names matched one by one).
+    Other,
+}
+
+impl std::fmt::Display for JointNaming {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            JointNaming::Flextrack => "flextrack names",
+            JointNaming::Mixamo => "Mixamo names (LeftShoulder = clavicle, LeftArm = upper arm)",
+            JointNaming::Cmu => "CMU/MotionBuilder names (LeftShoulder = clavicle, LeftArm = upper arm)",
+            JointNaming::Unity => "Unity names (LeftShoulder = clavicle, LeftUpperArm)",
+            JointNaming::Biovision => {
+                "Biovision names (LeftCollar = clavicle, LeftShoulder = upper arm, LeftElbow, LeftHip, LeftKnee)"
             }
+            JointNaming::Poser => "Poser/DAZ names (lCollar, lShldr, lThigh, lShin)",
+            JointNaming::Biped => "3ds Max Biped names (Bip01 L Clavicle, Bip01 L UpperArm, Bip01 L Calf)",
+            JointNaming::Other => "mixed or unknown names",
+        })
+    }
+}
+
+/// The joints of a file bound to the 17 segments by name, with what the mapping found out on the
+/// way. The one mapping both the emulator's BVH playback and the retargeter use.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentMapping {
+    /// Joint index (into [`Bvh::joints`]) driving each segment; `None` where the file has no
+    /// joint for it (that segment follows its parent).
+    pub joint_of: [Option<usize>; SEGMENT_COUNT],
+    pub naming: JointNaming,
+    /// Bindings that contradict the file's hierarchy, one sentence each (e.g. a forearm joint
+    /// that is not below the upper-arm joint): a sign that a name meant something else.
+    pub problems: Vec<String>,
+}
+
+/// Which side of the body a joint name says, and the rest of the name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct NameParts {
+    /// `-1` left, `+1` right, `0` none.
+    side: i8,
+    /// Lower-case, without side, separators, namespace or rig prefix: `upperarm`, `spine1`.
+    base: String,
+    /// The name had a 3ds Max Biped prefix (`Bip01`).
+    biped: bool,
+    /// The name had a Mixamo prefix.
+    mixamo: bool,
+}
+
+/// Limb words a glued one-letter side prefix may precede (`lShldr`, `rThigh`, `LHipJoint`).
+const LIMB_WORDS: &[&str] = &[
+    "collar", "clavicle", "shoulder", "shldr", "uparm", "upperarm", "arm", "forearm", "lowerarm",
+    "lowarm", "elbow", "hand", "wrist", "thigh", "upleg", "upperleg", "hip", "hipjoint", "leg",
+    "lowerleg", "lowleg", "shin", "calf", "knee", "foot", "ankle", "toe", "toes", "toebase",
+];
+
+fn is_rig_prefix(token: &str) -> bool {
+    let digits_after = |p: &str| {
+        token
+            .strip_prefix(p)
+            .is_some_and(|r| r.chars().all(|c| c.is_ascii_digit()))
+    };
+    digits_after("bip") || digits_after("mixamorig") || digits_after("character")
+}
+
+fn name_parts(name: &str) -> NameParts {
+    let base = name.rsplit([':', '|']).next().unwrap_or(name);
+    let mixamo = name.to_ascii_lowercase().contains("mixamorig");
+    let mut tokens: Vec<String> = base
+        .split(|c: char| !c.is_ascii_alphanumeric())
+        .filter(|t| !t.is_empty())
+        .map(str::to_ascii_lowercase)
+        .collect();
+    let biped = tokens
+        .iter()
+        .any(|t| t.starts_with("bip") && is_rig_prefix(t));
+    tokens.retain(|t| !is_rig_prefix(t));
+    let mut side = 0;
+    if let Some(k) = tokens
+        .iter()
+        .position(|t| matches!(t.as_str(), "l" | "left" | "r" | "right"))
+        && tokens.len() > 1
+    {
+        side = if tokens[k].starts_with('l') { -1 } else { 1 };
+        tokens.remove(k);
+    }
+    let mut joined: String = tokens.concat();
+    if side == 0 {
+        if let Some(rest) = joined.strip_prefix("left") {
+            side = -1;
+            joined = rest.to_owned();
+        } else if let Some(rest) = joined.strip_prefix("right") {
+            side = 1;
+            joined = rest.to_owned();
+        } else if let Some(rest) = joined.strip_prefix('l').filter(|r| LIMB_WORDS.contains(r)) {
+            side = -1;
+            joined = rest.to_owned();
+        } else if let Some(rest) = joined.strip_prefix('r').filter(|r| LIMB_WORDS.contains(r)) {
+            side = 1;
+            joined = rest.to_owned();
         }
     }
-    map
+    NameParts {
+        side,
+        base: joined,
+        biped,
+        mixamo,
+    }
+}
+
+/// A trunk joint between the pelvis and the neck.
+fn is_trunk_word(base: &str) -> bool {
+    let stem = base.trim_end_matches(|c: char| c.is_ascii_digit());
+    matches!(
+        stem,
+        "sternum" | "chest" | "upperchest" | "spine" | "thorax" | "torso" | "abdomen" | "upperback"
+    )
+}
+
+impl SegmentMapping {
+    /// Binds joints to segments by name, detecting the naming family from the names present:
+    /// where a side names an upper arm (`LeftArm`, `LeftUpperArm`, `lShldr`, ...), its
+    /// `LeftShoulder` is the clavicle (Mixamo, CMU, Unity, this project); where it does not but
+    /// names a collar or an elbow (`LeftCollar`, `LeftShoulder`, `LeftElbow`, `LeftWrist`),
+    /// `LeftShoulder` is the upper arm.
+    /// The sternum is the trunk joint the arms branch from (the highest spine joint), else the
+    /// best trunk name. Each joint drives at most one segment. Every binding is then checked
+    /// against the hierarchy ([`SegmentMapping::problems`]).
+    pub fn by_name(bvh: &Bvh) -> SegmentMapping {
+        use Segment::*;
+        let parts: Vec<NameParts> = bvh.joints.iter().map(|j| name_parts(&j.name)).collect();
+        let mut joint_of: [Option<usize>; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
+        let mut taken = vec![false; bvh.joints.len()];
+        // The first joint (in file order) of `side` whose base is one of `words`, tried in order.
+        let find = |side: i8, words: &[&str], taken: &[bool]| -> Option<usize> {
+            words.iter().find_map(|w| {
+                (0..parts.len())
+                    .find(|&i| !taken[i] && parts[i].side == side && parts[i].base == *w)
+            })
+        };
+        fn bind(
+            joint_of: &mut [Option<usize>; SEGMENT_COUNT],
+            taken: &mut [bool],
+            s: Segment,
+            j: Option<usize>,
+        ) {
+            if let Some(j) = j {
+                joint_of[s.index()] = Some(j);
+                taken[j] = true;
+            }
+        }
+        // Pelvis first (a Biped's root `Bip01` has no name left; its child `Bip01 Pelvis` does).
+        let pelvis = find(0, &["pelvis", "hips", "hip"], &taken)
+            .or_else(|| find(0, &["root"], &taken))
+            .or_else(|| (!bvh.joints.is_empty() && parts[0].base.is_empty()).then_some(0));
+        bind(&mut joint_of, &mut taken, Pelvis, pelvis);
+
+        const UPPER_ARM: &[&str] = &["upperarm", "arm", "uparm", "shldr", "humerus"];
+        let mut shoulder_is_upper_arm = false;
+        for (side, segs) in [
+            (
+                -1i8,
+                [
+                    LeftShoulder,
+                    LeftUpperArm,
+                    LeftForearm,
+                    LeftHand,
+                    LeftUpperLeg,
+                    LeftLowerLeg,
+                    LeftFoot,
+                ],
+            ),
+            (
+                1,
+                [
+                    RightShoulder,
+                    RightUpperArm,
+                    RightForearm,
+                    RightHand,
+                    RightUpperLeg,
+                    RightLowerLeg,
+                    RightFoot,
+                ],
+            ),
+        ] {
+            // `Shoulder` is the upper arm where nothing else is, and the side has a collar or
+            // an elbow to go with it (a file with only clavicles keeps them clavicles).
+            let names_upper_arm = find(side, UPPER_ARM, &taken).is_some();
+            let joint_named = find(
+                side,
+                &[
+                    "collar", "clavicle", "elbow", "forearm", "lowerarm", "lowarm",
+                ],
+                &taken,
+            )
+            .is_some();
+            if names_upper_arm || !joint_named {
+                let u = find(side, UPPER_ARM, &taken);
+                bind(&mut joint_of, &mut taken, segs[1], u);
+                let c = find(side, &["clavicle", "collar", "shoulder"], &taken);
+                bind(&mut joint_of, &mut taken, segs[0], c);
+            } else {
+                let u = find(side, &["shoulder"], &taken);
+                shoulder_is_upper_arm |= u.is_some();
+                bind(&mut joint_of, &mut taken, segs[1], u);
+                let c = find(side, &["clavicle", "collar"], &taken);
+                bind(&mut joint_of, &mut taken, segs[0], c);
+            }
+            let f = find(side, &["forearm", "lowerarm", "lowarm", "elbow"], &taken);
+            bind(&mut joint_of, &mut taken, segs[2], f);
+            let h = find(side, &["hand", "wrist"], &taken);
+            bind(&mut joint_of, &mut taken, segs[3], h);
+            let ul = find(
+                side,
+                &["upperleg", "upleg", "thigh", "femur", "hip"],
+                &taken,
+            );
+            bind(&mut joint_of, &mut taken, segs[4], ul);
+            let ll = find(
+                side,
+                &["lowerleg", "leg", "lowleg", "shin", "calf", "knee", "tibia"],
+                &taken,
+            );
+            bind(&mut joint_of, &mut taken, segs[5], ll);
+            let ft = find(side, &["foot", "ankle"], &taken);
+            bind(&mut joint_of, &mut taken, segs[6], ft);
+        }
+
+        // Sternum: the trunk joint the arms hang from, else the best trunk name.
+        let arm_root = |l: Segment, r: Segment| match (joint_of[l.index()], joint_of[r.index()]) {
+            (Some(a), Some(b)) => common_ancestor(bvh, a, b),
+            (Some(a), None) | (None, Some(a)) => bvh.joints[a].parent,
+            (None, None) => None,
+        };
+        let branch =
+            arm_root(LeftShoulder, RightShoulder).or_else(|| arm_root(LeftUpperArm, RightUpperArm));
+        let below_pelvis = |j: usize| pelvis.is_some_and(|p| j != p && is_ancestor(bvh, p, j));
+        let mut sternum = None;
+        let mut at = branch;
+        while let Some(j) = at {
+            if taken[j] {
+                break;
+            }
+            if is_trunk_word(&parts[j].base) && parts[j].side == 0 && below_pelvis(j) {
+                sternum = Some(j);
+                break;
+            }
+            at = bvh.joints[j].parent;
+        }
+        let sternum = sternum.or_else(|| {
+            find(
+                0,
+                &[
+                    "sternum",
+                    "upperchest",
+                    "chest",
+                    "spine2",
+                    "thorax",
+                    "spine1",
+                    "spine",
+                ],
+                &taken,
+            )
+        });
+        bind(&mut joint_of, &mut taken, Sternum, sternum);
+        let head = find(0, &["head"], &taken);
+        bind(&mut joint_of, &mut taken, Head, head);
+
+        let has = |w: &str| parts.iter().any(|p| p.base == w);
+        let naming = if parts.iter().any(|p| p.biped) {
+            JointNaming::Biped
+        } else if parts.iter().any(|p| p.mixamo) {
+            JointNaming::Mixamo
+        } else if shoulder_is_upper_arm {
+            JointNaming::Biovision
+        } else if has("shldr") {
+            JointNaming::Poser
+        } else if has("sternum") || (has("pelvis") && has("upperleg")) {
+            JointNaming::Flextrack
+        } else if has("upperarm") || has("lowerarm") || has("lowerleg") {
+            JointNaming::Unity
+        } else if has("upleg") || has("arm") {
+            JointNaming::Cmu
+        } else {
+            JointNaming::Other
+        };
+        let problems = hierarchy_problems(bvh, &joint_of);
+        SegmentMapping {
+            joint_of,
+            naming,
+            problems,
+        }
+    }
+
+    /// Segments the file has no joint for, in id order.
+    pub fn unmapped(&self) -> Vec<Segment> {
+        Segment::ALL
+            .into_iter()
+            .filter(|s| self.joint_of[s.index()].is_none())
+            .collect()
+    }
+
+    /// How many segments have a joint.
+    pub fn mapped_count(&self) -> usize {
+        self.joint_of.iter().filter(|j| j.is_some()).count()
+    }
+}
+
+/// `a` is `b` or one of its ancestors.
+fn is_ancestor(bvh: &Bvh, a: usize, b: usize) -> bool {
+    let mut at = Some(b);
+    // Parents come before children, so the walk ends; the bound guards a malformed tree.
+    for _ in 0..=bvh.joints.len() {
+        match at {
+            Some(j) if j == a => return true,
+            Some(j) => at = bvh.joints.get(j).and_then(|x| x.parent),
+            None => return false,
+        }
+    }
+    false
+}
+
+fn common_ancestor(bvh: &Bvh, a: usize, b: usize) -> Option<usize> {
+    let mut at = bvh.joints.get(a)?.parent;
+    while let Some(j) = at {
+        if is_ancestor(bvh, j, b) {
+            return Some(j);
+        }
+        at = bvh.joints[j].parent;
+    }
+    None
+}
+
+/// Bindings of `joint_of` that contradict the hierarchy of `bvh`: every mapped segment's joint
+/// must lie below the joint of its nearest mapped ancestor segment (a forearm below its upper
+/// arm, a foot below its lower leg, everything below the pelvis). One sentence per problem.
+pub fn hierarchy_problems(bvh: &Bvh, joint_of: &[Option<usize>; SEGMENT_COUNT]) -> Vec<String> {
+    let name = |j: usize| bvh.joints.get(j).map_or("?", |x| x.name.as_str());
+    let mut out = Vec::new();
+    for s in Segment::ALL {
+        let Some(j) = joint_of[s.index()] else {
+            continue;
+        };
+        let mut up = s.parent();
+        while let Some(p) = up {
+            if joint_of[p.index()].is_some() {
+                break;
+            }
+            up = p.parent();
+        }
+        let Some(p) = up else { continue };
+        let Some(pj) = joint_of[p.index()] else {
+            continue;
+        };
+        if pj == j || !is_ancestor(bvh, pj, j) {
+            out.push(format!(
+                "{s} is bound to joint {:?}, which is not below {p}'s joint {:?}",
+                name(j),
+                name(pj)
+            ));
+        }
+    }
+    out
 }
 
 /// The axes of a BVH file: `body_from_file` turns file vectors into this project's body frame
@@ -1319,5 +1729,439 @@ Frame Time: 0.033333
         let rest = parsed.rest_positions();
         let head = parsed.joint_index("Head").expect("head");
         assert!(rest[head].y > 50.0);
+    }
+
+    /// A hierarchy from `(name, parent)` pairs (parents listed first), with rotation channels
+    /// and made-up offsets: the names and the tree are what the mapping reads.
+    fn tree(joints: &[(&str, &str)]) -> Bvh {
+        fn write(out: &mut String, joints: &[(&str, &str)], i: usize, depth: usize) {
+            let (name, parent) = joints[i];
+            let ind = "  ".repeat(depth);
+            let (kind, ch) = if parent.is_empty() {
+                (
+                    "ROOT",
+                    "6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+                )
+            } else {
+                ("JOINT", "3 Zrotation Xrotation Yrotation")
+            };
+            let _ = write!(
+                out,
+                "{ind}{kind} {name}\n{ind}{{\n{ind}  OFFSET 0 10 0\n{ind}  CHANNELS {ch}\n"
+            );
+            let children: Vec<usize> = (0..joints.len()).filter(|k| joints[*k].1 == name).collect();
+            for c in &children {
+                write(out, joints, *c, depth + 1);
+            }
+            if children.is_empty() {
+                let _ = write!(
+                    out,
+                    "{ind}  End Site\n{ind}  {{\n{ind}    OFFSET 0 5 0\n{ind}  }}\n"
+                );
+            }
+            let _ = writeln!(out, "{ind}}}");
+        }
+        let mut s = String::from("HIERARCHY\n");
+        write(&mut s, joints, 0, 0);
+        s.push_str("MOTION\nFrames: 0\nFrame Time: 0.0333333\n");
+        Bvh::parse(&s).expect("test hierarchy")
+    }
+
+    /// The joint name bound to each segment, `-` where none.
+    fn bound(bvh: &Bvh, m: &SegmentMapping) -> Vec<(Segment, String)> {
+        Segment::ALL
+            .into_iter()
+            .map(|s| {
+                let name =
+                    m.joint_of[s.index()].map_or("-".to_owned(), |j| bvh.joints[j].name.clone());
+                (s, name)
+            })
+            .collect()
+    }
+
+    fn expect_binding(bvh: &Bvh, m: &SegmentMapping, want: &[(Segment, &str)]) {
+        let got = bound(bvh, m);
+        for (s, name) in want {
+            assert_eq!(got[s.index()].1, *name, "{s}: {got:?}");
+        }
+    }
+
+    /// The "collar" family: `LeftCollar` is the clavicle, `LeftShoulder` the upper arm.
+    fn biovision() -> Bvh {
+        tree(&[
+            ("Hips", ""),
+            ("LeftHip", "Hips"),
+            ("LeftKnee", "LeftHip"),
+            ("LeftAnkle", "LeftKnee"),
+            ("RightHip", "Hips"),
+            ("RightKnee", "RightHip"),
+            ("RightAnkle", "RightKnee"),
+            ("Chest", "Hips"),
+            ("LeftCollar", "Chest"),
+            ("LeftShoulder", "LeftCollar"),
+            ("LeftElbow", "LeftShoulder"),
+            ("LeftWrist", "LeftElbow"),
+            ("RightCollar", "Chest"),
+            ("RightShoulder", "RightCollar"),
+            ("RightElbow", "RightShoulder"),
+            ("RightWrist", "RightElbow"),
+            ("Neck", "Chest"),
+            ("Head", "Neck"),
+        ])
+    }
+
+    #[test]
+    fn the_collar_family_maps_every_segment() {
+        use Segment::*;
+        let b = biovision();
+        let m = SegmentMapping::by_name(&b);
+        assert_eq!(m.mapped_count(), 17, "{:?}", bound(&b, &m));
+        assert_eq!(m.naming, JointNaming::Biovision);
+        assert!(m.problems.is_empty(), "{:?}", m.problems);
+        expect_binding(
+            &b,
+            &m,
+            &[
+                (Pelvis, "Hips"),
+                (Sternum, "Chest"),
+                (Head, "Head"),
+                (LeftShoulder, "LeftCollar"),
+                (LeftUpperArm, "LeftShoulder"),
+                (LeftForearm, "LeftElbow"),
+                (LeftHand, "LeftWrist"),
+                (RightShoulder, "RightCollar"),
+                (RightUpperArm, "RightShoulder"),
+                (RightForearm, "RightElbow"),
+                (RightHand, "RightWrist"),
+                (LeftUpperLeg, "LeftHip"),
+                (LeftLowerLeg, "LeftKnee"),
+                (LeftFoot, "LeftAnkle"),
+                (RightUpperLeg, "RightHip"),
+                (RightLowerLeg, "RightKnee"),
+                (RightFoot, "RightAnkle"),
+            ],
+        );
+        // The same family without collars: LeftShoulder is still the upper arm.
+        let no_collar = tree(&[
+            ("Hips", ""),
+            ("Chest", "Hips"),
+            ("LeftShoulder", "Chest"),
+            ("LeftElbow", "LeftShoulder"),
+            ("LeftWrist", "LeftElbow"),
+            ("RightShoulder", "Chest"),
+            ("RightElbow", "RightShoulder"),
+            ("RightWrist", "RightElbow"),
+            ("LeftHip", "Hips"),
+            ("LeftKnee", "LeftHip"),
+            ("RightHip", "Hips"),
+            ("RightKnee", "RightHip"),
+        ]);
+        let m = SegmentMapping::by_name(&no_collar);
+        expect_binding(
+            &no_collar,
+            &m,
+            &[
+                (LeftShoulder, "-"),
+                (LeftUpperArm, "LeftShoulder"),
+                (RightUpperArm, "RightShoulder"),
+                (LeftForearm, "LeftElbow"),
+                (LeftFoot, "-"),
+            ],
+        );
+        assert_eq!(
+            m.unmapped(),
+            vec![Head, LeftShoulder, RightShoulder, LeftFoot, RightFoot]
+        );
+    }
+
+    #[test]
+    fn mixamo_cmu_and_unity_shoulders_are_clavicles() {
+        use Segment::*;
+        let p = |n: &str| format!("mixamorig:{n}");
+        let names = [
+            ("Hips", ""),
+            ("Spine", "Hips"),
+            ("Spine1", "Spine"),
+            ("Spine2", "Spine1"),
+            ("Neck", "Spine2"),
+            ("Head", "Neck"),
+            ("LeftShoulder", "Spine2"),
+            ("LeftArm", "LeftShoulder"),
+            ("LeftForeArm", "LeftArm"),
+            ("LeftHand", "LeftForeArm"),
+            ("LeftHandIndex1", "LeftHand"),
+            ("RightShoulder", "Spine2"),
+            ("RightArm", "RightShoulder"),
+            ("RightForeArm", "RightArm"),
+            ("RightHand", "RightForeArm"),
+            ("LeftUpLeg", "Hips"),
+            ("LeftLeg", "LeftUpLeg"),
+            ("LeftFoot", "LeftLeg"),
+            ("LeftToeBase", "LeftFoot"),
+            ("RightUpLeg", "Hips"),
+            ("RightLeg", "RightUpLeg"),
+            ("RightFoot", "RightLeg"),
+        ];
+        let owned: Vec<(String, String)> = names
+            .iter()
+            .map(|(n, par)| {
+                (
+                    p(n),
+                    if par.is_empty() {
+                        String::new()
+                    } else {
+                        p(par)
+                    },
+                )
+            })
+            .collect();
+        let refs: Vec<(&str, &str)> = owned
+            .iter()
+            .map(|(a, b)| (a.as_str(), b.as_str()))
+            .collect();
+        let b = tree(&refs);
+        let m = SegmentMapping::by_name(&b);
+        assert_eq!(m.naming, JointNaming::Mixamo);
+        assert_eq!(m.mapped_count(), 17);
+        assert!(m.problems.is_empty(), "{:?}", m.problems);
+        expect_binding(
+            &b,
+            &m,
+            &[
+                (Pelvis, "mixamorig:Hips"),
+                (Sternum, "mixamorig:Spine2"),
+                (LeftShoulder, "mixamorig:LeftShoulder"),
+                (LeftUpperArm, "mixamorig:LeftArm"),
+                (LeftForearm, "mixamorig:LeftForeArm"),
+                (LeftHand, "mixamorig:LeftHand"),
+                (LeftUpperLeg, "mixamorig:LeftUpLeg"),
+                (LeftLowerLeg, "mixamorig:LeftLeg"),
+                (RightFoot, "mixamorig:RightFoot"),
+            ],
+        );
+
+        // CMU: LHipJoint and LowerBack are extra bones, Spine1 carries the arms.
+        let cmu = tree(&[
+            ("Hips", ""),
+            ("LHipJoint", "Hips"),
+            ("LeftUpLeg", "LHipJoint"),
+            ("LeftLeg", "LeftUpLeg"),
+            ("LeftFoot", "LeftLeg"),
+            ("LeftToeBase", "LeftFoot"),
+            ("RHipJoint", "Hips"),
+            ("RightUpLeg", "RHipJoint"),
+            ("RightLeg", "RightUpLeg"),
+            ("RightFoot", "RightLeg"),
+            ("LowerBack", "Hips"),
+            ("Spine", "LowerBack"),
+            ("Spine1", "Spine"),
+            ("Neck", "Spine1"),
+            ("Neck1", "Neck"),
+            ("Head", "Neck1"),
+            ("LeftShoulder", "Spine1"),
+            ("LeftArm", "LeftShoulder"),
+            ("LeftForeArm", "LeftArm"),
+            ("LeftHand", "LeftForeArm"),
+            ("LThumb", "LeftHand"),
+            ("RightShoulder", "Spine1"),
+            ("RightArm", "RightShoulder"),
+            ("RightForeArm", "RightArm"),
+            ("RightHand", "RightForeArm"),
+        ]);
+        let m = SegmentMapping::by_name(&cmu);
+        assert_eq!(m.naming, JointNaming::Cmu);
+        assert_eq!(m.mapped_count(), 17);
+        assert!(m.problems.is_empty(), "{:?}", m.problems);
+        expect_binding(
+            &cmu,
+            &m,
+            &[
+                (Sternum, "Spine1"),
+                (LeftShoulder, "LeftShoulder"),
+                (LeftUpperArm, "LeftArm"),
+                (LeftUpperLeg, "LeftUpLeg"),
+                (RightUpperLeg, "RightUpLeg"),
+                (LeftLowerLeg, "LeftLeg"),
+            ],
+        );
+
+        let unity = tree(&[
+            ("Hips", ""),
+            ("Spine", "Hips"),
+            ("Chest", "Spine"),
+            ("UpperChest", "Chest"),
+            ("Neck", "UpperChest"),
+            ("Head", "Neck"),
+            ("LeftShoulder", "UpperChest"),
+            ("LeftUpperArm", "LeftShoulder"),
+            ("LeftLowerArm", "LeftUpperArm"),
+            ("LeftHand", "LeftLowerArm"),
+            ("RightShoulder", "UpperChest"),
+            ("RightUpperArm", "RightShoulder"),
+            ("RightLowerArm", "RightUpperArm"),
+            ("RightHand", "RightLowerArm"),
+            ("LeftUpperLeg", "Hips"),
+            ("LeftLowerLeg", "LeftUpperLeg"),
+            ("LeftFoot", "LeftLowerLeg"),
+            ("RightUpperLeg", "Hips"),
+            ("RightLowerLeg", "RightUpperLeg"),
+            ("RightFoot", "RightLowerLeg"),
+        ]);
+        let m = SegmentMapping::by_name(&unity);
+        assert_eq!(m.naming, JointNaming::Unity);
+        assert_eq!(m.mapped_count(), 17);
+        expect_binding(
+            &unity,
+            &m,
+            &[
+                (Sternum, "UpperChest"),
+                (LeftShoulder, "LeftShoulder"),
+                (LeftUpperArm, "LeftUpperArm"),
+                (LeftForearm, "LeftLowerArm"),
+                (RightLowerLeg, "RightLowerLeg"),
+            ],
+        );
+    }
+
+    #[test]
+    fn biped_poser_and_our_own_names_map() {
+        use Segment::*;
+        let biped = tree(&[
+            ("Bip01", ""),
+            ("Bip01 Pelvis", "Bip01"),
+            ("Bip01 Spine", "Bip01 Pelvis"),
+            ("Bip01 Spine1", "Bip01 Spine"),
+            ("Bip01 Spine2", "Bip01 Spine1"),
+            ("Bip01 Neck", "Bip01 Spine2"),
+            ("Bip01 Head", "Bip01 Neck"),
+            ("Bip01 L Clavicle", "Bip01 Neck"),
+            ("Bip01 L UpperArm", "Bip01 L Clavicle"),
+            ("Bip01 L Forearm", "Bip01 L UpperArm"),
+            ("Bip01 L Hand", "Bip01 L Forearm"),
+            ("Bip01 R Clavicle", "Bip01 Neck"),
+            ("Bip01 R UpperArm", "Bip01 R Clavicle"),
+            ("Bip01 R Forearm", "Bip01 R UpperArm"),
+            ("Bip01 R Hand", "Bip01 R Forearm"),
+            ("Bip01 L Thigh", "Bip01 Pelvis"),
+            ("Bip01 L Calf", "Bip01 L Thigh"),
+            ("Bip01 L Foot", "Bip01 L Calf"),
+            ("Bip01 L Toe0", "Bip01 L Foot"),
+            ("Bip01 R Thigh", "Bip01 Pelvis"),
+            ("Bip01 R Calf", "Bip01 R Thigh"),
+            ("Bip01 R Foot", "Bip01 R Calf"),
+        ]);
+        // Names with spaces are read whole and written back as they were.
+        assert_eq!(biped.joints[7].name, "Bip01 L Clavicle");
+        let again = Bvh::parse(&biped.to_text()).expect("reparse");
+        assert_eq!(again.joints, biped.joints);
+        let m = SegmentMapping::by_name(&biped);
+        assert_eq!(m.naming, JointNaming::Biped);
+        assert_eq!(m.mapped_count(), 17, "{:?}", bound(&biped, &m));
+        assert!(m.problems.is_empty(), "{:?}", m.problems);
+        expect_binding(
+            &biped,
+            &m,
+            &[
+                (Pelvis, "Bip01 Pelvis"),
+                (Sternum, "Bip01 Spine2"),
+                (LeftShoulder, "Bip01 L Clavicle"),
+                (LeftUpperArm, "Bip01 L UpperArm"),
+                (RightHand, "Bip01 R Hand"),
+                (LeftLowerLeg, "Bip01 L Calf"),
+                (RightUpperLeg, "Bip01 R Thigh"),
+            ],
+        );
+
+        let poser = tree(&[
+            ("hip", ""),
+            ("abdomen", "hip"),
+            ("chest", "abdomen"),
+            ("neck", "chest"),
+            ("head", "neck"),
+            ("lCollar", "chest"),
+            ("lShldr", "lCollar"),
+            ("lForeArm", "lShldr"),
+            ("lHand", "lForeArm"),
+            ("rCollar", "chest"),
+            ("rShldr", "rCollar"),
+            ("rForeArm", "rShldr"),
+            ("rHand", "rForeArm"),
+            ("lThigh", "hip"),
+            ("lShin", "lThigh"),
+            ("lFoot", "lShin"),
+            ("rThigh", "hip"),
+            ("rShin", "rThigh"),
+            ("rFoot", "rShin"),
+        ]);
+        let m = SegmentMapping::by_name(&poser);
+        assert_eq!(m.naming, JointNaming::Poser);
+        assert_eq!(m.mapped_count(), 17, "{:?}", bound(&poser, &m));
+        expect_binding(
+            &poser,
+            &m,
+            &[
+                (Pelvis, "hip"),
+                (Sternum, "chest"),
+                (LeftShoulder, "lCollar"),
+                (LeftUpperArm, "lShldr"),
+                (RightLowerLeg, "rShin"),
+            ],
+        );
+
+        let ours = SkeletonBvh::new(
+            &crate::body::BodyModel::from_height(1.7),
+            Units::Centimetres,
+            0.01,
+        )
+        .hierarchy;
+        let m = SegmentMapping::by_name(&ours);
+        assert_eq!(m.naming, JointNaming::Flextrack);
+        for s in Segment::ALL {
+            assert_eq!(m.joint_of[s.index()], Some(s.index()), "{s}");
+        }
+    }
+
+    #[test]
+    fn side_and_prefix_spellings_are_read() {
+        let cases = [
+            ("mixamorig:LeftForeArm", -1, "forearm"),
+            ("mixamorig_RightUpLeg", 1, "upleg"),
+            ("Character1_LeftArm", -1, "arm"),
+            ("Bip01 R Calf", 1, "calf"),
+            ("upper_arm.L", -1, "upperarm"),
+            ("thigh_R", 1, "thigh"),
+            ("lShldr", -1, "shldr"),
+            ("LHipJoint", -1, "hipjoint"),
+            ("LowerBack", 0, "lowerback"),
+            ("RightHandIndex1", 1, "handindex1"),
+            ("Root", 0, "root"),
+        ];
+        for (name, side, base) in cases {
+            let p = name_parts(name);
+            assert_eq!((p.side, p.base.as_str()), (side, base), "{name}");
+        }
+    }
+
+    #[test]
+    fn bindings_against_the_hierarchy_are_reported() {
+        // The "forearm" hangs from the spine, not from the upper arm: a name that meant
+        // something else.
+        let b = tree(&[
+            ("Hips", ""),
+            ("Spine", "Hips"),
+            ("LeftArm", "Spine"),
+            ("LeftForeArm", "Spine"),
+            ("RightArm", "Spine"),
+            ("LeftUpLeg", "Hips"),
+            ("RightUpLeg", "Hips"),
+        ]);
+        let m = SegmentMapping::by_name(&b);
+        assert_eq!(m.problems.len(), 1, "{:?}", m.problems);
+        assert!(
+            m.problems[0].contains("LeftForearm") && m.problems[0].contains("LeftArm"),
+            "{}",
+            m.problems[0]
+        );
+        assert!(SegmentMapping::by_name(&biovision()).problems.is_empty());
     }
 }

@@ -2,9 +2,13 @@
 //! would: after a reaction time of 0.5-1.5 s it moves into the pose it is asked for (about a
 //! second of transition) and holds it, swaying slightly. Asked to repeat a pose, it first
 //! relaxes its arms, then does the pose again (a new execution, with new variation). When the
-//! calibration is done it walks.
+//! calibration is done (the tool's final prompt, done or failed; or no prompt for
+//! [`Reactions::give_up_s`] in the middle of the procedure: the tool is gone) it does what it
+//! was told to do afterwards ([`crate::SimConfig::after_calibration`]: walk, play a BVH clip, a
+//! script of grounded moves...). A new calibration starting later is followed again.
 
-use crate::performer::{Activity, Performer};
+use crate::performer::Performer;
+
 use flextrack_ipc::Ipc;
 use flextrack_shared::frame::{Topics, prompt_state};
 use flextrack_shared::pose::Gesture;
@@ -20,6 +24,9 @@ pub struct Reactions {
     pub min_reaction_s: f64,
     pub max_reaction_s: f64,
     pub transition_s: f64,
+    /// Seconds without a prompt, in the middle of a calibration, after which the performer
+    /// takes the calibration for over.
+    pub give_up_s: f64,
 }
 
 impl Default for Reactions {
@@ -28,11 +35,14 @@ impl Default for Reactions {
             min_reaction_s: 0.5,
             max_reaction_s: 1.5,
             transition_s: 0.9,
+            give_up_s: 60.0,
         }
     }
 }
 
-/// Follows prompts until `stop`; `epoch` is the performer's time zero.
+/// Follows prompts until `stop`; `epoch` is the performer's time zero. `finale(performer, t)`
+/// puts what comes after the calibration on the timeline at `t` seconds.
+#[allow(clippy::too_many_arguments)]
 pub fn follow(
     topics: &Topics,
     performer: Arc<Performer>,
@@ -41,6 +51,7 @@ pub fn follow(
     seed: u64,
     stop: &AtomicBool,
     ready: Option<std::sync::mpsc::Sender<()>>,
+    finale: &dyn Fn(&Performer, f64),
 ) -> Result<(), flextrack_ipc::IpcError> {
     let ipc = Ipc::new(topics, "flextrack-sim-follow")?;
     let prompts = ipc.prompts_subscriber()?;
@@ -50,9 +61,24 @@ pub fn follow(
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xF0_11_0A);
     let mut last_seq = None;
     let mut last_state = 0;
+    // When the last prompt came, while a calibration is under way.
+    let mut under_way: Option<Instant> = None;
     while !stop.load(Ordering::Relaxed) {
         prompts.wait(Duration::from_millis(50));
+        if let Some(since) = under_way
+            && since.elapsed().as_secs_f64() > reactions.give_up_s
+        {
+            under_way = None;
+            tracing::warn!(
+                "no calibration prompt for {:.0} s: the performer takes the calibration for over",
+                reactions.give_up_s
+            );
+            finale(&performer, epoch.elapsed().as_secs_f64());
+        }
         while let Some(p) = prompts.try_receive()? {
+            if !matches!(p.state, prompt_state::DONE | prompt_state::FAILED) {
+                under_way = Some(Instant::now());
+            }
             if last_seq == Some(p.seq) && last_state == p.state {
                 continue;
             }
@@ -79,7 +105,8 @@ pub fn follow(
                     performer.push(t, performer.hold(g), reactions.transition_s, 0.0);
                 }
                 prompt_state::DONE | prompt_state::FAILED => {
-                    performer.push(now + react, Activity::Walk, 1.0, 0.0);
+                    under_way = None;
+                    finale(&performer, now + react);
                 }
                 _ => {}
             }

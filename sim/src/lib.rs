@@ -82,31 +82,143 @@ pub enum Motion {
     /// Hold one gesture (with sway).
     Hold(Gesture),
     Idle,
+    /// Walk a circle (the feet slide; see [`Move::WalkPath`] for planted feet).
     Walk,
     Wave,
     /// T-pose, the calibration gestures, then walking.
     Calibrate,
     /// Play a BVH file, looping.
     Bvh(PathBuf),
+    /// Grounded moves played one after the other, looping (each pass starting where the last
+    /// ended): `walk-path`, `crouch`, `jump`, `sit`, `turn`, `stand`, or a comma-separated list
+    /// such as `walk-path:30,crouch,turn:90,jump:0.4,sit,stand:3`.
+    Script(Vec<Move>),
+    /// `session[:MINUTES]`: the mixed benchmark session of [`Performer::session_script`]
+    /// (walking paths, turns, crouches, jumps, sitting, standing), then standing still.
+    Session {
+        minutes: f64,
+    },
+}
+
+/// One grounded move of a [`Motion::Script`], as written on the command line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Move {
+    /// `walk-path[:METRES]`: walk a path of straight legs and turns drawn from the seed
+    /// (default 100 m).
+    WalkPath { metres: f64 },
+    /// `turn[:DEGREES]`: turn on the spot, positive to the left (default 180).
+    Turn { degrees: f64 },
+    /// `crouch[:METRES]`: squat, the pelvis this much lower (default: 0.40-0.60 m from the
+    /// seed).
+    Crouch { depth_m: Option<f64> },
+    /// `jump[:METRES]`: jump in place or this far forward (0-1 m).
+    Jump { distance_m: f64 },
+    /// `sit[:SECONDS]`: sit on a chair this long (default 2.5-4 s from the seed).
+    Sit { seconds: Option<f64> },
+    /// `stand[:SECONDS]`: stand on planted feet (default 3 s).
+    Stand { seconds: f64 },
+}
+
+impl Move {
+    /// The move for one `NAME[:VALUE]` item; `None` when `NAME` is not a move.
+    fn parse(item: &str) -> Option<Result<Move, String>> {
+        let (name, value) = match item.split_once(':') {
+            Some((n, v)) => (n.trim(), Some(v.trim())),
+            None => (item.trim(), None),
+        };
+        let number = |lo: f64, hi: f64, unit: &str| -> Result<Option<f64>, String> {
+            let Some(v) = value else { return Ok(None) };
+            match v.trim_end_matches(['m', 's']).parse::<f64>() {
+                Ok(x) if x.is_finite() && (lo..=hi).contains(&x) => Ok(Some(x)),
+                _ => Err(format!(
+                    "{item:?}: expected {name}:{unit} from {lo} to {hi}"
+                )),
+            }
+        };
+        Some(match name {
+            "walk-path" | "walkpath" | "path" => {
+                number(1.0, 10_000.0, "METRES").map(|m| Move::WalkPath {
+                    metres: m.unwrap_or(100.0),
+                })
+            }
+            "turn" => number(-720.0, 720.0, "DEGREES").map(|d| Move::Turn {
+                degrees: d.unwrap_or(180.0),
+            }),
+            "crouch" | "squat" => number(0.05, 0.9, "METRES").map(|d| Move::Crouch { depth_m: d }),
+            "jump" => number(0.0, 1.0, "METRES").map(|d| Move::Jump {
+                distance_m: d.unwrap_or(0.0),
+            }),
+            "sit" => number(0.0, 600.0, "SECONDS").map(|s| Move::Sit { seconds: s }),
+            "stand" => number(0.0, 86_400.0, "SECONDS").map(|s| Move::Stand {
+                seconds: s.unwrap_or(3.0),
+            }),
+            _ => return None,
+        })
+    }
+
+    /// The activity for this move (drawing what the move leaves open from the performer's
+    /// random stream) and, for a stand, its seconds.
+    pub fn activity(&self, p: &Performer) -> (Activity, f64) {
+        match *self {
+            Move::WalkPath { metres } => (p.walk_path(metres), 0.0),
+            Move::Turn { degrees } => (p.turn(degrees), 0.0),
+            Move::Crouch { depth_m } => {
+                (depth_m.map_or_else(|| p.crouch(), |d| p.crouch_to(d)), 0.0)
+            }
+            Move::Jump { distance_m } if distance_m > 0.0 => (p.jump_with(0.2, distance_m), 0.0),
+            Move::Jump { .. } => (p.jump(), 0.0),
+            Move::Sit { seconds } => (seconds.map_or_else(|| p.sit(), |s| p.sit_for(s)), 0.0),
+            Move::Stand { seconds } => (Activity::Stand, seconds),
+        }
+    }
 }
 
 impl std::str::FromStr for Motion {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Motion, String> {
-        Ok(match s {
+        const NAMES: &str = "idle, walk, wave, calibrate, tpose, upper-limbs, left-leg, right-leg, \
+            bow, arms-down, walk-path[:M], crouch[:M], jump[:M], sit[:S], turn[:DEG], stand[:S], \
+            session[:MIN], a comma-separated list of the grounded ones, or a .bvh file";
+        let t = s.trim();
+        if let Some(rest) = t.strip_prefix("session") {
+            let minutes = match rest.strip_prefix(':') {
+                None if rest.is_empty() => 10.0,
+                Some(m) => match m.trim().trim_end_matches("min").parse::<f64>() {
+                    Ok(v) if v.is_finite() && (0.1..=1440.0).contains(&v) => v,
+                    _ => return Err(format!("{s:?}: expected session:MINUTES, 0.1 to 1440")),
+                },
+                None => return Err(format!("unknown motion {s:?}: use {NAMES}")),
+            };
+            return Ok(Motion::Session { minutes });
+        }
+        let items: Vec<&str> = t.split(',').map(str::trim).collect();
+        if items.len() > 1 || Move::parse(t).is_some() {
+            let mut moves = Vec::with_capacity(items.len());
+            for item in items {
+                match Move::parse(item) {
+                    Some(m) => moves.push(m?),
+                    None => {
+                        return Err(format!(
+                            "{item:?} in {s:?}: a list holds walk-path[:M], crouch[:M], \
+                             jump[:M], sit[:S], turn[:DEG] and stand[:S]"
+                        ));
+                    }
+                }
+            }
+            return Ok(Motion::Script(moves));
+        }
+        Ok(match t {
             "idle" => Motion::Idle,
             "walk" => Motion::Walk,
             "wave" => Motion::Wave,
             "calibrate" => Motion::Calibrate,
             "tpose" | "t-pose" => Motion::Hold(Gesture::TPose),
             f if f.to_ascii_lowercase().ends_with(".bvh") => Motion::Bvh(PathBuf::from(f)),
-            g => Motion::Hold(g.parse().map_err(|_| {
-                format!(
-                    "unknown motion {g:?}: use idle, walk, wave, calibrate, tpose, upper-limbs, \
-                     left-leg, right-leg, bow, arms-down or a .bvh file"
-                )
-            })?),
+            g => Motion::Hold(
+                g.parse()
+                    .map_err(|_| format!("unknown motion {g:?}: use {NAMES}"))?,
+            ),
         })
     }
 }
@@ -163,6 +275,10 @@ pub struct SimConfig {
     /// `--uart-out`: the chance per cycle of garbage, a truncated frame or a bad checksum
     /// before the cycle's frames (what a noisy serial line delivers).
     pub uart_garbage: f64,
+    /// With [`Emulator::follow_prompts`]: what the performer does once the calibration is done
+    /// (the tool's final prompt, or its prompts stopped): walk by default, or play a clip, a
+    /// script...
+    pub after_calibration: Motion,
 }
 
 impl Default for SimConfig {
@@ -190,6 +306,7 @@ impl Default for SimConfig {
             baud: Baud::B115200,
             uart_out: None,
             uart_garbage: 0.0,
+            after_calibration: Motion::Walk,
         }
     }
 }
@@ -373,6 +490,8 @@ pub struct Emulator {
     /// With `--uart-out`: each node's serial link, in node order.
     pub uart_links: Vec<Arc<uart::Link>>,
     pub epoch: Instant,
+    /// What follows a calibration in follow mode ([`SimConfig::after_calibration`]).
+    after_calibration: Motion,
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
 }
@@ -411,7 +530,8 @@ impl Emulator {
             cfg.execution,
             ChaCha8Rng::seed_from_u64(seed ^ 0x005E_ED0F_BEEF),
         ));
-        script_motion(&performer, &cfg.motion, &body)?;
+        let plan = Plan::new(&cfg.motion, &body)?;
+        script_motion(&performer, &plan);
         if let Some(path) = &cfg.truth {
             let text = serde_json::to_string_pretty(&truth).unwrap_or_default();
             flextrack_app::write_atomic(path, text.as_bytes())
@@ -482,18 +602,22 @@ impl Emulator {
             nodes,
             uart_links,
             epoch,
+            after_calibration: cfg.after_calibration.clone(),
             stop,
             threads,
         })
     }
 
     /// Makes the performer follow the calibration tool's prompts on `topics` (in a thread that
-    /// ends with the emulator).
+    /// ends with the emulator); when the calibration is done it does
+    /// [`SimConfig::after_calibration`] (a BVH file named there is read now).
     pub fn follow_prompts(
         &mut self,
         topics: &flextrack_shared::frame::Topics,
         reactions: follow::Reactions,
     ) -> Result<(), SimError> {
+        let plan = Plan::new(&self.after_calibration, &self.performer.body)?;
+        let finale = move |p: &Performer, at: f64| schedule_after(p, &plan, at);
         let (topics, performer, epoch, stop, seed) = (
             topics.clone(),
             self.performer.clone(),
@@ -506,7 +630,16 @@ impl Emulator {
         let t = std::thread::Builder::new()
             .name("follow-prompts".into())
             .spawn(move || {
-                let r = follow::follow(&topics, performer, epoch, reactions, seed, &stop, Some(tx));
+                let r = follow::follow(
+                    &topics,
+                    performer,
+                    epoch,
+                    reactions,
+                    seed,
+                    &stop,
+                    Some(tx),
+                    &finale,
+                );
                 if let Err(e) = r {
                     tracing::error!("following prompts: {e}");
                 }
@@ -541,53 +674,116 @@ impl Drop for Emulator {
     }
 }
 
-/// Puts the motion on the performer's timeline.
-fn script_motion(p: &Performer, motion: &Motion, body: &BodyModel) -> Result<(), SimError> {
-    match motion {
-        Motion::Hold(g) => p.push(0.5, p.hold(*g), 1.0, 0.0),
-        Motion::Idle => {}
-        Motion::Walk => p.push(0.5, Activity::Walk, 1.0, 0.0),
-        Motion::Wave => p.push(0.5, Activity::Wave, 1.0, 0.0),
-        Motion::Calibrate => {
-            script_calibration(
-                p,
-                &[
-                    Gesture::UpperLimbs,
-                    Gesture::LeftLeg,
-                    Gesture::RightLeg,
-                    Gesture::Bow,
-                ],
-                1.0,
+/// The calibration gestures the scripted calibration goes through.
+const CALIBRATION_GESTURES: [Gesture; 4] = [
+    Gesture::UpperLimbs,
+    Gesture::LeftLeg,
+    Gesture::RightLeg,
+    Gesture::Bow,
+];
+
+/// A motion with its file read and checked: ready to go on a timeline (now or after a
+/// calibration).
+#[derive(Debug, Clone)]
+enum Plan {
+    Motion(Motion),
+    Clip(Arc<Clip>),
+}
+
+impl Plan {
+    fn new(motion: &Motion, body: &BodyModel) -> Result<Plan, SimError> {
+        let Motion::Bvh(path) = motion else {
+            return Ok(Plan::Motion(motion.clone()));
+        };
+        let text = flextrack_app::read_input_to_string(path, flextrack_app::limits::BVH).map_err(
+            |source| SimError::Input {
+                what: "BVH clip",
+                source,
+            },
+        )?;
+        let bvh = Bvh::parse(&text).map_err(|source| SimError::Bvh {
+            path: path.clone(),
+            source,
+        })?;
+        let name = path
+            .file_name()
+            .map_or("clip".into(), |n| n.to_string_lossy().into_owned());
+        let clip = Clip::from_bvh(&bvh, &name, body).map_err(|source| SimError::Clip {
+            path: path.clone(),
+            source,
+        })?;
+        if !clip.unmapped.is_empty() {
+            let names: Vec<&str> = clip.unmapped.iter().map(|s| s.name()).collect();
+            tracing::warn!(
+                "{}: read as {}; no joint for {} of the 17 segments ({}): they follow their parents",
+                path.display(),
+                clip.naming,
+                names.len(),
+                names.join(", ")
             );
         }
-        Motion::Bvh(path) => {
-            let text = flextrack_app::read_input_to_string(path, flextrack_app::limits::BVH)
-                .map_err(|source| SimError::Input {
-                    what: "BVH clip",
-                    source,
-                })?;
-            let bvh = Bvh::parse(&text).map_err(|source| SimError::Bvh {
-                path: path.clone(),
-                source,
-            })?;
-            let name = path
-                .file_name()
-                .map_or("clip".into(), |n| n.to_string_lossy().into_owned());
-            let clip = Clip::from_bvh(&bvh, &name, body).map_err(|source| SimError::Clip {
-                path: path.clone(),
-                source,
-            })?;
-            if !clip.unmapped.is_empty() {
-                tracing::warn!(
-                    "{}: no joint for {:?}; those segments follow their parents",
-                    path.display(),
-                    clip.unmapped
-                );
+        if clip.in_place {
+            tracing::warn!(
+                "{}: has no root translation channels: it plays in place",
+                path.display()
+            );
+        }
+        Ok(Plan::Clip(Arc::new(clip)))
+    }
+
+    /// The one activity the plan plays, if it is one.
+    fn activity(&self, p: &Performer) -> Option<Activity> {
+        Some(match self {
+            Plan::Clip(c) => Activity::Clip(c.clone()),
+            Plan::Motion(m) => match m {
+                Motion::Hold(g) => p.hold(*g),
+                Motion::Idle => Activity::Idle,
+                Motion::Walk => Activity::Walk,
+                Motion::Wave => Activity::Wave,
+                Motion::Calibrate | Motion::Bvh(_) => return None,
+                Motion::Script(moves) => {
+                    let items = moves.iter().map(|m| m.activity(p)).collect();
+                    p.script(items, true).unwrap_or(Activity::Stand)
+                }
+                Motion::Session { minutes } => p.session_script(*minutes),
+            },
+        })
+    }
+}
+
+/// Puts the motion on the performer's timeline at the start: free motions after half a second
+/// of idling, clips and grounded motions from the first instant.
+fn script_motion(p: &Performer, plan: &Plan) {
+    match plan {
+        Plan::Motion(Motion::Idle) => {}
+        Plan::Motion(Motion::Calibrate) => {
+            script_calibration(p, &CALIBRATION_GESTURES, 1.0);
+        }
+        Plan::Motion(Motion::Hold(_) | Motion::Walk | Motion::Wave) => {
+            if let Some(a) = plan.activity(p) {
+                p.push(0.5, a, 1.0, 0.0);
             }
-            p.push(0.0, Activity::Clip(Arc::new(clip)), 0.0, 0.0);
+        }
+        _ => {
+            if let Some(a) = plan.activity(p) {
+                p.push(0.0, a, 0.0, 0.0);
+            }
         }
     }
-    Ok(())
+}
+
+/// Puts the motion on the timeline at `at` seconds, blending in over a second.
+fn schedule_after(p: &Performer, plan: &Plan, at: f64) {
+    match plan {
+        Plan::Motion(Motion::Calibrate) => {
+            script_calibration(p, &CALIBRATION_GESTURES, at);
+        }
+        _ => {
+            if let Some(a) = plan.activity(p) {
+                p.push(at, a, 1.0, 0.0);
+            }
+        }
+    }
 }
 
 /// Parses `NODE@SECONDS`.
@@ -621,8 +817,9 @@ pub fn run(
     if let Some(topics) = follow_prompts {
         emu.follow_prompts(topics, follow::Reactions::default())?;
         eprintln!(
-            "flextrack-sim: the performer follows the calibration prompts on {}",
-            topics.calibration_prompts()
+            "flextrack-sim: the performer follows the calibration prompts on {}, then: {:?}",
+            topics.calibration_prompts(),
+            cfg.after_calibration
         );
     }
     let first = emu
@@ -684,4 +881,101 @@ pub fn run(
     }
     emu.stop();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn motions_parse_from_the_command_line() {
+        let m = |s: &str| s.parse::<Motion>();
+        assert_eq!(m("walk"), Ok(Motion::Walk));
+        assert_eq!(m("bow"), Ok(Motion::Hold(Gesture::Bow)));
+        assert_eq!(m("take.BVH"), Ok(Motion::Bvh(PathBuf::from("take.BVH"))));
+        assert_eq!(
+            m("walk-path"),
+            Ok(Motion::Script(vec![Move::WalkPath { metres: 100.0 }]))
+        );
+        assert_eq!(
+            m("walk-path:30, crouch, turn:-90,jump:0.4,sit:2,stand"),
+            Ok(Motion::Script(vec![
+                Move::WalkPath { metres: 30.0 },
+                Move::Crouch { depth_m: None },
+                Move::Turn { degrees: -90.0 },
+                Move::Jump { distance_m: 0.4 },
+                Move::Sit { seconds: Some(2.0) },
+                Move::Stand { seconds: 3.0 },
+            ]))
+        );
+        assert_eq!(
+            m("crouch:0.5"),
+            Ok(Motion::Script(vec![Move::Crouch { depth_m: Some(0.5) }]))
+        );
+        assert_eq!(m("session"), Ok(Motion::Session { minutes: 10.0 }));
+        assert_eq!(m("session:2.5"), Ok(Motion::Session { minutes: 2.5 }));
+        for bad in [
+            "walk-path:-3",
+            "jump:7",
+            "crouch,wave",
+            "session:0",
+            "sessions",
+            "dance",
+            "turn:x",
+        ] {
+            let e = m(bad).unwrap_err();
+            assert!(
+                e.contains(bad.split([',', ':']).next().unwrap_or(bad)),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    fn performer() -> Performer {
+        Performer::new(
+            BodyModel::from_height(1.75),
+            0.0,
+            Execution::default(),
+            ChaCha8Rng::seed_from_u64(9),
+        )
+    }
+
+    #[test]
+    fn grounded_motions_start_at_once_and_loop() {
+        let p = performer();
+        let plan = Plan::new(&"crouch:0.5,jump".parse().unwrap(), &p.body).unwrap();
+        script_motion(&p, &plan);
+        assert!(p.sample(0.0).grounded, "grounded from the first instant");
+        assert_eq!(p.activity_at(0.5).1, "crouch");
+        assert!(p.end().is_none(), "a motion script loops");
+        // Over two passes the pelvis goes down by the crouch twice.
+        let low = (0..4000)
+            .map(|i| p.sample(i as f64 * 0.005).pelvis_position.z)
+            .fold(f64::INFINITY, f64::min);
+        assert!((p.sample(0.0).pelvis_position.z - low - 0.5).abs() < 1e-3);
+    }
+
+    #[test]
+    fn after_the_calibration_comes_the_motion() {
+        // What follow mode does at the tool's final prompt: the motion blends in then.
+        let p = performer();
+        p.push(2.0, p.hold(Gesture::TPose), 0.9, 0.0);
+        let plan = Plan::new(
+            &Motion::Script(vec![Move::Jump { distance_m: 0.0 }]),
+            &p.body,
+        )
+        .unwrap();
+        schedule_after(&p, &plan, 10.0);
+        assert_eq!(p.activity_at(9.0).1, Gesture::TPose.name());
+        assert_eq!(p.activity_at(10.5).1, "jump");
+        assert!(!p.sample(10.5).grounded, "blending out of the T-pose");
+        assert!(p.sample(11.5).grounded);
+        let q = performer();
+        schedule_after(&q, &Plan::new(&Motion::Calibrate, &q.body).unwrap(), 5.0);
+        assert_eq!(q.activity_at(5.5).1, Gesture::TPose.name());
+        // A BVH that cannot be read is an error when the plan is made, not later.
+        let missing = Plan::new(&Motion::Bvh(PathBuf::from("/nonexistent/x.bvh")), &q.body);
+        assert!(missing.is_err());
+    }
 }

@@ -57,8 +57,13 @@ struct SimArgs {
     #[arg(long, default_value = "quat")]
     frames: List<FrameType>,
     /// Motion: idle, walk, wave, calibrate, tpose, upper-limbs, left-leg, right-leg, bow,
-    /// arms-down, or a BVH file to play back [default: walk, or idle with --follow-prompts].
-    #[arg(long)]
+    /// arms-down, a BVH file to play back; or grounded moves with planted feet, looping:
+    /// walk-path[:METRES] (a path with turns from the seed, default 100), crouch[:DEPTH_M],
+    /// jump[:FORWARD_M], sit[:SECONDS], turn[:DEGREES], stand[:SECONDS], or a comma-separated
+    /// list of them (e.g. walk-path:30,crouch,turn:90,jump,sit); or session[:MINUTES], the
+    /// mixed benchmark session (default 10). With --follow-prompts: what the performer does
+    /// once the calibration is done (it stands idle until prompted). [default: walk]
+    #[arg(long, visible_alias = "activity", value_name = "MOTION")]
     motion: Option<Motion>,
     /// Auto-send at this frequency (Hz) instead of answering queries.
     #[arg(long)]
@@ -135,7 +140,8 @@ struct SimArgs {
     /// Stop after this many seconds.
     #[arg(long, value_parser = parse_duration)]
     duration: Option<Duration>,
-    /// The performer obeys flextrack-calib's prompts (reaction 0.5-1.5 s, then the pose).
+    /// The performer obeys flextrack-calib's prompts (reaction 0.5-1.5 s, then the pose), and
+    /// when the calibration is done does --motion (default walk): calibrate, then perform.
     #[arg(long)]
     follow_prompts: bool,
     /// For --follow-prompts.
@@ -231,11 +237,12 @@ fn run(a: SimArgs, stop: StopFlag) -> anyhow::Result<()> {
         segments: a.segments.0,
         frames: a.frames.0,
         mode,
-        motion: a.motion.unwrap_or(if a.follow_prompts {
+        motion: if a.follow_prompts {
             Motion::Idle
         } else {
-            Motion::Walk
-        }),
+            a.motion.clone().unwrap_or(Motion::Walk)
+        },
+        after_calibration: a.motion.clone().unwrap_or(Motion::Walk),
         seed: a.seed,
         height_m: a.height,
         heading_deg: a.heading,

@@ -2,8 +2,10 @@
 //!
 //! The target rig comes from a BVH file's hierarchy: joint names, offsets (its rest pose, a
 //! T-pose or an A-pose), per-joint channel orders, its units. The 17 segments map onto its
-//! joints by name (this project's names, CMU/MotionBuilder, Mixamo, Unity HumanBodyBones, the
-//! `LeftShoulder`/`LeftElbow`/`LeftWrist` style) or from a mapping file.
+//! joints by name, with the one mapping the emulator's BVH playback uses too
+//! (`flextrack_shared::bvh::SegmentMapping`: this project's names, CMU/MotionBuilder, Mixamo,
+//! Unity HumanBodyBones, the Biovision `LeftCollar`/`LeftShoulder`/`LeftElbow`/`LeftWrist`
+//! family, Poser, 3ds Max Biped), or from a mapping file.
 //!
 //! Per frame, a mapped joint `j` driven by segment `s` gets the world rotation
 //! `G_j = C⁻¹ · R_s · C · Q_j`: `R_s` is the segment's orientation (T-pose = identity), `C`
@@ -17,7 +19,7 @@
 
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
 use flextrack_shared::bvh::{
-    Bvh, BvhAxes, Channel, euler_from_rotation, map_segments_by_name, normalized_joint_name,
+    Bvh, BvhAxes, Channel, SegmentMapping, euler_from_rotation, hierarchy_problems,
     unwrap_euler_deg,
 };
 use flextrack_shared::math::Rotation;
@@ -54,71 +56,14 @@ pub struct Mapping {
 }
 
 impl Mapping {
-    /// Automatic mapping by joint names.
+    /// Automatic mapping by joint names: the one mapping of the project
+    /// ([`SegmentMapping::by_name`], shared with the emulator's BVH playback), which tells the
+    /// naming families apart (in `LeftCollar`/`LeftShoulder`/`LeftElbow` rigs `LeftShoulder` is
+    /// the upper arm, in Mixamo/Unity/CMU rigs the clavicle).
     pub fn by_name(rig: &Bvh) -> Mapping {
-        let mut joint_of = map_segments_by_name(rig);
-        // "LeftShoulder / LeftElbow / LeftWrist" rigs name joints after the joint, not the bone:
-        // there LeftShoulder starts the upper arm.
-        let find = |n: &str| {
-            rig.joints
-                .iter()
-                .position(|j| normalized_joint_name(&j.name) == n)
-        };
-        for (side, segs) in [
-            (
-                "left",
-                [
-                    Segment::LeftShoulder,
-                    Segment::LeftUpperArm,
-                    Segment::LeftForearm,
-                    Segment::LeftHand,
-                ],
-            ),
-            (
-                "right",
-                [
-                    Segment::RightShoulder,
-                    Segment::RightUpperArm,
-                    Segment::RightForearm,
-                    Segment::RightHand,
-                ],
-            ),
-        ] {
-            if let Some(elbow) = find(&format!("{side}elbow")) {
-                joint_of[segs[0].index()] =
-                    find(&format!("{side}clavicle")).or(find(&format!("{side}collar")));
-                joint_of[segs[1].index()] = find(&format!("{side}shoulder"));
-                joint_of[segs[2].index()] = Some(elbow);
-                joint_of[segs[3].index()] =
-                    find(&format!("{side}wrist")).or(find(&format!("{side}hand")));
-            }
+        Mapping {
+            joint_of: SegmentMapping::by_name(rig).joint_of,
         }
-        for (side, segs) in [
-            (
-                "left",
-                [
-                    Segment::LeftUpperLeg,
-                    Segment::LeftLowerLeg,
-                    Segment::LeftFoot,
-                ],
-            ),
-            (
-                "right",
-                [
-                    Segment::RightUpperLeg,
-                    Segment::RightLowerLeg,
-                    Segment::RightFoot,
-                ],
-            ),
-        ] {
-            if let Some(knee) = find(&format!("{side}knee")) {
-                joint_of[segs[0].index()] = find(&format!("{side}hip"));
-                joint_of[segs[1].index()] = Some(knee);
-                joint_of[segs[2].index()] =
-                    find(&format!("{side}ankle")).or(find(&format!("{side}foot")));
-            }
-        }
-        Mapping { joint_of }
     }
 
     /// A mapping file: `{"Pelvis": "Hips", "LeftUpperArm": "mixamorig:LeftArm", ...}`; segments
@@ -183,6 +128,9 @@ impl Mapping {
                 Some(j) => format!("{:<14} -> {}", s.name(), rig.joints[j].name),
                 None => format!("{:<14} -> (none: follows its parent)", s.name()),
             });
+        }
+        for p in hierarchy_problems(rig, &self.joint_of) {
+            lines.push(format!("warning: {p}"));
         }
         let unmapped = rig
             .joints
@@ -526,4 +474,174 @@ pub fn run_live(
         }
     }
     Ok(lines)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Biovision-style rig: `LeftCollar` the clavicle, `LeftShoulder` the upper arm.
+    const COLLAR_RIG: &str = "HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 90 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT LeftHip
+  {
+    OFFSET 9 0 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT LeftKnee
+    {
+      OFFSET 0 -42 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT LeftAnkle
+      {
+        OFFSET 0 -42 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        End Site
+        {
+          OFFSET 0 -6 14
+        }
+      }
+    }
+  }
+  JOINT RightHip
+  {
+    OFFSET -9 0 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT RightKnee
+    {
+      OFFSET 0 -42 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT RightAnkle
+      {
+        OFFSET 0 -42 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        End Site
+        {
+          OFFSET 0 -6 14
+        }
+      }
+    }
+  }
+  JOINT Chest
+  {
+    OFFSET 0 20 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT LeftCollar
+    {
+      OFFSET 3 25 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT LeftShoulder
+      {
+        OFFSET 15 0 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        JOINT LeftElbow
+        {
+          OFFSET 30 0 0
+          CHANNELS 3 Zrotation Xrotation Yrotation
+          JOINT LeftWrist
+          {
+            OFFSET 25 0 0
+            CHANNELS 3 Zrotation Xrotation Yrotation
+            End Site
+            {
+              OFFSET 18 0 0
+            }
+          }
+        }
+      }
+    }
+    JOINT RightCollar
+    {
+      OFFSET -3 25 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT RightShoulder
+      {
+        OFFSET -15 0 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        JOINT RightElbow
+        {
+          OFFSET -30 0 0
+          CHANNELS 3 Zrotation Xrotation Yrotation
+          JOINT RightWrist
+          {
+            OFFSET -25 0 0
+            CHANNELS 3 Zrotation Xrotation Yrotation
+            End Site
+            {
+              OFFSET -18 0 0
+            }
+          }
+        }
+      }
+    }
+    JOINT Neck
+    {
+      OFFSET 0 28 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT Head
+      {
+        OFFSET 0 8 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        End Site
+        {
+          OFFSET 0 20 0
+        }
+      }
+    }
+  }
+}
+MOTION
+Frames: 0
+Frame Time: 0.0333333
+";
+
+    fn joint(rig: &Bvh, m: &Mapping, s: Segment) -> Option<String> {
+        m.joint_of[s.index()].map(|j| rig.joints[j].name.clone())
+    }
+
+    #[test]
+    fn by_name_is_the_shared_mapping_and_reads_the_collar_family() {
+        let rig = Bvh::parse(COLLAR_RIG).unwrap();
+        let m = Mapping::by_name(&rig);
+        assert_eq!(m.joint_of, SegmentMapping::by_name(&rig).joint_of);
+        assert!(m.check().is_ok());
+        let want = [
+            (Segment::Pelvis, "Hips"),
+            (Segment::Sternum, "Chest"),
+            (Segment::LeftShoulder, "LeftCollar"),
+            (Segment::LeftUpperArm, "LeftShoulder"),
+            (Segment::LeftForearm, "LeftElbow"),
+            (Segment::LeftHand, "LeftWrist"),
+            (Segment::RightUpperArm, "RightShoulder"),
+            (Segment::LeftUpperLeg, "LeftHip"),
+            (Segment::RightLowerLeg, "RightKnee"),
+            (Segment::RightFoot, "RightAnkle"),
+        ];
+        for (s, name) in want {
+            assert_eq!(joint(&rig, &m, s).as_deref(), Some(name), "{s}");
+        }
+        let (lines, unmapped) = m.describe(&rig);
+        assert_eq!(unmapped, ["Neck"], "only the neck is between mapped joints");
+        assert!(!lines.iter().any(|l| l.starts_with("warning")), "{lines:?}");
+        // The retargeter drives the rig's upper arm with the upper-arm segment.
+        let body = BodyModel::from_height(1.75);
+        assert!(Retargeter::new(rig, m, &body).is_ok());
+    }
+
+    #[test]
+    fn a_mapping_file_still_overrides_the_names() {
+        let rig = Bvh::parse(COLLAR_RIG).unwrap();
+        let m = Mapping::from_json(&rig, r#"{"Sternum": "Neck"}"#).unwrap();
+        assert_eq!(joint(&rig, &m, Segment::Sternum).as_deref(), Some("Neck"));
+        assert_eq!(
+            joint(&rig, &m, Segment::LeftUpperArm).as_deref(),
+            Some("LeftShoulder")
+        );
+        assert_eq!(
+            Mapping::from_json(&rig, r#"{"Sternum": "Spine9"}"#),
+            Err(RetargetError::UnknownJoint("Spine9".into()))
+        );
+    }
 }

@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 mod bridge;
+mod motion;
 use flextrack_ipc::Ipc;
 use flextrack_service::Strategy;
 use flextrack_shared::frame::NodeAddr;
@@ -81,6 +82,35 @@ enum Cmd {
         nodes: usize,
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
+    },
+    /// Offline virtual sessions (no network): segment orientation error after heading drift with
+    /// and without drift correction, root translation from foot contact (error per distance
+    /// walked, foot skate, floor penetration, crouch depth).
+    Motion {
+        /// Subjects (performer seeds); the figures are given per seed and the worst of them.
+        #[arg(long, default_value = "101,202,303,404,505", value_delimiter = ',')]
+        seeds: Vec<u64>,
+        /// Session length, minutes.
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Skeleton frames per second.
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Heading drift per node, deg/min (each node its own sign).
+        #[arg(long, default_value_t = 0.5)]
+        drift: f64,
+        /// Add magnetic disturbance episodes (10-40 deg steps for 10-40 s, one a minute).
+        #[arg(long)]
+        disturbance: bool,
+        /// Length of the walk with turns, metres.
+        #[arg(long, default_value_t = 100.0)]
+        walk: f64,
+        /// Constant mounting error per node left by the calibration, degrees (random axis).
+        #[arg(long, default_value_t = 1.0)]
+        mounting_error: f64,
+        /// White orientation noise per sample, degrees (per axis).
+        #[arg(long, default_value_t = 0.2)]
+        noise: f64,
     },
     /// Two prefixes joined by flextrack-bridge export/import over loopback TCP: equality,
     /// added latency, CPU per 1,000 node samples, recovery after kill -9 of either side.
@@ -670,6 +700,24 @@ fn main() -> anyhow::Result<()> {
             sensor_rate,
         } => latency(nodes, seconds, &channel, strategy(&strat)?, sensor_rate)?,
         Cmd::Loop { nodes, seconds } => loop_bench(nodes, seconds)?,
+        Cmd::Motion {
+            seeds,
+            minutes,
+            rate,
+            drift,
+            disturbance,
+            walk,
+            mounting_error,
+            noise,
+        } => motion::motion(
+            &seeds,
+            minutes,
+            rate,
+            drift,
+            disturbance,
+            walk,
+            (mounting_error, noise),
+        )?,
         Cmd::Bridge {
             nodes,
             seconds,

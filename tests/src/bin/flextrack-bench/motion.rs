@@ -1,0 +1,363 @@
+//! `flextrack-bench motion`: offline (no network, no service), virtual subjects sampled from the
+//! performer for a whole session: what the service's skeleton would show after heading drift,
+//! with and without drift correction, and how well the root walks from foot contact.
+//!
+//! Each frame: the performer's truth (`world_from_segment`, pelvis, feet) -> each node's heading
+//! drifted by its own rate (`--drift` deg/min, either sign) and, with `--disturbance`, magnetic
+//! disturbance episodes on a few nodes -> the drift corrector (when on) -> the root estimator
+//! (`shared::locomotion`, the code the service runs) with the pelvis and feet specific force from
+//! the truth's accelerations. Figures:
+//! - segment orientation error against the truth at 1, 5 and 10 minutes (mean, p95 over the
+//!   segments and the 10 s before each mark);
+//! - root horizontal error at the end as a percentage of the distance walked (a 100 m walk with
+//!   turns, and the mixed session), and the largest error on the way;
+//! - foot skate per stance: how far the skeleton's toe point slides while the true foot is
+//!   planted (cm);
+//! - floor penetration: the lowest sole point below the true floor (cm);
+//! - crouch and sitting depth: pelvis height error while the true pelvis is below 80 % of its
+//!   standing height (cm).
+
+use flextrack_shared::body::{SEGMENT_COUNT, Segment};
+use flextrack_shared::drift::{DriftConfig, DriftCorrector};
+use flextrack_shared::locomotion::{GRAVITY, RootEstimator, SpecificForce};
+use flextrack_shared::math::{Rotation, angle_between, yaw_rotation};
+use flextrack_sim::performer::{Execution, LEFT, Performer, RIGHT, WorldPose};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+
+use crate::pct;
+
+/// How each node's orientation is wrong at time `t`.
+struct HeadingErrors {
+    /// rad/s, per segment.
+    drift: [f64; SEGMENT_COUNT],
+    /// A constant mounting (strapping) error per node, what a calibration leaves.
+    mounting: [Rotation; SEGMENT_COUNT],
+    /// White orientation noise, rad (standard deviation per axis).
+    noise: f64,
+    /// Disturbance episodes: segment, start, end, size (rad); 2 s ramps.
+    episodes: Vec<(usize, f64, f64, f64)>,
+}
+
+impl HeadingErrors {
+    fn new(
+        seed: u64,
+        drift_deg_per_min: f64,
+        disturbance: bool,
+        duration: f64,
+        (mounting_deg, noise_deg): (f64, f64),
+    ) -> HeadingErrors {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xD81F7);
+        let per_s = drift_deg_per_min.to_radians() / 60.0;
+        let drift = std::array::from_fn(|_| if rng.random_bool(0.5) { per_s } else { -per_s });
+        let mounting = std::array::from_fn(|_| {
+            let axis = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
+            Rotation::from_scaled_axis(axis.normalize() * mounting_deg.to_radians())
+        });
+        let mut episodes = Vec::new();
+        if disturbance {
+            // One episode a minute on a random node: 10-40 deg for 10-40 s.
+            let mut t = 20.0;
+            while t < duration - 45.0 {
+                let seg = rng.random_range(0..SEGMENT_COUNT);
+                let len = rng.random_range(10.0..40.0);
+                let size = rng.random_range(10f64..40.0).to_radians()
+                    * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                episodes.push((seg, t, t + len, size));
+                t += 60.0;
+            }
+        }
+        HeadingErrors {
+            drift,
+            mounting,
+            noise: noise_deg.to_radians(),
+            episodes,
+        }
+    }
+
+    /// The node's reading of `truth` (`world_from_segment`) at `t`.
+    fn measure(&self, i: usize, t: f64, truth: &Rotation, rng: &mut ChaCha8Rng) -> Rotation {
+        let n = if self.noise > 0.0 {
+            let normal = rand_distr::Normal::new(0.0, self.noise)
+                .unwrap_or_else(|_| rand_distr::Normal::new(0.0, 0.0).expect("a zero normal"));
+            use rand_distr::Distribution;
+            Rotation::from_scaled_axis(Vector3::new(
+                normal.sample(rng),
+                normal.sample(rng),
+                normal.sample(rng),
+            ))
+        } else {
+            Rotation::identity()
+        };
+        yaw_rotation(self.yaw(i, t)) * truth * self.mounting[i] * n
+    }
+
+    fn yaw(&self, i: usize, t: f64) -> f64 {
+        let mut y = self.drift[i] * t;
+        for &(seg, a, b, size) in &self.episodes {
+            if seg == i && t > a && t < b + 2.0 {
+                let ramp = ((t - a) / 2.0).clamp(0.0, 1.0) * ((b + 2.0 - t) / 2.0).clamp(0.0, 1.0);
+                y += size * ramp;
+            }
+        }
+        y
+    }
+}
+
+#[derive(Debug, Default, Clone)]
+struct RunOut {
+    /// (minute, mean deg, p95 deg).
+    orientation: Vec<(f64, f64, f64)>,
+    distance_m: f64,
+    root_err_end_m: f64,
+    root_err_max_m: f64,
+    skate_cm: Vec<f64>,
+    penetration_cm: f64,
+    crouch_err_cm: Vec<f64>,
+}
+
+fn horizontal(v: Vector3<f64>) -> f64 {
+    v.x.hypot(v.y)
+}
+
+fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct: bool) -> RunOut {
+    let dt = 1.0 / rate;
+    let h = 0.005;
+    let mut root = RootEstimator::new(&p.body);
+    let mut corrector = DriftCorrector::new(DriftConfig::default());
+    let live = [true; SEGMENT_COUNT];
+    let standing = p.body.offset(Segment::Pelvis).z;
+    let first = p.sample(0.0);
+    root.reset_on_floor(first.pelvis_position.x, first.pelvis_position.y, 0.0);
+    let mut out = RunOut::default();
+    let marks = [1.0, 5.0, 10.0, 30.0, 60.0];
+    let mut window: Vec<f64> = Vec::new();
+    let mut next_mark = 0;
+    let mut prev: Option<WorldPose> = None;
+    let mut rng = ChaCha8Rng::seed_from_u64(0x0015E);
+    // Per foot: the estimated toe where the true stance began, and the largest slide since.
+    let mut stance: [Option<(Vector3<f64>, f64)>; 2] = [None, None];
+    let pos = |w: &WorldPose, which: usize| match which {
+        0 => w.pelvis_position.coords,
+        1 => w.feet[LEFT].ankle.coords,
+        _ => w.feet[RIGHT].ankle.coords,
+    };
+    let mut t = 0.0;
+    while t <= duration {
+        let truth = p.sample(t);
+        let (before, after) = (p.sample((t - h).max(0.0)), p.sample(t + h));
+        let force = |k: usize| {
+            let a = (pos(&after, k) - 2.0 * pos(&truth, k) + pos(&before, k)) / (h * h);
+            Some(a + Vector3::new(0.0, 0.0, GRAVITY))
+        };
+        let f = SpecificForce {
+            pelvis: force(0),
+            left_foot: force(1),
+            right_foot: force(2),
+        };
+        let mut measured = [Rotation::identity(); SEGMENT_COUNT];
+        let mut rates = [0.0; SEGMENT_COUNT];
+        for i in 0..SEGMENT_COUNT {
+            measured[i] = errors.measure(i, t, &truth.world_from_segment[i], &mut rng);
+            rates[i] = prev.as_ref().map_or(0.0, |q| {
+                angle_between(&q.world_from_segment[i], &truth.world_from_segment[i]) / dt
+            });
+        }
+        if correct {
+            corrector.update(t, &measured, &live, &rates);
+            corrector.apply(&mut measured, &live);
+        }
+        let est = root.update(t, &measured, &live, &f);
+
+        // Orientation error, in the 10 s before each mark.
+        if next_mark < marks.len() && marks[next_mark] * 60.0 <= duration + 1e-9 {
+            let m = marks[next_mark] * 60.0;
+            if t >= m - 10.0 {
+                for i in 0..SEGMENT_COUNT {
+                    window.push(
+                        angle_between(&measured[i], &truth.world_from_segment[i]).to_degrees(),
+                    );
+                }
+            }
+            if t >= m - 1e-9 {
+                window.sort_by(f64::total_cmp);
+                let mean = window.iter().sum::<f64>() / window.len().max(1) as f64;
+                out.orientation
+                    .push((marks[next_mark], mean, pct(&window, 0.95)));
+                window.clear();
+                next_mark += 1;
+            }
+        }
+        // Root.
+        if let Some(q) = &prev {
+            out.distance_m += horizontal(truth.pelvis_position - q.pelvis_position);
+        }
+        let err = horizontal(est.pelvis_position - truth.pelvis_position);
+        out.root_err_max_m = out.root_err_max_m.max(err);
+        out.root_err_end_m = err;
+        // Skate: the skeleton's toe while the true foot is planted (grounded activities only).
+        for (k, foot, seg) in [(0, LEFT, Segment::LeftFoot), (1, RIGHT, Segment::RightFoot)] {
+            let toe = est.pose.tips[seg.index()].coords;
+            let planted = truth.grounded && truth.feet[foot].contact;
+            match (&mut stance[k], planted) {
+                (None, true) => stance[k] = Some((toe, 0.0)),
+                (Some((start, worst)), true) => *worst = worst.max(horizontal(toe - *start)),
+                (Some((_, worst)), false) => {
+                    out.skate_cm.push(*worst * 100.0);
+                    stance[k] = None;
+                }
+                (None, false) => {}
+            }
+            out.penetration_cm = out
+                .penetration_cm
+                .max(-est.foot_point[k].z * 100.0)
+                .max(0.0);
+        }
+        // Crouch and sitting depth.
+        if truth.pelvis_position.z < 0.8 * standing && truth.grounded {
+            out.crouch_err_cm
+                .push((est.pelvis_position.z - truth.pelvis_position.z).abs() * 100.0);
+        }
+        prev = Some(truth);
+        t += dt;
+    }
+    out
+}
+
+pub fn motion(
+    seeds: &[u64],
+    minutes: f64,
+    rate: f64,
+    drift_deg_per_min: f64,
+    disturbance: bool,
+    walk_m: f64,
+    (mounting_deg, noise_deg): (f64, f64),
+) -> anyhow::Result<serde_json::Value> {
+    anyhow::ensure!(
+        (0.1..=120.0).contains(&minutes),
+        "--minutes {minutes}: 0.1 to 120"
+    );
+    anyhow::ensure!(
+        (20.0..=400.0).contains(&rate),
+        "--rate {rate}: 20 to 400 Hz"
+    );
+    anyhow::ensure!(!seeds.is_empty(), "--seeds: at least one");
+    println!(
+        "motion: {} seeds, {minutes} min sessions at {rate} Hz, heading drift {drift_deg_per_min} deg/min per node (either sign), mounting error {mounting_deg} deg, noise {noise_deg} deg{}",
+        seeds.len(),
+        if disturbance {
+            ", magnetic disturbance episodes (10-40 deg, 10-40 s, one a minute)"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "{:>6} {:>10} {:>13} {:>13} {:>13} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        "seed",
+        "correction",
+        "err@1min",
+        "err@5min",
+        "err@10min",
+        "walk %",
+        "session%",
+        "skate95",
+        "skatemax",
+        "pen_cm",
+        "crouch95"
+    );
+    let mut rows = Vec::new();
+    let mut worst: std::collections::BTreeMap<String, f64> = std::collections::BTreeMap::new();
+    for &seed in seeds {
+        let session = Performer::session(seed, minutes);
+        let duration = session.end().unwrap_or(minutes * 60.0).min(minutes * 60.0);
+        let errors = HeadingErrors::new(
+            seed,
+            drift_deg_per_min,
+            disturbance,
+            duration,
+            (mounting_deg, noise_deg),
+        );
+        // The 100 m walk with turns, on its own, by the same subject.
+        let walker = Performer::new(
+            session.body.clone(),
+            session.initial_heading(),
+            Execution::default(),
+            ChaCha8Rng::seed_from_u64(seed ^ 0x3A1C),
+        );
+        let walk = walker.walk_path(walk_m);
+        let walk_len = walk.duration().unwrap_or(walk_m);
+        walker.push(0.0, walk, 0.0, 0.0);
+        for correct in [false, true] {
+            let s = run(&session, duration, rate, &errors, correct);
+            let w = run(&walker, walk_len, rate, &errors, correct);
+            let mut skate = s.skate_cm.clone();
+            skate.extend(&w.skate_cm);
+            skate.sort_by(f64::total_cmp);
+            let mut crouch = s.crouch_err_cm.clone();
+            crouch.sort_by(f64::total_cmp);
+            let err_at = |m: f64| {
+                s.orientation
+                    .iter()
+                    .find(|o| (o.0 - m).abs() < 1e-9)
+                    .map_or("-".to_owned(), |o| format!("{:.2}/{:.2}", o.1, o.2))
+            };
+            let walk_pct = 100.0 * w.root_err_end_m / w.distance_m.max(1e-9);
+            let session_pct = 100.0 * s.root_err_end_m / s.distance_m.max(1e-9);
+            let (skate95, skatemax) = (pct(&skate, 0.95), skate.last().copied().unwrap_or(0.0));
+            let pen = s.penetration_cm.max(w.penetration_cm);
+            let crouch95 = pct(&crouch, 0.95);
+            println!(
+                "{seed:>6} {:>10} {:>13} {:>13} {:>13} {walk_pct:>9.2} {session_pct:>9.2} {skate95:>9.2} {skatemax:>9.2} {pen:>8.2} {crouch95:>8.2}",
+                if correct { "on" } else { "off" },
+                err_at(1.0),
+                err_at(5.0),
+                err_at(10.0),
+            );
+            let key = if correct { "on" } else { "off" };
+            let last = s.orientation.last().map_or(f64::NAN, |o| o.1);
+            for (name, v) in [
+                ("mean_err_end", last),
+                ("walk_pct", walk_pct),
+                ("session_pct", session_pct),
+                ("skate95", skate95),
+                ("skatemax", skatemax),
+                ("pen", pen),
+                ("crouch95", crouch95),
+            ] {
+                let e = worst
+                    .entry(format!("{key}:{name}"))
+                    .or_insert(f64::NEG_INFINITY);
+                *e = e.max(v);
+            }
+            rows.push(json!({
+                "seed": seed, "drift_correction": correct,
+                "orientation_err_deg": s.orientation.iter()
+                    .map(|o| json!({"minute": o.0, "mean": o.1, "p95": o.2})).collect::<Vec<_>>(),
+                "walk": {"distance_m": w.distance_m, "end_err_m": w.root_err_end_m,
+                         "end_err_pct": walk_pct, "max_err_m": w.root_err_max_m},
+                "session": {"distance_m": s.distance_m, "end_err_m": s.root_err_end_m,
+                            "end_err_pct": session_pct, "max_err_m": s.root_err_max_m},
+                "skate_cm": {"stances": skate.len(), "p95": skate95, "max": skatemax},
+                "penetration_cm": pen,
+                "crouch_err_cm": {"frames": crouch.len(), "p95": crouch95,
+                                  "max": crouch.last().copied().unwrap_or(0.0)},
+            }));
+        }
+    }
+    let keys: Vec<_> = worst.iter().collect();
+    println!("worst over the seeds:");
+    for (k, v) in &keys {
+        println!("  {k:<18} {v:.2}");
+    }
+    Ok(
+        json!({"motion": {"minutes": minutes, "rate_hz": rate, "drift_deg_per_min": drift_deg_per_min,
+        "disturbance": disturbance, "walk_m": walk_m, "runs": rows,
+        "worst": keys.iter().map(|(k, v)| json!({"figure": k, "value": v})).collect::<Vec<_>>()}}),
+    )
+}
