@@ -7,6 +7,8 @@
 //! - [`model`]: the gestures' classes and the model's dividing lines.
 //! - [`classify`]: scores, assignment, trust, strapping.
 //! - [`live`]: the guided procedure against a running service.
+//! - [`reset`]: the one-second re-alignment (strapping and heading) from a held T- or I-pose,
+//!   bindings kept.
 //!
 //! Training and evaluation on virtual subjects live in `flextrack-calib-lab` (the only part
 //! that needs the emulator): this crate does not depend on `flextrack-sim`.
@@ -15,3 +17,4 @@ pub mod classify;
 pub mod features;
 pub mod live;
 pub mod model;
+pub mod reset;

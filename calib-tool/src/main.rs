@@ -3,11 +3,13 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use flextrack_app::{List, StopFlag, TopicsArg};
+use flextrack_app::{List, StopFlag, TopicsArg, parse_duration};
 use flextrack_calib::model::Model;
+use flextrack_calib::reset::{ResetConfig, ResetPose, Rules};
 use flextrack_shared::body::Segment;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 /// The flextrack calibration tool: binds nodes to body segments and measures how each is
 /// strapped on, from a T-pose and a few gestures.
@@ -45,6 +47,36 @@ enum Cmd {
         /// Seconds every node must be still for a pose to be captured.
         #[arg(long, default_value_t = 0.4)]
         hold: f64,
+        #[command(flatten)]
+        topics: TopicsArg,
+    },
+    /// Re-align in about a second, bindings kept: stand still in the T-pose or the I-pose;
+    /// every node's strapping and the subject's heading are re-computed from the pose and the
+    /// calibration in force, and the result is sent to the running service.
+    Reset {
+        /// The pose held: t (arms out, thumbs forward) or i (arms hanging, thumbs forward).
+        #[arg(long, default_value = "i")]
+        pose: ResetPose,
+        /// How long every node must be still (the capture), e.g. 1s or 800ms.
+        #[arg(long, default_value = "1s", value_parser = parse_duration)]
+        hold: Duration,
+        /// Give up (changing nothing) when no still hold was captured this long after the
+        /// start.
+        #[arg(long, default_value = "2s", value_parser = parse_duration)]
+        timeout: Duration,
+        /// Degrees every node may stray from its mean during the hold.
+        #[arg(long, default_value_t = 2.0)]
+        still: f64,
+        /// Degrees a node's tilt may differ from the pose before the reset is refused (a strap
+        /// that slipped further needs `flextrack-calib run`).
+        #[arg(long, default_value_t = 40.0)]
+        max_tilt: f64,
+        /// Also write the new calibration to this file (for flextrack-service --calibration).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Compute and print only; do not send to the service.
+        #[arg(long)]
+        dry_run: bool,
         #[command(flatten)]
         topics: TopicsArg,
     },
@@ -95,6 +127,83 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Train { args } => lab("train", &args),
         Cmd::Evaluate { args } => lab("evaluate", &args),
+        Cmd::Reset {
+            pose,
+            hold,
+            timeout,
+            still,
+            max_tilt,
+            out,
+            dry_run,
+            topics,
+        } => {
+            anyhow::ensure!(
+                (0.2..=5.0).contains(&hold.as_secs_f64()),
+                "--hold {hold:?}: expected 200ms to 5s"
+            );
+            anyhow::ensure!(
+                timeout >= hold && timeout <= Duration::from_secs(60),
+                "--timeout {timeout:?}: expected at least --hold ({hold:?}) and at most 60s"
+            );
+            anyhow::ensure!(
+                still > 0.0 && still <= 20.0,
+                "--still {still}: expected degrees, above 0 and at most 20"
+            );
+            anyhow::ensure!(
+                max_tilt > 0.0 && max_tilt <= 90.0,
+                "--max-tilt {max_tilt}: expected degrees, above 0 and at most 90"
+            );
+            let cfg = ResetConfig {
+                hold,
+                timeout,
+                rules: Rules {
+                    still_deg: still,
+                    max_tilt_deg: max_tilt,
+                    ..Rules::default()
+                },
+                send: !dry_run,
+                out,
+                ..ResetConfig::new(topics.topics(), pose)
+            };
+            let r = flextrack_calib::reset::reset(&cfg, &stop)?;
+            let re = &r.realignment;
+            for n in &re.nodes {
+                eprintln!(
+                    "  {:<18} {:<14} heading off {:>6} deg, strapping changed {:5.1} deg",
+                    n.node.to_string(),
+                    n.segment.name(),
+                    n.heading_offset_deg
+                        .map_or_else(|| "-".to_owned(), |d| format!("{d:+.1}")),
+                    n.strapping_change_deg
+                );
+            }
+            println!(
+                "reset ({}): calibration {} -> {}, {} bindings kept, heading {:.1} -> {:.1} deg, in {:.2} s{}",
+                pose,
+                r.previous.created_unix_ms(),
+                r.service_id.unwrap_or(re.calibration.created_unix_ms()),
+                re.calibration.bindings().len(),
+                r.previous.heading_deg(),
+                re.heading_deg,
+                r.wall_time.as_secs_f64(),
+                match (r.accepted, dry_run) {
+                    (_, true) => ", not sent (--dry-run)".to_owned(),
+                    (Some(true), _) => ", accepted by the service".to_owned(),
+                    (Some(false), _) => format!(
+                        ", REJECTED by the service: {}",
+                        r.service_answer.clone().unwrap_or_default()
+                    ),
+                    (None, _) => ", no service answered".to_owned(),
+                }
+            );
+            if r.accepted == Some(false) {
+                anyhow::bail!("the service rejected the re-aligned calibration");
+            }
+            if r.accepted.is_none() && !dry_run {
+                anyhow::bail!("no service answered: nothing changed");
+            }
+            Ok(())
+        }
         Cmd::Run {
             segments,
             height,
@@ -148,5 +257,48 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
             }
             Ok(())
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_reset_flags_parse() {
+        Cli::command().debug_assert();
+        let cli = Cli::try_parse_from(["flextrack-calib", "reset"]).unwrap();
+        let Cmd::Reset {
+            pose,
+            hold,
+            timeout,
+            dry_run,
+            ..
+        } = cli.cmd
+        else {
+            panic!("not reset");
+        };
+        assert_eq!(pose, ResetPose::I);
+        assert_eq!(
+            (hold, timeout),
+            (Duration::from_secs(1), Duration::from_secs(2))
+        );
+        assert!(!dry_run);
+        let cli = Cli::try_parse_from([
+            "flextrack-calib",
+            "reset",
+            "--pose",
+            "t",
+            "--hold",
+            "800ms",
+            "--dry-run",
+        ])
+        .unwrap();
+        assert!(matches!(
+            cli.cmd,
+            Cmd::Reset { pose: ResetPose::T, hold, dry_run: true, .. } if hold == Duration::from_millis(800)
+        ));
+        assert!(Cli::try_parse_from(["flextrack-calib", "reset", "--pose", "x"]).is_err());
     }
 }

@@ -153,6 +153,9 @@ pub struct ServiceConfig {
     pub calibration: Option<PathBuf>,
     /// Log a statistics summary every this many seconds (0: never).
     pub log_every_s: u32,
+    /// Pull drifting node headings back while the subject rests or moves slowly
+    /// (`shared::drift`); `--no-drift-correction` to compare.
+    pub drift_correction: bool,
 }
 
 impl Default for ServiceConfig {
@@ -173,6 +176,7 @@ impl Default for ServiceConfig {
             min_query_gap: Duration::from_millis(1),
             calibration: None,
             log_every_s: 10,
+            drift_correction: true,
         }
     }
 }
@@ -282,6 +286,7 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
             interval: cfg.interval,
             reply_timeout: cfg.reply_timeout,
             min_query_gap: cfg.min_query_gap,
+            drift_correction: cfg.drift_correction,
         };
         threads.push(spawn("query loop", &stop, move || {
             let ipc = Ipc::new(&topics, "flextrack-service-loop")?;

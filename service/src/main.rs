@@ -53,6 +53,10 @@ struct Cli {
     /// Log a statistics summary every this many seconds (0: never).
     #[arg(long, default_value_t = 10)]
     log_every: u32,
+    /// Do not pull drifting node headings back (on by default: at rest, and slowly while
+    /// walking, each segment's heading is drawn towards what the trunk and legs agree on).
+    #[arg(long)]
+    no_drift_correction: bool,
     /// Publish a raw log (flextrack-record --raw) as if it were live, instead of querying nodes.
     #[arg(long)]
     replay: Option<PathBuf>,
@@ -79,6 +83,7 @@ fn main_with(cli: Cli, stop: StopFlag) -> Result<(), ServiceError> {
         min_query_gap: cli.min_query_gap,
         calibration: cli.calibration,
         log_every_s: cli.log_every,
+        drift_correction: !cli.no_drift_correction,
     };
     if let Some(path) = &cli.replay {
         let cal = match &cfg.calibration {

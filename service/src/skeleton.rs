@@ -7,6 +7,7 @@
 
 use crate::calibration::LoopCalibration;
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
+use flextrack_shared::drift::DriftCorrector;
 use flextrack_shared::frame::{NodeAddr, SegmentPose, SkeletonFrame, contact, root_phase};
 use flextrack_shared::locomotion::{Phase, RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, quat_to_wxyz_f32};
@@ -24,6 +25,31 @@ const LEGS: [Segment; 6] = [
     Segment::RightLowerLeg,
     Segment::RightFoot,
 ];
+
+/// Turns the live segments' headings back by the drift corrector's estimate (after updating it
+/// with this frame): `inputs` are `world_from_segment` after strapping; `rates` each
+/// segment's node's angular rate, rad/s.
+pub fn correct_drift(
+    drift: &mut DriftCorrector,
+    inputs: &mut [SegmentInput; SEGMENT_COUNT],
+    rates: &[f64; SEGMENT_COUNT],
+    t_s: f64,
+) {
+    let mut world = [Rotation::identity(); SEGMENT_COUNT];
+    let mut live = [false; SEGMENT_COUNT];
+    for i in 0..SEGMENT_COUNT {
+        if let Some((r, _, _)) = inputs[i] {
+            world[i] = r;
+            live[i] = true;
+        }
+    }
+    drift.update(t_s, &world, &live, rates);
+    for (i, input) in inputs.iter_mut().enumerate() {
+        if let Some((r, _, _)) = input.as_mut() {
+            *r = drift.correction_at(i) * *r;
+        }
+    }
+}
 
 /// What one frame needs besides the segments.
 pub struct FrameClock {

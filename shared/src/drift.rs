@@ -14,12 +14,12 @@
 //! 1. **Rest.** Every live segment must turn slower than [`DriftConfig::rest_rate_rad_s`] for
 //!    [`DriftConfig::rest_settle_s`]. In motion nothing changes (the corrections are frozen,
 //!    never a jump); the settle time keeps the end of a movement out.
-//! 2. **Consensus.** The robust heading of the body: the median of the corrected headings of the
-//!    pelvis, sternum, thighs and shanks (the segments that face forward in any standing
-//!    posture), as the mean of those within 3 deg of their median (fading out by 6 deg; one
-//!    that was further off rejoins only once it is back within 0.5 deg): the mean averages the
-//!    nodes' independent drifts, the median keeps a segment that is far off out of it. With
-//!    fewer than three of those live, the other segments vote too.
+//! 2. **Consensus.** The robust heading of the body, from the corrected headings of the pelvis,
+//!    sternum, thighs and shanks (the segments that face forward in any standing posture): the
+//!    mean of those within 3 deg of their median (fading out by 6 deg; one that was further
+//!    off rejoins only once it is back within 0.5 deg). The mean averages the nodes'
+//!    independent drifts; the median keeps a segment that is far off out of it. With fewer
+//!    than three of those live, the other segments vote too.
 //! 3. **Pull.** Each live segment whose corrected heading deviates from the consensus by less
 //!    than a gate ([`DriftConfig::gate_rad`]; [`DriftConfig::extremity_gate_rad`] for head,
 //!    hands and feet, which are often turned on purpose) is pulled back with the time constant
@@ -47,7 +47,7 @@ use std::f64::consts::{PI, TAU};
 pub struct DriftConfig {
     /// A segment turning slower than this is still, rad/s (the node's gyro, magnitude).
     pub rest_rate_rad_s: f64,
-    /// How long every live segment must be still before corrections move, seconds.
+    /// How long the trunk and legs must be still before corrections move, seconds.
     pub rest_settle_s: f64,
     /// Time constant of the pull towards the consensus, seconds.
     pub time_constant_s: f64,
@@ -61,6 +61,11 @@ pub struct DriftConfig {
     /// Two frames further apart than this (a stall, a pause) restart the rest detection,
     /// seconds.
     pub max_gap_s: f64,
+    /// In motion, trunk and legs turning slower than this are still pulled (walking, turning),
+    /// rad/s; faster, nothing moves.
+    pub motion_rate_rad_s: f64,
+    /// The pull in motion, seconds (0: none).
+    pub motion_time_constant_s: f64,
 }
 
 impl Default for DriftConfig {
@@ -73,6 +78,8 @@ impl Default for DriftConfig {
             gate_rad: 40f64.to_radians(),
             extremity_gate_rad: 25f64.to_radians(),
             max_gap_s: 0.5,
+            motion_rate_rad_s: 4.0,
+            motion_time_constant_s: 40.0,
         }
     }
 }
@@ -87,6 +94,30 @@ const CORE: [Segment; 6] = [
     Segment::RightLowerLeg,
 ];
 
+/// Segments pulled in slow motion too: the trunk and legs (the consensus), the arms, which
+/// swing about the body's side axis and so keep facing forward on average, and (three times
+/// slower, against their learned rest posture) head, hands and feet, which face the way the
+/// body walks on average.
+const IN_MOTION: [Segment; SEGMENT_COUNT] = [
+    Segment::Pelvis,
+    Segment::Sternum,
+    Segment::LeftUpperLeg,
+    Segment::LeftLowerLeg,
+    Segment::RightUpperLeg,
+    Segment::RightLowerLeg,
+    Segment::LeftShoulder,
+    Segment::LeftUpperArm,
+    Segment::LeftForearm,
+    Segment::RightShoulder,
+    Segment::RightUpperArm,
+    Segment::RightForearm,
+    Segment::Head,
+    Segment::LeftHand,
+    Segment::RightHand,
+    Segment::LeftFoot,
+    Segment::RightFoot,
+];
+
 /// Fewest voters for a consensus (below it, every live segment votes; below two, nothing moves).
 const MIN_CORE_VOTERS: usize = 3;
 /// Voters this close to the median count fully in the consensus's mean, radians; beyond, less,
@@ -94,8 +125,8 @@ const MIN_CORE_VOTERS: usize = 3;
 const AGREE_RAD: f64 = 3.0 * PI / 180.0;
 /// A voter left out of the mean (further than `2 * AGREE_RAD`) rejoins within this, radians.
 const REJOIN_RAD: f64 = 0.5 * PI / 180.0;
-/// A segment's forward axis must be at least this horizontal (the sine of 60 deg from the
-/// vertical is 0.87; 0.5 is 30 deg from it) for its heading to count.
+/// Horizontal part a segment's forward axis needs for its heading to count (0.5: at least
+/// 30 deg away from the vertical).
 const MIN_HORIZONTAL: f64 = 0.5;
 /// The voters' headings must agree at least this much (mean resultant length) to be a posture.
 const MIN_AGREEMENT: f64 = 0.5;
@@ -165,7 +196,18 @@ pub struct DriftCorrector {
     correcting: bool,
     /// Voters kept out of the consensus's mean until they are back.
     outlier: [bool; SEGMENT_COUNT],
+    /// The subject's own rest posture: each segment's heading relative to the consensus,
+    /// averaged over the first [`POSTURE_LEARN_S`] seconds of rest after a calibration (a foot
+    /// turned out, the head's mean direction), as sum of deviation·dt and the time.
+    posture: [(f64, f64); SEGMENT_COUNT],
 }
+
+/// Seconds of rest over which each segment's own rest posture is learned before it is pulled:
+/// long enough that looking around averages out, short against the drift (0.5 deg/min).
+const POSTURE_LEARN_S: f64 = 20.0;
+/// Head, hands and feet are pulled this many times slower (they are turned on purpose often;
+/// the slow pull averages that out).
+const EXTREMITY_SLOWER: f64 = 3.0;
 
 impl Default for DriftCorrector {
     fn default() -> DriftCorrector {
@@ -182,6 +224,7 @@ impl DriftCorrector {
             still_since: None,
             correcting: false,
             outlier: [false; SEGMENT_COUNT],
+            posture: [(0.0, 0.0); SEGMENT_COUNT],
         }
     }
 
@@ -196,6 +239,7 @@ impl DriftCorrector {
         self.still_since = None;
         self.correcting = false;
         self.outlier = [false; SEGMENT_COUNT];
+        self.posture = [(0.0, 0.0); SEGMENT_COUNT];
     }
 
     /// One skeleton frame. `t_s`: monotonic seconds. Per segment (index [`Segment::index`]):
@@ -223,16 +267,39 @@ impl DriftCorrector {
             return &self.corrections;
         }
         let mut usable = [false; SEGMENT_COUNT];
+        let mut still = [false; SEGMENT_COUNT];
         let mut moving = false;
-        for i in 0..SEGMENT_COUNT {
+        for s in Segment::ALL {
+            let i = s.index();
             usable[i] =
                 live[i] && rate_rad_s[i].is_finite() && finite_rotation(&world_from_segment[i]);
-            if usable[i] && rate_rad_s[i].abs() > self.cfg.rest_rate_rad_s {
+            still[i] = usable[i] && rate_rad_s[i].abs() <= self.cfg.rest_rate_rad_s;
+            // The body rests when its trunk and legs do: a head looking around or a hand
+            // gesturing does not end the rest (those segments are only left alone themselves).
+            if usable[i] && !still[i] && CORE.contains(&s) {
                 moving = true;
             }
         }
-        if moving || !usable.iter().any(|u| *u) {
+        // Without trunk or legs, every segment must be still.
+        if !CORE.iter().any(|c| usable[c.index()]) {
+            moving = (0..SEGMENT_COUNT).any(|i| usable[i] && !still[i]);
+        }
+        if !usable.iter().any(|u| *u) {
             self.still_since = None;
+            return &self.corrections;
+        }
+        if moving {
+            self.still_since = None;
+            // Walking, turning, bending: the trunk and legs still face the same way on average
+            // (the legs swing and the pelvis counter-rotates about it). Pull them, and only
+            // them, much more slowly; nothing at all in fast motion (a run, a jump, a fall).
+            let slow = CORE.iter().all(|c| {
+                let i = c.index();
+                !usable[i] || rate_rad_s[i].abs() <= self.cfg.motion_rate_rad_s
+            });
+            if slow && dt > 0.0 && self.cfg.motion_time_constant_s > 0.0 {
+                self.pull_core_in_motion(world_from_segment, &usable, dt);
+            }
             return &self.corrections;
         }
         let since = *self.still_since.get_or_insert(t_s);
@@ -256,16 +323,34 @@ impl DriftCorrector {
         let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
         for s in Segment::ALL {
             let i = s.index();
-            if !heading[i].is_finite() {
+            if !heading[i].is_finite() || !still[i] {
                 continue;
             }
-            let deviation = wrap(heading[i] - consensus);
             let gate = if is_extremity(s) {
                 self.cfg.extremity_gate_rad
             } else {
                 self.cfg.gate_rad
             };
-            let step = (-weight(deviation, gate) * deviation * alpha).clamp(-max_step, max_step);
+            let raw = wrap(heading[i] - consensus);
+            // Learn this subject's rest posture first; pull only once it is known.
+            // (Trunk and legs face forward in any standing posture: their posture is 0.)
+            let (sum, time) = &mut self.posture[i];
+            if CORE.contains(&s) {
+                *time = POSTURE_LEARN_S.max(*time);
+            } else if *time < POSTURE_LEARN_S {
+                if raw.abs() < gate {
+                    *sum += raw * dt;
+                    *time += dt;
+                }
+                continue;
+            }
+            let deviation = wrap(raw - *sum / time.max(1e-9));
+            let a = if is_extremity(s) {
+                1.0 - (-dt / (EXTREMITY_SLOWER * self.cfg.time_constant_s).max(1e-3)).exp()
+            } else {
+                alpha
+            };
+            let step = (-weight(deviation, gate) * deviation * a).clamp(-max_step, max_step);
             if step.is_finite() && step != 0.0 {
                 self.corrections[i] = wrap(self.corrections[i] + step);
                 self.correcting = true;
@@ -274,9 +359,69 @@ impl DriftCorrector {
         &self.corrections
     }
 
+    /// In slow motion: the trunk, legs and arms towards the trunk and legs' consensus, with
+    /// [`DriftConfig::motion_time_constant_s`].
+    fn pull_core_in_motion(
+        &mut self,
+        world_from_segment: &[Rotation; SEGMENT_COUNT],
+        usable: &[bool; SEGMENT_COUNT],
+        dt: f64,
+    ) {
+        let mut heading = [f64::NAN; SEGMENT_COUNT];
+        for s in IN_MOTION {
+            let i = s.index();
+            if usable[i]
+                && let Some(h) = forward_heading(&world_from_segment[i])
+            {
+                heading[i] = wrap(h + self.corrections[i]);
+            }
+        }
+        let mut outlier = self.outlier;
+        let Some(consensus) = consensus(&heading, &mut outlier) else {
+            return;
+        };
+        let a = 1.0 - (-dt / self.cfg.motion_time_constant_s).exp();
+        let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
+        for s in IN_MOTION {
+            let i = s.index();
+            if !heading[i].is_finite() {
+                continue;
+            }
+            // Against this subject's own posture where it is known (arms).
+            let (sum, time) = self.posture[i];
+            let posture = if CORE.contains(&s) || time < POSTURE_LEARN_S {
+                0.0
+            } else {
+                sum / time
+            };
+            let deviation = wrap(heading[i] - consensus - posture);
+            let (gate, a) = if is_extremity(s) {
+                (
+                    self.cfg.extremity_gate_rad,
+                    1.0 - (-dt / (EXTREMITY_SLOWER * self.cfg.motion_time_constant_s)).exp(),
+                )
+            } else {
+                (self.cfg.gate_rad, a)
+            };
+            let step = (-weight(deviation, gate) * deviation * a).clamp(-max_step, max_step);
+            if step.is_finite() && step != 0.0 {
+                self.corrections[i] = wrap(self.corrections[i] + step);
+                self.correcting = true;
+            }
+        }
+    }
+
     /// The yaw corrections, radians (see [`DriftCorrector::update`]).
     pub fn corrections(&self) -> &[f64; SEGMENT_COUNT] {
         &self.corrections
+    }
+
+    /// The correction of the segment of index `i` ([`Segment::index`]) as a rotation; identity
+    /// for an index out of range.
+    pub fn correction_at(&self, i: usize) -> Rotation {
+        self.corrections
+            .get(i)
+            .map_or_else(Rotation::identity, |c| yaw_rotation(*c))
     }
 
     /// Segment `s`'s correction as a rotation, to apply on the left of its `world_from_segment`.
@@ -310,6 +455,16 @@ impl DriftCorrector {
     pub fn correcting(&self) -> bool {
         self.correcting
     }
+}
+
+/// A segment's angular rate magnitude (rad/s) from two orientations `dt_s` seconds apart, for
+/// nodes that send no angular velocity (frame 0x52): the angle between them over the time.
+/// NaN (the segment is then left out of the frame) when `dt_s` is not positive and finite.
+pub fn rate_between(earlier: &Rotation, later: &Rotation, dt_s: f64) -> f64 {
+    if !(dt_s.is_finite() && dt_s > 0.0) {
+        return f64::NAN;
+    }
+    crate::math::angle_between(earlier, later) / dt_s
 }
 
 /// The robust heading of the body from the corrected headings (NaN: no vote), radians.
@@ -618,6 +773,50 @@ mod tests {
     }
 
     #[test]
+    fn a_gesturing_hand_keeps_its_correction_and_does_not_end_the_rest() {
+        let live = [true; N];
+        let mut c = DriftCorrector::default();
+        let (lf, rh) = (Segment::LeftUpperLeg.index(), Segment::RightHand.index());
+        let mut t = 0.0;
+        let mut hand = None;
+        while t < 20.0 {
+            let mut w = standing(0.5, t);
+            w[lf] = yaw_rotation(0.17) * w[lf];
+            w[rh] = yaw_rotation(0.2 * (t * 3.0).sin()) * w[rh];
+            let mut rates = [0.01; N];
+            rates[rh] = 0.6;
+            c.update(t, &w, &live, &rates);
+            hand.get_or_insert(c.corrections()[rh]);
+            t += 0.005;
+        }
+        assert!(c.at_rest());
+        assert!(c.corrections()[lf].abs() > 0.01, "{:?}", c.corrections());
+        assert_eq!(Some(c.corrections()[rh]), hand);
+    }
+
+    #[test]
+    fn in_slow_motion_the_trunk_is_pulled_slowly_and_never_jumps() {
+        let live = [true; N];
+        let mut c = DriftCorrector::default();
+        let lf = Segment::LeftUpperLeg.index();
+        let mut rates = [0.01; N];
+        rates[Segment::Sternum.index()] = 1.0; // walking: moving, but slowly
+        let mut t = 0.0;
+        let mut last = 0.0f64;
+        while t < 120.0 {
+            let mut w = standing(0.5, t);
+            w[lf] = yaw_rotation(0.17) * w[lf];
+            let now = c.update(t, &w, &live, &rates)[lf];
+            assert!((now - last).abs() < 0.01f64.to_radians(), "a jump at {t}");
+            last = now;
+            t += 0.005;
+        }
+        assert!(!c.at_rest());
+        // 0.17 rad pulled with a 40 s time constant for 120 s: most of it.
+        assert!(last < -0.12 && last > -0.18, "{last}");
+    }
+
+    #[test]
     fn in_motion_the_corrections_are_frozen() {
         let live = [true; N];
         let mut c = DriftCorrector::default();
@@ -632,14 +831,14 @@ mod tests {
         }
         let frozen = *c.corrections();
         assert!(frozen[lf].abs() > 0.01, "{frozen:?}");
-        // Motion (one segment is enough), with the headings all over the place: nothing moves,
-        // nor in the settle time after it.
+        // Fast motion (one trunk segment is enough), with the headings all over the place:
+        // nothing moves, nor in the settle time after it.
         while t < 40.0 {
             let u = (t - 20.0) / 20.0;
             let mut w = moving(0.5 + 2.0 * u, u);
             w[lf] = yaw_rotation(0.5) * w[lf];
             let mut rates = [0.01; N];
-            rates[Segment::RightHand.index()] = 0.3;
+            rates[Segment::Sternum.index()] = 5.0;
             assert_eq!(c.update(t, &w, &live, &rates), &frozen);
             assert!(!c.correcting());
             t += 0.005;
@@ -723,5 +922,9 @@ mod tests {
         }
         let out = c.update(300.0, &[nan_q; N], &[false; N], &[f64::NAN; N]);
         assert!(out.iter().all(|v| v.is_finite()));
+        let _ = rate_between(&nan_q, &nan_q, 0.005); // no panic (NaN, left out by update)
+        assert!(rate_between(&rot_x(0.0), &rot_x(1.0), 0.0).is_nan());
+        let r = rate_between(&rot_x(0.0), &rot_x(1.0), 0.01);
+        assert!((r - 1f64.to_radians() / 0.01).abs() < 1e-9, "{r}");
     }
 }

@@ -255,6 +255,9 @@ pub struct SimConfig {
     pub noise_deg: f64,
     /// Largest yaw drift, degrees per minute (each node draws its own within +-this).
     pub drift_deg_per_min: f64,
+    /// This many nodes (drawn from the seed) each get one magnetic disturbance episode: the
+    /// heading off by 10-40 deg for 10-40 s, starting 20-120 s in, as a step or a 5 s ramp.
+    pub magnetic_disturbance: usize,
     pub execution: Execution,
     /// `(node number, seconds)`: the node goes silent at that time.
     pub drops: Vec<(usize, f64)>,
@@ -297,6 +300,7 @@ impl Default for SimConfig {
             strapping: Strapping::Random,
             noise_deg: 0.2,
             drift_deg_per_min: 0.5,
+            magnetic_disturbance: 0,
             execution: Execution::default(),
             drops: Vec::new(),
             joins: Vec::new(),
@@ -329,6 +333,9 @@ pub struct TruthNode {
     /// `segment_from_sensor`, w, x, y, z.
     pub strapping_wxyz: [f64; 4],
     pub drift_deg_per_min: f64,
+    /// The node's magnetic disturbance episode, if it has one.
+    #[serde(default)]
+    pub disturbance: Option<node::Disturbance>,
 }
 
 impl Truth {
@@ -459,8 +466,24 @@ pub fn draw_session(
                 segment_from_sensor: strap,
                 drift_rad_per_s: drift.to_radians() / 60.0,
                 noise_rad: cfg.noise_deg.to_radians(),
+                disturbance: None,
             },
             presence: Presence { changes },
+        });
+    }
+    // Magnetic disturbance from a stream of its own, so that the rest of the session is the
+    // same with or without it.
+    let mut mrng = ChaCha8Rng::seed_from_u64(seed ^ 0x4D41_474E_4554);
+    let mut order: Vec<usize> = (0..specs.len()).collect();
+    order.shuffle(&mut mrng);
+    for &k in order.iter().take(cfg.magnetic_disturbance) {
+        let start_s = mrng.random_range(20.0..120.0);
+        let sign = if mrng.random_bool(0.5) { 1.0 } else { -1.0 };
+        specs[k].model.disturbance = Some(node::Disturbance {
+            start_s,
+            end_s: start_s + mrng.random_range(10.0..40.0),
+            size_rad: sign * mrng.random_range(10f64..40.0).to_radians(),
+            ramp_s: if mrng.random_bool(0.5) { 0.2 } else { 5.0 },
         });
     }
     Ok((BodyModel::from_height(height), heading, specs))
@@ -521,6 +544,7 @@ impl Emulator {
                     segment: s.model.segment,
                     strapping_wxyz: quat_to_wxyz(&s.model.segment_from_sensor),
                     drift_deg_per_min: s.model.drift_rad_per_s.to_degrees() * 60.0,
+                    disturbance: s.model.disturbance,
                 })
                 .collect(),
         };

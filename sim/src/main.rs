@@ -92,6 +92,10 @@ struct SimArgs {
     /// Largest yaw drift of a node, degrees per minute.
     #[arg(long, default_value_t = 0.5, value_parser = within(0.0, 360.0, "degrees per minute"))]
     drift_deg_per_min: f64,
+    /// This many nodes get a magnetic disturbance episode (heading off by 10-40 deg for
+    /// 10-40 s, starting 20-120 s in, a step or a 5 s ramp; written to --truth).
+    #[arg(long, default_value_t = 0)]
+    magnetic_disturbance: usize,
     /// Standard deviation of a gesture's shape from one execution to the next, degrees.
     #[arg(long, default_value_t = 4.0, value_parser = within(0.0, 60.0, "degrees"))]
     execution_sd_deg: f64,
@@ -253,6 +257,7 @@ fn run(a: SimArgs, stop: StopFlag) -> anyhow::Result<()> {
         },
         noise_deg: a.noise_deg,
         drift_deg_per_min: a.drift_deg_per_min,
+        magnetic_disturbance: a.magnetic_disturbance,
         execution: Execution {
             shape_sd_deg: a.execution_sd_deg,
             ..Execution::default()

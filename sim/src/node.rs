@@ -42,6 +42,28 @@ pub struct SensorModel {
     pub drift_rad_per_s: f64,
     /// Standard deviation of the orientation noise per axis, radians.
     pub noise_rad: f64,
+    /// A magnetic disturbance episode (a steel desk, a radiator): the heading is off by
+    /// `size_rad` from `start_s` to `end_s`, reached and left over `ramp_s` (short: a step).
+    pub disturbance: Option<Disturbance>,
+}
+
+/// One magnetic disturbance episode of a node (seconds since the emulator started).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Disturbance {
+    pub start_s: f64,
+    pub end_s: f64,
+    pub size_rad: f64,
+    pub ramp_s: f64,
+}
+
+impl Disturbance {
+    /// The heading error at `t`, radians.
+    pub fn yaw_at(&self, t: f64) -> f64 {
+        let r = self.ramp_s.max(1e-3);
+        let up = ((t - self.start_s) / r).clamp(0.0, 1.0);
+        let down = ((self.end_s + r - t) / r).clamp(0.0, 1.0);
+        self.size_rad * up.min(down)
+    }
 }
 
 /// When a node is switched on and off (seconds since the emulator started).
@@ -211,7 +233,8 @@ impl Node {
     pub fn reading_at(&self, t: f64, noise: Rotation, derivatives: bool) -> Reading {
         let m = &self.spec.model;
         let yaw_zero = lock(&self.state).yaw_zero;
-        let sensor_world = yaw_rotation(m.drift_rad_per_s * t - yaw_zero);
+        let magnetic = m.disturbance.map_or(0.0, |d| d.yaw_at(t));
+        let sensor_world = yaw_rotation(m.drift_rad_per_s * t + magnetic - yaw_zero);
         let orient = |t: f64| {
             let pose = self.performer.sample(t);
             sensor_world * pose.world_from_segment[m.segment.index()] * m.segment_from_sensor
@@ -606,4 +629,24 @@ pub fn sensor_clock(t: f64) -> wire::Time {
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+#[cfg(test)]
+mod disturbance_tests {
+    use super::Disturbance;
+
+    #[test]
+    fn an_episode_ramps_in_holds_and_ramps_out() {
+        let d = Disturbance {
+            start_s: 10.0,
+            end_s: 30.0,
+            size_rad: 0.5,
+            ramp_s: 5.0,
+        };
+        assert_eq!(d.yaw_at(0.0), 0.0);
+        assert!((d.yaw_at(12.5) - 0.25).abs() < 1e-12);
+        assert_eq!(d.yaw_at(20.0), 0.5);
+        assert!((d.yaw_at(32.5) - 0.25).abs() < 1e-12);
+        assert_eq!(d.yaw_at(40.0), 0.0);
+    }
 }

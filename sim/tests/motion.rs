@@ -232,6 +232,7 @@ fn node_on(p: &Arc<Performer>, segment: Segment) -> Node {
             segment_from_sensor: Rotation::identity(),
             drift_rad_per_s: 0.0,
             noise_rad: 0.0,
+            disturbance: None,
         },
         presence: Presence::default(),
     };

@@ -27,6 +27,7 @@ use batch::Batch;
 use flextrack_app::unix_ns;
 use flextrack_ipc::Publishing;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
+use flextrack_shared::drift::DriftCorrector;
 use flextrack_shared::frame::{MAX_NODES, NodeAddr, NodeSamples, STALE_AFTER_US, SkeletonFrame};
 use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
 use flextrack_shared::math::Rotation;
@@ -66,6 +67,8 @@ pub(crate) struct LoopConfig {
     /// In-flight: shortest time between two queries to one node (the sensor's output period:
     /// asking faster only returns the same data again).
     pub min_query_gap: Duration,
+    /// Pull drifting headings back at rest (`--no-drift-correction` turns it off).
+    pub drift_correction: bool,
 }
 
 #[derive(Clone, Copy)]
@@ -74,8 +77,16 @@ struct Latest {
     /// Specific force in the world frame, m/s² (`world_from_sensor * acc_g * g`), when the
     /// sample carried the acceleration frame: the root estimate tells a jump by it.
     force_world: Option<nalgebra::Vector3<f64>>,
+    /// Angular rate magnitude, rad/s: the gyro's when the sample carried it, else from the
+    /// orientation over at least `RATE_BASELINE` (shorter baselines measure the noise).
+    rate_rad_s: f64,
+    /// The orientation and time the rate is measured from.
+    rate_from: (Rotation, Instant),
     at: Instant,
 }
+
+/// Orientations this far apart give a node's angular rate when it sends no gyro frame.
+const RATE_BASELINE: Duration = Duration::from_millis(100);
 
 struct LocalSlot {
     active: bool,
@@ -223,6 +234,8 @@ pub struct QueryLoop<'a> {
     root_placed: bool,
     /// The root estimate's clock starts here.
     started: Instant,
+    /// Heading drift correction (None: off).
+    drift: Option<Box<DriftCorrector>>,
     scratch: Decoder,
     buf: Box<[u8; 2048]>,
     last_tick: Option<Instant>,
@@ -262,6 +275,9 @@ impl<'a> QueryLoop<'a> {
             root: Box::new(RootEstimator::new(&BodyModel::from_height(1.75))),
             root_placed: false,
             started: Instant::now(),
+            drift: cfg
+                .drift_correction
+                .then(|| Box::new(DriftCorrector::default())),
             scratch: Decoder::new(),
             buf: Box::new([0u8; 2048]),
             last_tick: None,
@@ -452,6 +468,10 @@ impl<'a> QueryLoop<'a> {
             self.table.set_calibration_id(new.id);
             // A new calibration (a reset, a re-binding) keeps the body where it is.
             self.root.set_body(&new.body);
+            // The new strapping re-aligned the headings.
+            if let Some(d) = self.drift.as_mut() {
+                d.reset();
+            }
             if !self.root_placed {
                 self.root.reset_on_floor(0.0, 0.0, 0.0);
                 self.root_placed = true;
@@ -491,6 +511,7 @@ impl<'a> QueryLoop<'a> {
         let now = Instant::now();
         let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
         let mut force = SpecificForce::NONE;
+        let mut rates = [0.0; SEGMENT_COUNT];
         for s in self.slots.iter() {
             let (Some((seg, sensor_from_segment)), Some(latest), true) =
                 (s.binding, s.latest, s.active)
@@ -503,6 +524,7 @@ impl<'a> QueryLoop<'a> {
                 s.node_addr,
                 age.as_micros() as u32,
             ));
+            rates[seg.index()] = latest.rate_rad_s;
             // Only current accelerations tell a flight.
             let f = latest
                 .force_world
@@ -520,6 +542,9 @@ impl<'a> QueryLoop<'a> {
             t_s: now.duration_since(self.started).as_secs_f64(),
         };
         let root = &mut self.root;
+        if let Some(d) = self.drift.as_deref_mut() {
+            skeleton::correct_drift(d, &mut inputs, &rates, clock.t_s);
+        }
         let result = self
             .out
             .skeleton

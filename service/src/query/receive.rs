@@ -2,12 +2,12 @@
 //! freshness, batched; everything else counted (unknown senders, malformed datagrams) and
 //! handed to detection or node control.
 
-use super::{Latest, PROBE_ANSWER_WINDOW, QueryLoop, Strategy, decode};
+use super::{Latest, PROBE_ANSWER_WINDOW, QueryLoop, RATE_BASELINE, Strategy, decode};
 use crate::table::{self, pack};
 use flextrack_app::unix_ns;
 use flextrack_shared::frame::{NodeSample, sample_flags};
 use flextrack_shared::locomotion::GRAVITY;
-use flextrack_shared::math::quat_from_wxyz_f32;
+use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_shared::wire::OutputRate;
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
 use std::net::{SocketAddr, SocketAddrV4};
@@ -188,8 +188,25 @@ impl QueryLoop<'_> {
             }
             if fresh && sample.has(sample_flags::HAS_QUATERNION) {
                 let world_from_sensor = quat_from_wxyz_f32(sample.quat_wxyz);
+                let (mut rate_rad_s, rate_from) = match slot.latest {
+                    Some(l) if now.duration_since(l.rate_from.1) >= RATE_BASELINE => (
+                        angle_between(&l.rate_from.0, &world_from_sensor)
+                            / now.duration_since(l.rate_from.1).as_secs_f64(),
+                        (world_from_sensor, now),
+                    ),
+                    Some(l) => (l.rate_rad_s, l.rate_from),
+                    None => (0.0, (world_from_sensor, now)),
+                };
+                if sample.has(sample_flags::HAS_ANGULAR_VELOCITY) {
+                    let g = sample.gyro_dps.map(f64::from);
+                    rate_rad_s = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+                        .sqrt()
+                        .to_radians();
+                }
                 slot.latest = Some(Latest {
                     world_from_sensor,
+                    rate_rad_s,
+                    rate_from,
                     force_world: sample.has(sample_flags::HAS_ACCELERATION).then(|| {
                         world_from_sensor
                             * nalgebra::Vector3::from(sample.acc_g.map(f64::from))

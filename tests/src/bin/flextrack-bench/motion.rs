@@ -120,6 +120,8 @@ struct RunOut {
     skate_cm: Vec<f64>,
     penetration_cm: f64,
     crouch_err_cm: Vec<f64>,
+    /// Share of the frames the drift corrector saw the body at rest.
+    rest_share: f64,
 }
 
 fn horizontal(v: Vector3<f64>) -> f64 {
@@ -141,6 +143,7 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
     let mut next_mark = 0;
     let mut prev: Option<WorldPose> = None;
     let mut rng = ChaCha8Rng::seed_from_u64(0x0015E);
+    let (mut rests, mut frames) = (0u64, 0u64);
     // Per foot: the estimated toe where the true stance began, and the largest slide since.
     let mut stance: [Option<(Vector3<f64>, f64)>; 2] = [None, None];
     let pos = |w: &WorldPose, which: usize| match which {
@@ -172,7 +175,11 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
         if correct {
             corrector.update(t, &measured, &live, &rates);
             corrector.apply(&mut measured, &live);
+            if corrector.at_rest() {
+                rests += 1;
+            }
         }
+        frames += 1;
         let est = root.update(t, &measured, &live, &f);
 
         // Orientation error, in the 10 s before each mark.
@@ -227,6 +234,7 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
         prev = Some(truth);
         t += dt;
     }
+    out.rest_share = rests as f64 / frames.max(1) as f64;
     out
 }
 
@@ -258,12 +266,13 @@ pub fn motion(
         }
     );
     println!(
-        "{:>6} {:>10} {:>13} {:>13} {:>13} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        "{:>6} {:>10} {:>13} {:>13} {:>13} {:>7} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
         "seed",
         "correction",
         "err@1min",
         "err@5min",
         "err@10min",
+        "common",
         "walk %",
         "session%",
         "skate95",
@@ -272,6 +281,7 @@ pub fn motion(
         "crouch95"
     );
     let mut rows = Vec::new();
+    let mut rest_share = 0.0f64;
     let mut worst: std::collections::BTreeMap<String, f64> = std::collections::BTreeMap::new();
     for &seed in seeds {
         let session = Performer::session(seed, minutes);
@@ -295,6 +305,9 @@ pub fn motion(
         walker.push(0.0, walk, 0.0, 0.0);
         for correct in [false, true] {
             let s = run(&session, duration, rate, &errors, correct);
+            if correct {
+                rest_share = rest_share.max(s.rest_share);
+            }
             let w = run(&walker, walk_len, rate, &errors, correct);
             let mut skate = s.skate_cm.clone();
             skate.extend(&w.skate_cm);
@@ -312,12 +325,17 @@ pub fn motion(
             let (skate95, skatemax) = (pct(&skate, 0.95), skate.last().copied().unwrap_or(0.0));
             let pen = s.penetration_cm.max(w.penetration_cm);
             let crouch95 = pct(&crouch, 0.95);
+            // The drift all nodes share turns the whole body: nothing inside it can see that
+            // (the reset re-anchors it), so it bounds the corrected error.
+            let common = (errors.drift.iter().sum::<f64>() / SEGMENT_COUNT as f64).abs()
+                * duration.min(600.0);
             println!(
-                "{seed:>6} {:>10} {:>13} {:>13} {:>13} {walk_pct:>9.2} {session_pct:>9.2} {skate95:>9.2} {skatemax:>9.2} {pen:>8.2} {crouch95:>8.2}",
+                "{seed:>6} {:>10} {:>13} {:>13} {:>13} {:>7.2} {walk_pct:>9.2} {session_pct:>9.2} {skate95:>9.2} {skatemax:>9.2} {pen:>8.2} {crouch95:>8.2}",
                 if correct { "on" } else { "off" },
                 err_at(1.0),
                 err_at(5.0),
                 err_at(10.0),
+                common.to_degrees(),
             );
             let key = if correct { "on" } else { "off" };
             let last = s.orientation.last().map_or(f64::NAN, |o| o.1);
@@ -337,6 +355,7 @@ pub fn motion(
             }
             rows.push(json!({
                 "seed": seed, "drift_correction": correct,
+                "common_mode_drift_deg_at_10min": common.to_degrees(),
                 "orientation_err_deg": s.orientation.iter()
                     .map(|o| json!({"minute": o.0, "mean": o.1, "p95": o.2})).collect::<Vec<_>>(),
                 "walk": {"distance_m": w.distance_m, "end_err_m": w.root_err_end_m,
@@ -351,7 +370,10 @@ pub fn motion(
         }
     }
     let keys: Vec<_> = worst.iter().collect();
-    println!("worst over the seeds:");
+    println!(
+        "worst over the seeds (rest share seen by the corrector: {:.0} %):",
+        100.0 * rest_share
+    );
     for (k, v) in &keys {
         println!("  {k:<18} {v:.2}");
     }
