@@ -20,7 +20,8 @@
 //!   the estimate is their weighted mean. A foot's weight falls exponentially with its height
 //!   above the other foot (`weight_rel_scale_m` beyond `weight_flat_rel_m`) and with the speed
 //!   of the two feet relative to each other when it is the higher one (of two feet that move
-//!   apart, the higher one is the one that moves). Optionally (`old_weight` < 1; off by
+//!   apart, the higher one is the one that moves), or when the other has been carrying the body
+//!   (a swinging heel can dip below a planted sole by a centimetre in a short or turning step). Optionally (`old_weight` < 1; off by
 //!   default) the foot that carried the body before the other became the lower one loses weight
 //!   over `transfer_s`, back to equal after `share_after_s` of double support. A new lock is
 //!   always taken where the foot is at that moment, and locks that disagree by more than
@@ -953,8 +954,18 @@ impl RootEstimator {
             }
             let above = (rel[i] - cfg.weight_flat_rel_m).max(0.0);
             let height = (-above / cfg.weight_rel_scale_m.max(1e-6)).exp();
-            let slip_factor =
-                1.0 - (1.0 - slip_keep) * smoothstep(rel[i] / cfg.slip_rel_m.max(1e-6));
+            // Of two feet that move relative to each other, the one that moves is the higher
+            // one, unless it has been carrying the body and the other not (its heel can dip
+            // below a planted foot's sole in a short or turning step): then the other.
+            let share = self.out.contact_weight;
+            let carrier = |k: usize| smoothstep((share[k] - share[1 - k]) / 0.8);
+            let high = smoothstep(rel[i] / cfg.slip_rel_m.max(1e-6));
+            let mover = if both {
+                (high * (1.0 - carrier(i))).max(carrier(1 - i))
+            } else {
+                high
+            };
+            let slip_factor = 1.0 - (1.0 - slip_keep) * mover;
             let mut recency = 1.0;
             if both && i != self.leader {
                 let tau = (now - self.leader_since).max(0.0);

@@ -1894,6 +1894,10 @@ impl Gait {
 
 /// A foot `u` (0..1) through its swing: the toe travels on a low arch, the heel comes down from
 /// its push-off raise through a little dorsiflexion to flat at landing.
+/// How far the heel is behind the ankle, in body heights (Winter's foot length 0.152 minus
+/// the 0.114 in front of the ankle).
+const HEEL_BEHIND_ANKLE: f64 = 0.038;
+
 fn swing(d: &Dims, s: &Footstep, u: f64) -> FootTarget {
     let e = smoother(u);
     let a = s.from.toe(d);
@@ -1902,7 +1906,11 @@ fn swing(d: &Dims, s: &Footstep, u: f64) -> FootTarget {
     let toe = Vector3::new(a.x + (b.x - a.x) * e, a.y + (b.y - a.y) * e, lift);
     let yaw = s.from.yaw + wrap_pi(s.to.yaw - s.from.yaw) * e;
     let heel = s.heel * (1.0 - e) - 10f64.to_radians() * (PI * u).sin().powi(2);
-    FootTarget::on_toe(toe, yaw, heel, false)
+    // Toes up never put the heel through the floor: with the heel (Winter: 3.8 % of the
+    // height behind the ankle) at least 1 cm above it, whatever the step's clearance.
+    let toe_to_heel = d.tip.y + HEEL_BEHIND_ANKLE * d.height;
+    let room = ((lift - 0.01) / toe_to_heel).clamp(0.0, 1.0).asin();
+    FootTarget::on_toe(toe, yaw, heel.max(-room), false)
 }
 
 /// Grounded activities one after the other, each starting in the stance the previous one ended

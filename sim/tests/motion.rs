@@ -437,3 +437,39 @@ fn the_truth_is_forward_kinematics_of_the_pose() {
         }
     }
 }
+
+/// The lowest of heel and toe of a foot, as the estimator's sole model sees it: the heel 3.8 %
+/// of the height behind the ankle at sole level (Winter), the toe the foot's bone tip.
+fn sole_low(p: &Performer, w: &WorldPose, foot: Segment) -> f64 {
+    let tip = p.body.tip(foot);
+    let heel = Vector3::new(0.0, -0.038 * p.body.height_m, tip.z);
+    let r = w.world_from_segment[foot.index()];
+    let ankle = w.feet[if foot == Segment::LeftFoot {
+        LEFT
+    } else {
+        RIGHT
+    }]
+    .ankle;
+    (ankle + r * heel).z.min((ankle + r * tip).z)
+}
+
+#[test]
+fn a_swinging_foot_never_goes_through_the_floor() {
+    // A whole session: walks (first and last steps too), turns on the spot, crouches, jumps.
+    let p = Performer::session(7, 3.0);
+    let end = p.end().unwrap_or(180.0).min(180.0);
+    let mut lowest = f64::INFINITY;
+    let mut t = 0.0;
+    while t < end {
+        let w = p.sample(t);
+        if w.grounded {
+            for (k, foot) in [(LEFT, Segment::LeftFoot), (RIGHT, Segment::RightFoot)] {
+                if !w.feet[k].contact {
+                    lowest = lowest.min(sole_low(&p, &w, foot));
+                }
+            }
+        }
+        t += 0.005;
+    }
+    assert!(lowest > 0.0, "a swinging foot's sole reached {lowest:.4} m");
+}
