@@ -319,6 +319,7 @@ impl DriftCorrector {
         let Some(consensus) = consensus(&heading, &mut self.outlier) else {
             return &self.corrections;
         };
+        let pull_to = self.all_voters(&heading).unwrap_or(consensus);
         let alpha = 1.0 - (-dt / self.cfg.time_constant_s.max(1e-3)).exp();
         let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
         for s in Segment::ALL {
@@ -344,7 +345,7 @@ impl DriftCorrector {
                 }
                 continue;
             }
-            let deviation = wrap(raw - *sum / time.max(1e-9));
+            let deviation = wrap(heading[i] - pull_to - *sum / time.max(1e-9));
             let a = if is_extremity(s) {
                 1.0 - (-dt / (EXTREMITY_SLOWER * self.cfg.time_constant_s).max(1e-3)).exp()
             } else {
@@ -377,9 +378,10 @@ impl DriftCorrector {
             }
         }
         let mut outlier = self.outlier;
-        let Some(consensus) = consensus(&heading, &mut outlier) else {
+        let Some(core) = consensus(&heading, &mut outlier) else {
             return;
         };
+        let consensus = self.all_voters(&heading).unwrap_or(core);
         let a = 1.0 - (-dt / self.cfg.motion_time_constant_s).exp();
         let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
         for s in IN_MOTION {
@@ -409,6 +411,26 @@ impl DriftCorrector {
                 self.correcting = true;
             }
         }
+    }
+
+    /// The consensus of every segment whose rest posture is known (trunk and legs: zero), each
+    /// heading turned back by it.
+    fn all_voters(&self, heading: &[f64; SEGMENT_COUNT]) -> Option<f64> {
+        let mut adjusted = [f64::NAN; SEGMENT_COUNT];
+        for s in Segment::ALL {
+            let i = s.index();
+            let (sum, time) = self.posture[i];
+            if !heading[i].is_finite() {
+                continue;
+            }
+            if CORE.contains(&s) {
+                adjusted[i] = heading[i];
+            } else if time >= POSTURE_LEARN_S {
+                adjusted[i] = wrap(heading[i] - sum / time);
+            }
+        }
+        let mut scratch = [false; SEGMENT_COUNT];
+        consensus_of(&adjusted, &mut scratch, false)
     }
 
     /// The yaw corrections, radians (see [`DriftCorrector::update`]).
@@ -471,6 +493,17 @@ pub fn rate_between(earlier: &Rotation, later: &Rotation, dt_s: f64) -> f64 {
 /// `outlier`: which voters are kept out of the mean (updated: out beyond
 /// `2 * AGREE_RAD` from the median, back in within `REJOIN_RAD`).
 fn consensus(heading: &[f64; SEGMENT_COUNT], outlier: &mut [bool; SEGMENT_COUNT]) -> Option<f64> {
+    consensus_of(heading, outlier, true)
+}
+
+/// [`consensus`], with `core_first` false: every voter given counts alike (for headings already
+/// turned by each segment's own rest posture, so that the drift common to the voters averages
+/// over all of them rather than over the trunk and legs alone).
+fn consensus_of(
+    heading: &[f64; SEGMENT_COUNT],
+    outlier: &mut [bool; SEGMENT_COUNT],
+    core_first: bool,
+) -> Option<f64> {
     let votes = |pick: &dyn Fn(Segment) -> bool,
                  out: &mut [f64; SEGMENT_COUNT],
                  who: &mut [usize; SEGMENT_COUNT]|
@@ -488,7 +521,11 @@ fn consensus(heading: &[f64; SEGMENT_COUNT], outlier: &mut [bool; SEGMENT_COUNT]
     };
     let mut v = [0.0; SEGMENT_COUNT];
     let mut who = [0usize; SEGMENT_COUNT];
-    let mut n = votes(&|s| CORE.contains(&s), &mut v, &mut who);
+    let mut n = if core_first {
+        votes(&|s| CORE.contains(&s), &mut v, &mut who)
+    } else {
+        votes(&|_| true, &mut v, &mut who)
+    };
     if n < MIN_CORE_VOTERS {
         n = votes(&|s| !is_extremity(s), &mut v, &mut who);
     }
