@@ -56,14 +56,15 @@ impl<T: WireValue + 'static> Forward<T> {
         sub: Subscribing<T>,
     ) -> Result<Forward<T>, BridgeError> {
         let k = key(prefix, topic.suffix());
-        // Node samples and skeleton frames are the stream: sent at once (express), and a slow
-        // link holds the exporter back (Block) rather than dropping inside Zenoh; what the
-        // exporter's own iceoryx2 buffer then loses shows as a gap on the far side.
+        // A slow link holds the exporter back (Block) rather than dropping inside Zenoh; what
+        // the exporter's own iceoryx2 buffer then loses shows as a gap on the far side. Not
+        // `express`: Zenoh sends at once when the link is idle and batches only a backlog
+        // (measured: lower CPU and no higher latency than express).
         let publisher = session
             .declare_publisher(k.clone())
             .encoding(encoding_of(topic.type_name()))
             .congestion_control(CongestionControl::Block)
-            .express(true)
+            .express(false)
             .wait()
             .map_err(zerr(format!("publisher on {k}")))?;
         Ok(Forward {

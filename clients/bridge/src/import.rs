@@ -80,6 +80,8 @@ struct Importer {
     remote: String,
     /// The encoding each [`Topic::FORWARD`] topic must carry (compared without formatting).
     encodings: [zenoh::bytes::Encoding; 6],
+    /// `received` when each topic's listeners were last woken.
+    woken: [u64; 6],
 }
 
 fn index(t: Topic) -> usize {
@@ -150,6 +152,25 @@ impl Importer {
             self.check_seq(topic, a);
         }
         Ok(())
+    }
+
+    /// Wakes the listeners of every topic that got samples since the last call.
+    fn wake(&mut self) {
+        let o = &self.outputs;
+        let wake: [&dyn Fn(); 6] = [
+            &|| o.samples.notify(),
+            &|| o.skeleton.notify(),
+            &|| o.events.notify(),
+            &|| o.stats.notify(),
+            &|| o.current.notify(),
+            &|| o.rig.notify(),
+        ];
+        for (i, w) in wake.iter().enumerate() {
+            if self.woken[i] != self.summary.received[i] {
+                w();
+                self.woken[i] = self.summary.received[i];
+            }
+        }
     }
 
     fn refuse(&mut self, why: String) {
@@ -237,14 +258,15 @@ impl Importer {
     }
 }
 
-/// Publishes `v` when it decoded; false when it did not.
+/// Publishes `v` when it decoded (listeners are woken once per burst, by
+/// [`Importer::wake`]); false when it did not.
 fn publish<T: WireValue + bytemuck::Zeroable + 'static>(
     out: &Publishing<T>,
     v: Option<T>,
 ) -> Result<bool, BridgeError> {
     match v {
         Some(v) => {
-            out.send_with(|slot| *slot = v)?;
+            out.send_with_notify(|slot| *slot = v, false)?;
             Ok(true)
         }
         None => Ok(false),
@@ -293,6 +315,7 @@ pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, Br
         warned_types: Vec::new(),
         remote: key(&cfg.remote_prefix, ""),
         encodings: Topic::FORWARD.map(|t| encoding_of(t.type_name())),
+        woken: [0; 6],
     };
 
     std::thread::scope(|scope| -> Result<(), BridgeError> {
@@ -309,6 +332,7 @@ pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, Br
                 while let Ok(Some(s)) = sub.try_recv() {
                     imp.handle(&s)?;
                 }
+                imp.wake();
             }
             if last_check.elapsed() >= Duration::from_millis(100) {
                 last_check = Instant::now();
