@@ -6,8 +6,7 @@ use crate::{
 };
 use flextrack_ipc::{Ipc, Publishing, Subscribing};
 use flextrack_shared::frame::{
-    CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, NodeCommandResponse,
-    Topics,
+    CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, Topics,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -279,12 +278,7 @@ fn forward_requests(
                 .payload()
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
-            let refused = |msg: &str| {
-                let mut r = NodeCommandResponse::default();
-                r.refused = 1;
-                flextrack_shared::frame::put_text(&mut r.message, msg);
-                r
-            };
+            let refused = crate::refused_command;
             let resp = match NodeCommand::from_wire(&bytes) {
                 None => refused(&format!(
                     "the bridge refused a request of {} bytes (a {} is {} bytes)",

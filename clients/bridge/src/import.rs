@@ -409,12 +409,7 @@ fn serve_requests(
             let req: NodeCommand = *active.payload();
             let resp =
                 ask::<NodeCommandResponse>(cfg, session, Query::NodeControl, req.wire_bytes())
-                    .unwrap_or_else(|why| {
-                        let mut r = NodeCommandResponse::default();
-                        r.refused = 1;
-                        flextrack_shared::frame::put_text(&mut r.message, &why);
-                        r
-                    });
+                    .unwrap_or_else(|why| crate::refused_command(&why));
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(resp).send();
             }

@@ -250,6 +250,16 @@ impl WireValue for CalibrationPrompt {}
 impl WireValue for NodeCommand {}
 impl WireValue for NodeCommandResponse {}
 
+/// A node-control answer that refuses the request with `why` (nothing was sent to a node).
+pub(crate) fn refused_command(why: &str) -> NodeCommandResponse {
+    let mut r = NodeCommandResponse {
+        refused: 1,
+        ..NodeCommandResponse::default()
+    };
+    flextrack_shared::frame::put_text(&mut r.message, why);
+    r
+}
+
 /// Bytes of a node-sample batch before its first sample.
 pub const NODE_SAMPLES_HEADER: usize = std::mem::offset_of!(NodeSamples, samples);
 

@@ -186,10 +186,8 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
         if next_mark < marks.len() && marks[next_mark] * 60.0 <= duration + 1e-9 {
             let m = marks[next_mark] * 60.0;
             if t >= m - 10.0 {
-                for i in 0..SEGMENT_COUNT {
-                    window.push(
-                        angle_between(&measured[i], &truth.world_from_segment[i]).to_degrees(),
-                    );
+                for (m, t) in measured.iter().zip(&truth.world_from_segment) {
+                    window.push(angle_between(m, t).to_degrees());
                 }
             }
             if t >= m - 1e-9 {
