@@ -130,13 +130,17 @@ fn the_far_side_sees_what_the_near_side_sees() {
             far_frames.push((f.frame, bytemuck::bytes_of(&f).to_vec(), f.calibration_id));
         }
     }
-    // Let the last samples in flight arrive.
-    std::thread::sleep(Duration::from_millis(300));
-    while let Some(b) = far_s.try_receive().unwrap() {
-        far_batches.push((b.batch, b.wire_bytes().to_vec()));
-    }
-    while let Some(f) = far_k.try_receive().unwrap() {
-        far_frames.push((f.frame, bytemuck::bytes_of(&f).to_vec(), f.calibration_id));
+    // Let the last samples in flight arrive (draining: at ~1,000 frames/s a 256-frame buffer
+    // left alone for 300 ms overflows).
+    let tail = Instant::now();
+    while tail.elapsed() < Duration::from_millis(300) {
+        far_s.wait(Duration::from_millis(1));
+        while let Some(b) = far_s.try_receive().unwrap() {
+            far_batches.push((b.batch, b.wire_bytes().to_vec()));
+        }
+        while let Some(f) = far_k.try_receive().unwrap() {
+            far_frames.push((f.frame, bytemuck::bytes_of(&f).to_vec(), f.calibration_id));
+        }
     }
 
     // Every batch the near side saw after the far side's first is on the far side, in order,
@@ -175,9 +179,15 @@ fn the_far_side_sees_what_the_near_side_sees() {
     }
     let last = far_frames.last().map(|f| f.0).unwrap();
     for n in near_frames.keys() {
+        let around: Vec<u64> = far_frames
+            .iter()
+            .map(|f| f.0)
+            .filter(|f| f.abs_diff(*n) < 4)
+            .collect();
         assert!(
             !(first..=last).contains(n) || far_frames.iter().any(|f| f.0 == *n),
-            "frame {n} missing on the far side"
+            "frame {n} missing on the far side (far has {around:?} around it; far frames {first}..={last}, {} of them)",
+            far_frames.len()
         );
     }
     assert!(compared > 300, "{compared} frames compared");

@@ -114,6 +114,44 @@ pub fn export(cfg: &ExportConfig, stop: &AtomicBool) -> Result<ExportSummary, Br
         cfg.listen.join(", ")
     );
 
+    // The queryables first: an importer whose clients see data can ask at once.
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let done = AtomicBool::new(false);
+    let stops = Stops(stop, &done);
+    std::thread::scope(|scope| -> Result<ExportSummary, BridgeError> {
+        let forwarder = scope.spawn(|| forward_requests(cfg, &session, stops, ready_tx));
+        let result = match ready_rx.recv() {
+            Ok(()) => forward_topics(cfg, &session, epoch, stops),
+            // The forwarder failed before it was ready: its error is the one to report.
+            Err(_) => Ok(ExportSummary::default()),
+        };
+        done.store(true, Ordering::Relaxed);
+        let requests = forwarder.join().unwrap_or(Ok(0))?;
+        let mut summary = result?;
+        summary.requests = requests;
+        Ok(summary)
+    })
+}
+
+/// The run's own stop and the program's.
+#[derive(Clone, Copy)]
+pub(crate) struct Stops<'a>(pub &'a AtomicBool, pub &'a AtomicBool);
+
+impl Stops<'_> {
+    pub(crate) fn stopped(&self) -> bool {
+        self.0.load(Ordering::Relaxed) || self.1.load(Ordering::Relaxed)
+    }
+}
+
+/// The local topics out to Zenoh, the prompts back in, until `stops`.
+fn forward_topics(
+    cfg: &ExportConfig,
+    session: &zenoh::Session,
+    epoch: u64,
+    stops: Stops<'_>,
+) -> Result<ExportSummary, BridgeError> {
+    let prefix = cfg.topics.prefix().to_owned();
+    let session = session.clone();
     let ipc = Ipc::new(&cfg.topics, "bridge-export")?;
     let mut samples = Forward::new(
         &session,
@@ -156,64 +194,59 @@ pub fn export(cfg: &ExportConfig, stop: &AtomicBool) -> Result<ExportSummary, Br
         .map_err(zerr(format!("subscriber on {prompts_key}")))?;
 
     let mut summary = ExportSummary::default();
-    let requests = std::thread::scope(|scope| -> Result<u64, BridgeError> {
-        let forwarder = scope.spawn(|| forward_requests(cfg, &session, stop));
-        let mut peers = 0;
-        let mut last_check = Instant::now();
-        let mut last_report = Instant::now();
-        let mut since_report = 0u64;
-        while !stop.load(Ordering::Relaxed) {
-            samples.sub.wait(Duration::from_millis(2));
-            let n = samples.drain(epoch)?;
-            since_report += n;
-            summary.published[0] += n;
-            summary.published[1] += skeleton.drain(epoch)?;
-            summary.published[2] += events.drain(epoch)?;
-            summary.published[3] += stats.drain(epoch)?;
-            summary.published[4] += current.drain(epoch)?;
-            summary.published[5] += rig.drain(epoch)?;
-            while let Ok(Some(s)) = prompts_in.try_recv() {
-                match CalibrationPrompt::from_wire(&s.payload().to_bytes()) {
-                    Some(p) => {
-                        let _ = prompts_out.send_copy(p);
-                        summary.prompts_in += 1;
-                    }
-                    None => {
-                        summary.refused += 1;
-                        tracing::warn!(
-                            "refused a prompt of {} bytes from {prompts_key} (a {} is {} bytes)",
-                            s.payload().len(),
-                            Topic::Prompts.type_name(),
-                            std::mem::size_of::<CalibrationPrompt>()
-                        );
-                    }
+    let mut peers = 0;
+    let mut last_check = Instant::now();
+    let mut last_report = Instant::now();
+    let mut since_report = 0u64;
+    while !stops.stopped() {
+        samples.sub.wait(Duration::from_millis(2));
+        let n = samples.drain(epoch)?;
+        since_report += n;
+        summary.published[0] += n;
+        summary.published[1] += skeleton.drain(epoch)?;
+        summary.published[2] += events.drain(epoch)?;
+        summary.published[3] += stats.drain(epoch)?;
+        summary.published[4] += current.drain(epoch)?;
+        summary.published[5] += rig.drain(epoch)?;
+        while let Ok(Some(s)) = prompts_in.try_recv() {
+            match CalibrationPrompt::from_wire(&s.payload().to_bytes()) {
+                Some(p) => {
+                    let _ = prompts_out.send_copy(p);
+                    summary.prompts_in += 1;
                 }
-            }
-            if last_check.elapsed() >= Duration::from_millis(250) {
-                last_check = Instant::now();
-                let now = peer_count(&session);
-                if now != peers {
-                    tracing::info!("{now} peer(s) connected");
-                    peers = now;
+                None => {
+                    summary.refused += 1;
+                    tracing::warn!(
+                        "refused a prompt of {} bytes from {prompts_key} (a {} is {} bytes)",
+                        s.payload().len(),
+                        Topic::Prompts.type_name(),
+                        std::mem::size_of::<CalibrationPrompt>()
+                    );
                 }
-                ipc.cleanup_dead_nodes();
-                // Late subscribers on the calibration-in-force topic get its history.
-                prompts_out.update_connections();
-            }
-            if !cfg.report_every.is_zero() && last_report.elapsed() >= cfg.report_every {
-                let dt = last_report.elapsed().as_secs_f64();
-                last_report = Instant::now();
-                tracing::info!(
-                    "{:.0} node-sample batches/s to {peers} peer(s); {} skeleton frames in all",
-                    since_report as f64 / dt,
-                    summary.published[1]
-                );
-                since_report = 0;
             }
         }
-        forwarder.join().unwrap_or(Ok(0))
-    })?;
-    summary.requests = requests;
+        if last_check.elapsed() >= Duration::from_millis(250) {
+            last_check = Instant::now();
+            let now = peer_count(&session);
+            if now != peers {
+                tracing::info!("{now} peer(s) connected");
+                peers = now;
+            }
+            ipc.cleanup_dead_nodes();
+            // Late subscribers on the calibration-in-force topic get its history.
+            prompts_out.update_connections();
+        }
+        if !cfg.report_every.is_zero() && last_report.elapsed() >= cfg.report_every {
+            let dt = last_report.elapsed().as_secs_f64();
+            last_report = Instant::now();
+            tracing::info!(
+                "{:.0} node-sample batches/s to {peers} peer(s); {} skeleton frames in all",
+                since_report as f64 / dt,
+                summary.published[1]
+            );
+            since_report = 0;
+        }
+    }
     Ok(summary)
 }
 
@@ -221,7 +254,8 @@ pub fn export(cfg: &ExportConfig, stop: &AtomicBool) -> Result<ExportSummary, Br
 fn forward_requests(
     cfg: &ExportConfig,
     session: &zenoh::Session,
-    stop: &AtomicBool,
+    stops: Stops<'_>,
+    ready: std::sync::mpsc::Sender<()>,
 ) -> Result<u64, BridgeError> {
     let prefix = cfg.topics.prefix();
     let ipc = Ipc::new(&cfg.topics, "bridge-export-requests")?;
@@ -235,8 +269,9 @@ fn forward_requests(
         .declare_queryable(ctl_key.clone())
         .wait()
         .map_err(zerr(format!("queryable on {ctl_key}")))?;
+    let _ = ready.send(());
     let mut n = 0;
-    while !stop.load(Ordering::Relaxed) {
+    while !stops.stopped() {
         let mut idle = true;
         while let Ok(Some(q)) = cal.try_recv() {
             idle = false;

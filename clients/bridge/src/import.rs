@@ -1,5 +1,6 @@
 //! The far host's side: Zenoh into this host's iceoryx2; prompts and requests back out.
 
+use crate::export::Stops;
 use crate::{
     Attachment, BridgeError, KEY_ROOT, Query, Topic, WireValue, check_endpoint, check_prefix,
     encoding_of, key, peer_count, schema_of, zenoh_config, zerr,
@@ -253,6 +254,12 @@ impl Importer {
             && f.frame > last + 1
         {
             self.summary.frames_lost += f.frame - last - 1;
+            tracing::warn!(
+                "skeleton: {} frame(s) missing before frame {} ({} in all)",
+                f.frame - last - 1,
+                f.frame,
+                self.summary.frames_lost
+            );
         }
         self.last_frame = Some(f.frame);
     }
@@ -290,6 +297,30 @@ pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, Br
         .wait()
         .map_err(zerr(format!("connecting to {where_to}")))?;
 
+    // The request-response servers first: a client that sees data here can ask at once.
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let done = AtomicBool::new(false);
+    let stops = Stops(stop, &done);
+    std::thread::scope(|scope| -> Result<ImportSummary, BridgeError> {
+        let back = scope.spawn(|| serve_requests(cfg, &session, stops, ready_tx));
+        let result = match ready_rx.recv() {
+            Ok(()) => import_topics(cfg, &session, &where_to, stops),
+            // The server thread failed before it was ready: its error is the one to report.
+            Err(_) => Ok(ImportSummary::default()),
+        };
+        done.store(true, Ordering::Relaxed);
+        back.join().unwrap_or(Ok(()))?;
+        result
+    })
+}
+
+/// The exporter's samples into this host's iceoryx2, until `stops`.
+fn import_topics(
+    cfg: &ImportConfig,
+    session: &zenoh::Session,
+    where_to: &str,
+    stops: Stops<'_>,
+) -> Result<ImportSummary, BridgeError> {
     let ipc = Ipc::new(&cfg.topics, "bridge-import")?;
     let outputs = Outputs {
         samples: ipc.node_samples_publisher()?,
@@ -318,61 +349,57 @@ pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, Br
         woken: [0; 6],
     };
 
-    std::thread::scope(|scope| -> Result<(), BridgeError> {
-        let back = scope.spawn(|| serve_requests(cfg, &session, stop));
-        let mut peers = 0;
-        let mut link_down_since = Some(Instant::now());
-        let mut last_check = Instant::now();
-        let mut last_report = Instant::now();
-        let mut reported = ImportSummary::default();
-        let mut said_waiting = Instant::now();
-        while !stop.load(Ordering::Relaxed) {
-            if let Ok(Some(s)) = sub.recv_timeout(Duration::from_millis(50)) {
+    let mut peers = 0;
+    let mut link_down_since = Some(Instant::now());
+    let mut last_check = Instant::now();
+    let mut last_report = Instant::now();
+    let mut reported = ImportSummary::default();
+    let mut said_waiting = Instant::now();
+    while !stops.stopped() {
+        if let Ok(Some(s)) = sub.recv_timeout(Duration::from_millis(50)) {
+            imp.handle(&s)?;
+            while let Ok(Some(s)) = sub.try_recv() {
                 imp.handle(&s)?;
-                while let Ok(Some(s)) = sub.try_recv() {
-                    imp.handle(&s)?;
-                }
-                imp.wake();
             }
-            if last_check.elapsed() >= Duration::from_millis(100) {
-                last_check = Instant::now();
-                let now = peer_count(&session);
-                if now > 0 && peers == 0 {
-                    let waited = link_down_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
-                    tracing::info!("connected to {where_to} (after {waited:.2} s)");
-                    link_down_since = None;
-                } else if now == 0 && peers > 0 {
-                    tracing::warn!("lost the link to {where_to}; reconnecting");
-                    link_down_since = Some(Instant::now());
-                    said_waiting = Instant::now();
-                } else if now == 0 && said_waiting.elapsed() >= Duration::from_secs(5) {
-                    said_waiting = Instant::now();
-                    let t = link_down_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
-                    tracing::warn!(
-                        "still connecting to {where_to} ({t:.0} s): is `flextrack-bridge export --listen` running there?"
-                    );
-                }
-                peers = now;
-                ipc.cleanup_dead_nodes();
-                imp.outputs.current.update_connections();
-                imp.outputs.events.update_connections();
-            }
-            if !cfg.report_every.is_zero() && last_report.elapsed() >= cfg.report_every {
-                let dt = last_report.elapsed().as_secs_f64();
-                last_report = Instant::now();
-                let s = &imp.summary;
-                tracing::info!(
-                    "{:.0} node-sample batches/s, {:.0} skeleton frames/s; lost so far: {} samples, {} frames",
-                    (s.received[0] - reported.received[0]) as f64 / dt,
-                    (s.received[1] - reported.received[1]) as f64 / dt,
-                    s.node_samples_lost,
-                    s.frames_lost
-                );
-                reported = s.clone();
-            }
+            imp.wake();
         }
-        back.join().unwrap_or(Ok(()))
-    })?;
+        if last_check.elapsed() >= Duration::from_millis(100) {
+            last_check = Instant::now();
+            let now = peer_count(session);
+            if now > 0 && peers == 0 {
+                let waited = link_down_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                tracing::info!("connected to {where_to} (after {waited:.2} s)");
+                link_down_since = None;
+            } else if now == 0 && peers > 0 {
+                tracing::warn!("lost the link to {where_to}; reconnecting");
+                link_down_since = Some(Instant::now());
+                said_waiting = Instant::now();
+            } else if now == 0 && said_waiting.elapsed() >= Duration::from_secs(5) {
+                said_waiting = Instant::now();
+                let t = link_down_since.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                tracing::warn!(
+                    "still connecting to {where_to} ({t:.0} s): is `flextrack-bridge export --listen` running there?"
+                );
+            }
+            peers = now;
+            ipc.cleanup_dead_nodes();
+            imp.outputs.current.update_connections();
+            imp.outputs.events.update_connections();
+        }
+        if !cfg.report_every.is_zero() && last_report.elapsed() >= cfg.report_every {
+            let dt = last_report.elapsed().as_secs_f64();
+            last_report = Instant::now();
+            let s = &imp.summary;
+            tracing::info!(
+                "{:.0} node-sample batches/s, {:.0} skeleton frames/s; lost so far: {} samples, {} frames",
+                (s.received[0] - reported.received[0]) as f64 / dt,
+                (s.received[1] - reported.received[1]) as f64 / dt,
+                s.node_samples_lost,
+                s.frames_lost
+            );
+            reported = s.clone();
+        }
+    }
     Ok(imp.summary)
 }
 
@@ -381,7 +408,8 @@ pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, Br
 fn serve_requests(
     cfg: &ImportConfig,
     session: &zenoh::Session,
-    stop: &AtomicBool,
+    stops: Stops<'_>,
+    ready: std::sync::mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
     let ipc = Ipc::new(&cfg.topics, "bridge-import-requests")?;
     let cal = ipc.calibration_server()?;
@@ -393,9 +421,10 @@ fn serve_requests(
         .encoding(encoding_of(Topic::Prompts.type_name()))
         .wait()
         .map_err(zerr(format!("publisher on {prompts_key}")))?;
+    let _ = ready.send(());
     let mut seq = 0u64;
     let epoch = flextrack_app::unix_ns();
-    while !stop.load(Ordering::Relaxed) {
+    while !stops.stopped() {
         while let Ok(Some(active)) = cal.receive() {
             let req = *active.payload();
             let resp =
