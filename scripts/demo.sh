@@ -26,7 +26,7 @@ cleanup() {
 }
 trap cleanup EXIT INT TERM
 
-"$bin/flextrack-sim" --nodes 17 --follow-prompts --quiet --truth "$out/truth.json" &
+"$bin/flextrack-sim" --nodes 17 --follow-prompts --motion walk-path:60,crouch,turn:120,sit,jump --quiet --truth "$out/truth.json" &
 pids+=($!)
 "$bin/flextrack-service" --log-every 10 &
 pids+=($!)
