@@ -186,7 +186,9 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
         if next_mark < marks.len() && marks[next_mark] * 60.0 <= duration + 1e-9 {
             let m = marks[next_mark] * 60.0;
             if t >= m - 10.0 {
-                for (m, t) in measured.iter().zip(&truth.world_from_segment) {
+                // What the skeleton shows: the estimator's orientations (legs turned onto
+                // their planted feet).
+                for (m, t) in est.world_from_segment.iter().zip(&truth.world_from_segment) {
                     window.push(angle_between(m, t).to_degrees());
                 }
             }
