@@ -258,11 +258,15 @@ impl Clip {
         let a = x.fract();
         let (pa, da) = &self.frames[i];
         let (pb, db) = &self.frames[k];
+        // Do not interpolate across the loop seam: the next pass starts turned and moved by
+        // where this one ended, so the first frame is not where the last one leads (a walk on
+        // a circle ends facing another way); hold the last frame until the seam.
         let mut body = *pa;
-        for s in 0..SEGMENT_COUNT {
-            body.0[s] = slerp(&pa.0[s], &pb.0[s], a);
+        if k != 0 {
+            for s in 0..SEGMENT_COUNT {
+                body.0[s] = slerp(&pa.0[s], &pb.0[s], a);
+            }
         }
-        // Do not interpolate across the loop seam.
         let d = if k == 0 { *da } else { da + (db - da) * a };
         let (start, turn) = self.pass_start(pass);
         let (c, s) = (turn.cos(), turn.sin());

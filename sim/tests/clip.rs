@@ -294,3 +294,51 @@ fn looping_walks_on() {
         "turned"
     );
 }
+
+#[test]
+fn the_loop_seam_never_swings_a_segment_through_a_big_angle() {
+    use flextrack_shared::math::angle_between;
+    // A clip that ends facing another way than it starts: a quarter turn over its frames.
+    let body = flextrack_shared::body::BodyModel::from_height(1.75);
+    let mut w = flextrack_shared::bvh::SkeletonBvh::new(
+        &body,
+        flextrack_shared::bvh::Units::Centimetres,
+        1.0 / 60.0,
+    );
+    let mut file = w.hierarchy.clone();
+    let pelvis = body.standing_pelvis_position();
+    for i in 0..60 {
+        let r =
+            flextrack_shared::math::yaw_rotation(f64::from(i) / 60.0 * std::f64::consts::FRAC_PI_2);
+        let world = [r; flextrack_shared::body::SEGMENT_COUNT];
+        file.frames.push(w.frame_values(&pelvis, &world));
+    }
+    let bvh = flextrack_shared::bvh::Bvh::parse(&file.to_text()).expect("parses");
+    let clip = flextrack_sim::clip::Clip::from_bvh(&bvh, "quarter", &body).expect("a clip");
+    let p = flextrack_sim::performer::Performer::new(
+        body.clone(),
+        0.0,
+        flextrack_sim::performer::Execution::default(),
+        rand_chacha::ChaCha8Rng::seed_from_u64(1),
+    );
+    p.push(
+        0.0,
+        flextrack_sim::performer::Activity::Clip(std::sync::Arc::new(clip)),
+        0.0,
+        0.0,
+    );
+    let mut prev = p.sample(0.0).world_from_segment;
+    let mut t = 0.001;
+    while t < 2.5 {
+        let now = p.sample(t).world_from_segment;
+        for (a, b) in prev.iter().zip(&now) {
+            // A quarter turn a second: at most a fraction of a degree per millisecond.
+            assert!(
+                angle_between(a, b).to_degrees() < 2.0,
+                "a jump at t = {t:.3}"
+            );
+        }
+        prev = now;
+        t += 0.001;
+    }
+}
