@@ -19,10 +19,10 @@ use crate::calibration::LoopCalibration;
 use crate::skeleton::{self, SegmentInput};
 use flextrack_app::unix_ns;
 use flextrack_ipc::Ipc;
-use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT};
 use flextrack_shared::calibration::Calibration;
 use flextrack_shared::frame::{NodeAddr, NodeSample, NodeSamples, Topics, sample_flags};
-use flextrack_shared::locomotion::{GRAVITY, RootEstimator, SpecificForce};
+use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, quat_from_wxyz_f32};
 use flextrack_shared::rawlog::{self, Record, Step};
 use std::collections::HashMap;
@@ -401,7 +401,7 @@ pub fn run(
                     let q = quat_from_wxyz_f32(s.quat_wxyz);
                     let force = s
                         .has(sample_flags::HAS_ACCELERATION)
-                        .then(|| q * nalgebra::Vector3::from(s.acc_g.map(f64::from)) * GRAVITY);
+                        .then(|| SpecificForce::of_sensor(&q, s.acc_g));
                     latest.insert(s.addr, (q, force, Instant::now()));
                 }
                 if batch.push(s).is_err() {
@@ -475,12 +475,7 @@ fn publish_skeleton(
                 a,
                 now.duration_since(*at).as_micros() as u32,
             ));
-            match seg {
-                Segment::Pelvis => force.pelvis = *f,
-                Segment::LeftFoot => force.left_foot = *f,
-                Segment::RightFoot => force.right_foot = *f,
-                _ => {}
-            }
+            force.set(seg, *f);
         }
     }
     let clock = skeleton::FrameClock {

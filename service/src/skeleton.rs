@@ -9,22 +9,12 @@ use crate::calibration::LoopCalibration;
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
 use flextrack_shared::drift::DriftCorrector;
 use flextrack_shared::frame::{NodeAddr, SegmentPose, SkeletonFrame, contact, root_phase};
-use flextrack_shared::locomotion::{Phase, RootEstimator, SpecificForce};
+use flextrack_shared::locomotion::{LEGS, Phase, RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, quat_to_wxyz_f32};
 use nalgebra::Point3;
 
 /// One segment's input: `world_from_segment`, the node it came from, the sample's age (µs).
 pub type SegmentInput = Option<(Rotation, NodeAddr, u32)>;
-
-/// The leg segments: without a node on any of them the root cannot walk, and stays pinned.
-const LEGS: [Segment; 6] = [
-    Segment::LeftUpperLeg,
-    Segment::LeftLowerLeg,
-    Segment::LeftFoot,
-    Segment::RightUpperLeg,
-    Segment::RightLowerLeg,
-    Segment::RightFoot,
-];
 
 /// Turns the live segments' headings back by the drift corrector's estimate (after updating it
 /// with this frame): `inputs` are `world_from_segment` after strapping; `rates` each
@@ -80,7 +70,8 @@ pub fn fill(
             (None, None) => Rotation::identity(),
         };
     }
-    let walking = LEGS.iter().any(|s| live[s.index()]);
+    // Without a node on any leg segment the root cannot walk, and stays pinned.
+    let walking = LEGS.iter().flatten().any(|s| live[s.index()]);
     let (origins, phase, contacts, floor) = if walking {
         let out = root.update(clock.t_s, &world, &live, force);
         let phase = match out.phase {

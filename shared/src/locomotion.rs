@@ -74,7 +74,7 @@ pub const GRAVITY: f64 = 9.80665;
 pub const FEET: [Segment; 2] = [Segment::LeftFoot, Segment::RightFoot];
 
 /// Thigh, shank and foot of each leg (left, right).
-const LEGS: [[Segment; 3]; 2] = [
+pub const LEGS: [[Segment; 3]; 2] = [
     [
         Segment::LeftUpperLeg,
         Segment::LeftLowerLeg,
@@ -249,6 +249,21 @@ impl SpecificForce {
         left_foot: None,
         right_foot: None,
     };
+
+    /// What a JY901 measures, in the world frame, m/s²: `world_from_sensor * acc_g * g`.
+    pub fn of_sensor(world_from_sensor: &Rotation, acc_g: [f32; 3]) -> Vector3<f64> {
+        world_from_sensor * Vector3::from(acc_g.map(f64::from)) * GRAVITY
+    }
+
+    /// Sets the force of `seg` when it is one flights are told by (pelvis, feet).
+    pub fn set(&mut self, seg: Segment, f: Option<Vector3<f64>>) {
+        match seg {
+            Segment::Pelvis => self.pelvis = f,
+            Segment::LeftFoot => self.left_foot = f,
+            Segment::RightFoot => self.right_foot = f,
+            _ => {}
+        }
+    }
 }
 
 /// What the body is doing.

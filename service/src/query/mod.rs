@@ -529,12 +529,7 @@ impl<'a> QueryLoop<'a> {
             let f = latest
                 .force_world
                 .filter(|_| age.as_micros() < u128::from(STALE_AFTER_US));
-            match seg {
-                Segment::Pelvis => force.pelvis = f,
-                Segment::LeftFoot => force.left_foot = f,
-                Segment::RightFoot => force.right_foot = f,
-                _ => {}
-            }
+            force.set(seg, f);
         }
         let clock = skeleton::FrameClock {
             frame_no: self.frame_no,

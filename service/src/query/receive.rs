@@ -6,7 +6,7 @@ use super::{Latest, PROBE_ANSWER_WINDOW, QueryLoop, RATE_BASELINE, Strategy, dec
 use crate::table::{self, pack};
 use flextrack_app::unix_ns;
 use flextrack_shared::frame::{NodeSample, sample_flags};
-use flextrack_shared::locomotion::GRAVITY;
+use flextrack_shared::locomotion::SpecificForce;
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_shared::wire::OutputRate;
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
@@ -207,11 +207,9 @@ impl QueryLoop<'_> {
                     world_from_sensor,
                     rate_rad_s,
                     rate_from,
-                    force_world: sample.has(sample_flags::HAS_ACCELERATION).then(|| {
-                        world_from_sensor
-                            * nalgebra::Vector3::from(sample.acc_g.map(f64::from))
-                            * GRAVITY
-                    }),
+                    force_world: sample
+                        .has(sample_flags::HAS_ACCELERATION)
+                        .then(|| SpecificForce::of_sensor(&world_from_sensor, sample.acc_g)),
                     at: now,
                 });
             }
