@@ -17,4 +17,5 @@ pub mod classify;
 pub mod features;
 pub mod live;
 pub mod model;
+pub mod motion;
 pub mod reset;

@@ -11,7 +11,7 @@ use crate::classify::{NodeResult, Outcome, classify};
 use crate::features::{Capture, max_deviation_deg, mean_rotation};
 use crate::model::{Model, gestures_for};
 use flextrack_app::{unix_ns, write_atomic};
-use flextrack_ipc::{Ipc, IpcError, Publishing};
+use flextrack_ipc::{Ipc, IpcError, Publishing, Subscribing};
 use flextrack_shared::body::{BodyModel, Segment};
 use flextrack_shared::calibration::{Calibration, CalibrationError, NodeBinding};
 use flextrack_shared::frame::{
@@ -45,6 +45,14 @@ pub struct RunConfig {
     pub pose_timeout: Duration,
     pub wait_nodes: Duration,
     pub max_attempts: u8,
+    /// Bind from a walk instead of the pose procedure.
+    pub from_motion: Option<MotionRun>,
+}
+
+/// Binding from motion: the model and how long the walk is recorded.
+pub struct MotionRun {
+    pub model: crate::motion::MotionModel,
+    pub walk: Duration,
 }
 
 /// What a finished run produced.
@@ -172,6 +180,11 @@ struct Prompter {
 
 impl Prompter {
     fn send(&mut self, g: Gesture, state: u8, step: u16, attempt: u8, progress: f32, new: bool) {
+        self.send_pose(g.id(), state, step, attempt, progress, new);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn send_pose(&mut self, pose: u8, state: u8, step: u16, attempt: u8, progress: f32, new: bool) {
         if new {
             self.seq += 1;
         }
@@ -181,7 +194,7 @@ impl Prompter {
             progress,
             step,
             steps: self.steps,
-            pose: g.id(),
+            pose,
             state,
             attempt,
             ..CalibrationPrompt::default()
@@ -281,114 +294,27 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
 
     let started = Instant::now();
     let mut repeats = 0;
-    let capture_pose = |g: Gesture,
-                        step: u16,
-                        attempt: u8,
-                        stream: &mut Stream,
-                        prompter: &mut Prompter|
-     -> Result<Capture, LiveError> {
-        let mut err = std::io::stderr();
-        let _ = writeln!(
-            err,
-            "\n[{}/{}] {}{}\n{}",
-            step + 1,
-            prompter.steps,
-            g.instruction(),
-            if attempt > 1 { " (again)" } else { "" },
-            drawing(g),
-        );
-        prompter.send(g, prompt_state::WAITING, step, attempt, 0.0, true);
-        let t0 = Instant::now();
-        let mut at_prompt: Option<Vec<Rotation>> = None;
-        let mut moved = false;
-        let mut still_since: Option<Instant> = None;
-        let mut last_draw = Instant::now();
-        let mut hinted = false;
-        loop {
-            if stop.load(Ordering::Relaxed) {
-                return Err(LiveError::Interrupted);
-            }
-            let mut batches = Vec::new();
-            samples.receive_all(Duration::from_millis(20), &mut batches)?;
-            let now = Instant::now();
-            for b in &batches {
-                stream.push(b, now);
-            }
-            let Some(latest) = stream.latest() else {
-                continue;
-            };
-            let reference = at_prompt.get_or_insert_with(|| latest.clone());
-            if !moved {
-                let max_move = latest
-                    .iter()
-                    .zip(reference.iter())
-                    .map(|(a, b)| a.angle_to(b).to_degrees())
-                    .fold(0.0, f64::max);
-                moved = max_move > cfg.moved_deg;
-            }
-            // A capture needs a movement after the prompt: a subject still in the previous
-            // pose (reaction time) must not be taken for the new one.
-            let may_capture = moved;
-            if !moved && !hinted && t0.elapsed() > Duration::from_secs(8) {
-                let _ = writeln!(
-                    err,
-                    "  (waiting for you to move into the pose; if you are already in it, relax and take it again)"
-                );
-                hinted = true;
-            }
-            let window = stream.window(Duration::from_millis(120), now);
-            let still_now = window.as_ref().is_some_and(|(_, d)| *d < cfg.still_deg);
-            if may_capture && still_now {
-                let since = *still_since.get_or_insert(now);
-                let held = now.duration_since(since) + Duration::from_millis(120);
-                let progress = held.as_secs_f64() / cfg.hold.as_secs_f64();
-                prompter.send(
-                    g,
-                    prompt_state::HOLDING,
-                    step,
-                    attempt,
-                    progress.min(1.0) as f32,
-                    false,
-                );
-                if held >= cfg.hold
-                    && let Some((means, dev)) = stream.window(cfg.hold, now)
-                    && dev < cfg.still_deg
-                {
-                    let _ = writeln!(
-                        err,
-                        "\r  hold {} captured ({:.1} deg max deviation)",
-                        bar(1.0),
-                        dev
-                    );
-                    prompter.send(g, prompt_state::CAPTURED, step, attempt, 1.0, false);
-                    return Ok(Capture {
-                        pose: g,
-                        world_from_sensor: means,
-                        max_deviation_deg: dev,
-                    });
-                }
-                if last_draw.elapsed() > Duration::from_millis(100) {
-                    let _ = write!(err, "\r  hold {}", bar(progress));
-                    let _ = err.flush();
-                    last_draw = Instant::now();
-                }
-            } else {
-                still_since = None;
-            }
-            if t0.elapsed() > cfg.pose_timeout {
-                return Err(LiveError::Procedure(format!(
-                    "no still {} pose within {:?}",
-                    g, cfg.pose_timeout
-                )));
-            }
-        }
-    };
+    if let Some(m) = &cfg.from_motion {
+        return run_motion(cfg, m, &ipc, &samples, stop, &mut stream, &mut prompter);
+    }
 
     // 2. Poses.
-    let tpose = capture_pose(Gesture::TPose, 0, 1, &mut stream, &mut prompter)?;
+    let tpose = capture_pose(
+        cfg,
+        &samples,
+        stop,
+        Gesture::TPose,
+        0,
+        1,
+        &mut stream,
+        &mut prompter,
+    )?;
     let mut captures: Vec<Capture> = Vec::new();
     for (k, g) in gestures.iter().enumerate() {
         captures.push(capture_pose(
+            cfg,
+            &samples,
+            stop,
             *g,
             k as u16 + 1,
             1,
@@ -437,15 +363,411 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
                     "\nflextrack-calib: not sure yet: {reason}. Please do the {gesture} gesture again."
                 );
                 let step = gestures.iter().position(|g| *g == gesture).unwrap_or(0) as u16 + 1;
-                let c = capture_pose(gesture, step, *a, &mut stream, &mut prompter)?;
+                let c = capture_pose(
+                    cfg,
+                    &samples,
+                    stop,
+                    gesture,
+                    step,
+                    *a,
+                    &mut stream,
+                    &mut prompter,
+                )?;
                 if let Some(slot) = captures.iter_mut().find(|c| c.pose == gesture) {
                     *slot = c;
                 }
             }
         }
     };
+    finish(
+        cfg,
+        &ipc,
+        &stream.nodes,
+        &results,
+        heading,
+        started,
+        repeats,
+        &mut prompter,
+        &cfg.model.id,
+    )
+}
+
+/// Prompts for `g` and captures it: waits until the subject has moved and then every node has
+/// been still for the hold time.
+#[allow(clippy::too_many_arguments)]
+fn capture_pose(
+    cfg: &RunConfig,
+    samples: &Subscribing<NodeSamples>,
+    stop: &AtomicBool,
+    g: Gesture,
+    step: u16,
+    attempt: u8,
+    stream: &mut Stream,
+    prompter: &mut Prompter,
+) -> Result<Capture, LiveError> {
+    let mut err = std::io::stderr();
+    let _ = writeln!(
+        err,
+        "\n[{}/{}] {}{}\n{}",
+        step + 1,
+        prompter.steps,
+        g.instruction(),
+        if attempt > 1 { " (again)" } else { "" },
+        drawing(g),
+    );
+    prompter.send(g, prompt_state::WAITING, step, attempt, 0.0, true);
+    let t0 = Instant::now();
+    let mut at_prompt: Option<Vec<Rotation>> = None;
+    let mut moved = false;
+    let mut still_since: Option<Instant> = None;
+    let mut last_draw = Instant::now();
+    let mut hinted = false;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return Err(LiveError::Interrupted);
+        }
+        let mut batches = Vec::new();
+        samples.receive_all(Duration::from_millis(20), &mut batches)?;
+        let now = Instant::now();
+        for b in &batches {
+            stream.push(b, now);
+        }
+        let Some(latest) = stream.latest() else {
+            continue;
+        };
+        let reference = at_prompt.get_or_insert_with(|| latest.clone());
+        if !moved {
+            let max_move = latest
+                .iter()
+                .zip(reference.iter())
+                .map(|(a, b)| a.angle_to(b).to_degrees())
+                .fold(0.0, f64::max);
+            moved = max_move > cfg.moved_deg;
+        }
+        // A capture needs a movement after the prompt: a subject still in the previous
+        // pose (reaction time) must not be taken for the new one.
+        let may_capture = moved;
+        if !moved && !hinted && t0.elapsed() > Duration::from_secs(8) {
+            let _ = writeln!(
+                err,
+                "  (waiting for you to move into the pose; if you are already in it, relax and take it again)"
+            );
+            hinted = true;
+        }
+        let window = stream.window(Duration::from_millis(120), now);
+        let still_now = window.as_ref().is_some_and(|(_, d)| *d < cfg.still_deg);
+        if may_capture && still_now {
+            let since = *still_since.get_or_insert(now);
+            let held = now.duration_since(since) + Duration::from_millis(120);
+            let progress = held.as_secs_f64() / cfg.hold.as_secs_f64();
+            prompter.send(
+                g,
+                prompt_state::HOLDING,
+                step,
+                attempt,
+                progress.min(1.0) as f32,
+                false,
+            );
+            if held >= cfg.hold
+                && let Some((means, dev)) = stream.window(cfg.hold, now)
+                && dev < cfg.still_deg
+            {
+                let _ = writeln!(
+                    err,
+                    "\r  hold {} captured ({:.1} deg max deviation)",
+                    bar(1.0),
+                    dev
+                );
+                prompter.send(g, prompt_state::CAPTURED, step, attempt, 1.0, false);
+                return Ok(Capture {
+                    pose: g,
+                    world_from_sensor: means,
+                    max_deviation_deg: dev,
+                });
+            }
+            if last_draw.elapsed() > Duration::from_millis(100) {
+                let _ = write!(err, "\r  hold {}", bar(progress));
+                let _ = err.flush();
+                last_draw = Instant::now();
+            }
+        } else {
+            still_since = None;
+        }
+        if t0.elapsed() > cfg.pose_timeout {
+            return Err(LiveError::Procedure(format!(
+                "no still {} pose within {:?}",
+                g, cfg.pose_timeout
+            )));
+        }
+    }
+}
+
+/// The node addresses of node indices, for messages.
+fn named(nodes: &[NodeAddr], idx: &[usize]) -> String {
+    idx.iter()
+        .map(|&i| {
+            nodes
+                .get(i)
+                .map_or_else(|| format!("#{i}"), |n| n.to_string())
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// `run --from-motion`: record a walk, bind what it makes sure, settle the rest with only the
+/// gestures that tell those nodes apart, strapping and heading from a still T-pose.
+fn run_motion(
+    cfg: &RunConfig,
+    m: &MotionRun,
+    ipc: &Ipc,
+    samples: &Subscribing<NodeSamples>,
+    stop: &AtomicBool,
+    stream: &mut Stream,
+    prompter: &mut Prompter,
+) -> Result<RunResult, LiveError> {
+    use crate::motion::{
+        Problem, Recording, Settled, analyse, bind, gestures_to_settle, problems, settle,
+    };
+    let mut err = std::io::stderr();
+    let started = Instant::now();
+    let nodes = stream.nodes.clone();
+    prompter.steps = 2;
+    let _ = writeln!(
+        err,
+        "\n[1/2] Walk about for {:.0} s: at your own pace, arms swinging, with a few turns to the left and to the right.",
+        m.walk.as_secs_f64()
+    );
+    prompter.send_pose(
+        flextrack_shared::frame::WALK_PROMPT_POSE,
+        prompt_state::WAITING,
+        0,
+        1,
+        0.0,
+        true,
+    );
+    // Resample the stream at 100 Hz (the latest orientation of every node at each tick), on
+    // absolute deadlines, from the first movement on.
+    let rate_hz = 100.0;
+    let period = Duration::from_millis(10);
+    let ticks = (m.walk.as_secs_f64() * rate_hz) as usize;
+    let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(ticks); nodes.len()];
+    let mut reference: Option<Vec<Rotation>> = None;
+    let mut moving = false;
+    let t0 = Instant::now();
+    let mut next = Instant::now();
+    let mut batches = Vec::new();
+    let mut last_draw = Instant::now();
+    while series[0].len() < ticks {
+        if stop.load(Ordering::Relaxed) {
+            return Err(LiveError::Interrupted);
+        }
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        }
+        next += period;
+        batches.clear();
+        samples.receive_all(Duration::ZERO, &mut batches)?;
+        let now = Instant::now();
+        for b in &batches {
+            stream.push(b, now);
+        }
+        let Some(latest) = stream.latest() else {
+            continue;
+        };
+        if !moving {
+            let r = reference.get_or_insert_with(|| latest.clone());
+            moving = latest
+                .iter()
+                .zip(r.iter())
+                .any(|(a, b)| a.angle_to(b).to_degrees() > cfg.moved_deg);
+            if !moving {
+                if t0.elapsed() > cfg.pose_timeout {
+                    return Err(LiveError::Procedure(format!(
+                        "no node moved more than {} deg within {:?}: walk about, arms swinging",
+                        cfg.moved_deg, cfg.pose_timeout
+                    )));
+                }
+                continue;
+            }
+            let _ = writeln!(err, "  recording the walk...");
+        }
+        for (s, q) in series.iter_mut().zip(&latest) {
+            s.push(*q);
+        }
+        let progress = series[0].len() as f64 / ticks.max(1) as f64;
+        if last_draw.elapsed() > Duration::from_millis(200) {
+            let _ = write!(err, "\r  walk {}", bar(progress));
+            let _ = err.flush();
+            prompter.send_pose(
+                flextrack_shared::frame::WALK_PROMPT_POSE,
+                prompt_state::HOLDING,
+                0,
+                1,
+                progress as f32,
+                false,
+            );
+            last_draw = Instant::now();
+        }
+    }
+    let _ = writeln!(err, "\r  walk {} recorded", bar(1.0));
+    prompter.send_pose(
+        flextrack_shared::frame::WALK_PROMPT_POSE,
+        prompt_state::CAPTURED,
+        0,
+        1,
+        1.0,
+        false,
+    );
+    let rec = Recording {
+        rate_hz,
+        world_from_sensor: series,
+    };
+    let fail = |prompter: &mut Prompter, msg: String| {
+        prompter.send(Gesture::TPose, prompt_state::FAILED, 0, 1, 0.0, true);
+        LiveError::Procedure(msg)
+    };
+    let a = analyse(&rec).map_err(|e| fail(prompter, e.to_string()))?;
+    let issues = problems(&rec, &a);
+    if !issues.is_empty() {
+        let text: Vec<String> = issues
+            .iter()
+            .map(|p| match p {
+                Problem::Still(v) => format!(
+                    "{} did not move while the others walked: is it worn, and on a segment that moves?",
+                    named(&nodes, v)
+                ),
+                Problem::Together(i, j) => format!(
+                    "{} moved as one: are both strapped to the same segment?",
+                    named(&nodes, &[*i, *j])
+                ),
+            })
+            .collect();
+        return Err(fail(
+            prompter,
+            format!("nothing written: {}", text.join("; ")),
+        ));
+    }
+    let bindings = bind(&m.model, &a, &cfg.segments);
+    for b in &bindings {
+        let _ = writeln!(
+            err,
+            "  {:<18} {:<14} {} (margin {:.1}{})",
+            nodes[b.node].to_string(),
+            b.segment.name(),
+            if b.sure { "sure" } else { "NOT SURE" },
+            b.margin,
+            b.rival
+                .filter(|_| !b.sure)
+                .map(|r| format!(", could be {r}"))
+                .unwrap_or_default()
+        );
+    }
+    let gestures = gestures_to_settle(&bindings);
+    let unsure: Vec<usize> = bindings
+        .iter()
+        .filter(|b| !b.sure)
+        .map(|b| b.node)
+        .collect();
+    if unsure.is_empty() {
+        let _ = writeln!(err, "flextrack-calib: the walk bound every node");
+    } else {
+        let _ = writeln!(
+            err,
+            "flextrack-calib: the walk cannot tell {} apart; {} will settle them",
+            named(&nodes, &unsure),
+            gestures
+                .iter()
+                .map(|g| g.name())
+                .collect::<Vec<_>>()
+                .join(" and ")
+        );
+    }
+    prompter.steps = 2 + gestures.len() as u16;
+    let body = BodyModel::from_height(cfg.body_height_m);
+    let tpose = capture_pose(cfg, samples, stop, Gesture::TPose, 1, 1, stream, prompter)?;
+    let mut captures = Vec::new();
+    for (k, g) in gestures.iter().enumerate() {
+        captures.push(capture_pose(
+            cfg,
+            samples,
+            stop,
+            *g,
+            k as u16 + 2,
+            1,
+            stream,
+            prompter,
+        )?);
+    }
+    let mut repeats = 0;
+    let mut attempts: HashMap<Gesture, u8> = gestures.iter().map(|g| (*g, 1)).collect();
+    loop {
+        match settle(&cfg.model, &rec, &a, &bindings, &tpose, &captures, &body)? {
+            Settled::Bound {
+                nodes: results,
+                heading,
+                ..
+            } => {
+                return finish(
+                    cfg,
+                    ipc,
+                    &nodes,
+                    &results,
+                    heading,
+                    started,
+                    repeats,
+                    prompter,
+                    &m.model.id,
+                );
+            }
+            Settled::NoHeading(why) => {
+                return Err(fail(prompter, format!("nothing written: {why}")));
+            }
+            Settled::Repeat { gesture, reason } => {
+                let at = attempts.entry(gesture).or_insert(1);
+                *at += 1;
+                if *at > cfg.max_attempts {
+                    return Err(fail(
+                        prompter,
+                        format!(
+                            "nothing written: {} still unsure after {} tries of the {gesture} gesture: {reason}",
+                            named(&nodes, &unsure),
+                            cfg.max_attempts
+                        ),
+                    ));
+                }
+                repeats += 1;
+                let _ = writeln!(
+                    err,
+                    "\nflextrack-calib: not sure yet about {}. Please do the {gesture} gesture again.",
+                    named(&nodes, &unsure)
+                );
+                let step = gestures.iter().position(|g| *g == gesture).unwrap_or(0) as u16 + 2;
+                let c = capture_pose(cfg, samples, stop, gesture, step, *at, stream, prompter)?;
+                if let Some(slot) = captures.iter_mut().find(|c| c.pose == gesture) {
+                    *slot = c;
+                }
+            }
+        }
+    }
+}
+
+/// Writes the calibration, sends it to the service and tells the performer it is over.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    cfg: &RunConfig,
+    ipc: &Ipc,
+    nodes: &[NodeAddr],
+    results: &[NodeResult],
+    heading: f64,
+    started: Instant,
+    repeats: usize,
+    prompter: &mut Prompter,
+    model_id: &str,
+) -> Result<RunResult, LiveError> {
+    let mut err = std::io::stderr();
     // 4. Write and send.
-    let calibration = to_calibration(&stream.nodes, &results, cfg, heading)?;
+    let calibration = to_calibration(nodes, results, cfg, heading, model_id)?;
     write_atomic(&cfg.out, calibration.to_json().as_bytes()).map_err(|source| {
         LiveError::Write {
             path: cfg.out.clone(),
@@ -457,11 +779,11 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
         "flextrack-calib: calibration written to {}",
         cfg.out.display()
     );
-    for r in &results {
+    for r in results {
         let _ = writeln!(
             err,
             "  {:<18} {:<14} margin {:.3}",
-            stream.nodes[r.node].to_string(),
+            nodes[r.node].to_string(),
             r.segment.name(),
             r.margin
         );
@@ -515,12 +837,13 @@ fn to_calibration(
     results: &[NodeResult],
     cfg: &RunConfig,
     heading: f64,
+    model_id: &str,
 ) -> Result<Calibration, CalibrationError> {
     Calibration::new(
         unix_ns() / 1_000_000,
         cfg.body_height_m,
         heading.to_degrees(),
-        cfg.model.id.clone(),
+        model_id.to_owned(),
         results
             .iter()
             .map(|r| NodeBinding {

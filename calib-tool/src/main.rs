@@ -47,6 +47,17 @@ enum Cmd {
         /// Seconds every node must be still for a pose to be captured.
         #[arg(long, default_value_t = 0.4)]
         hold: f64,
+        /// Bind nodes to segments from a walk instead of the gestures: put the nodes on
+        /// anywhere, walk about (arms swinging, a few turns), then stand in the T-pose; only
+        /// nodes the walk cannot tell apart are settled by a gesture. Needs both legs worn.
+        #[arg(long)]
+        from_motion: bool,
+        /// With --from-motion: how long the walk is recorded, e.g. 15s (8s to 20s).
+        #[arg(long, default_value = "15s", value_parser = parse_duration)]
+        walk: Duration,
+        /// With --from-motion: motion model file (default: the one shipped with the tool).
+        #[arg(long)]
+        motion_model: Option<PathBuf>,
         #[command(flatten)]
         topics: TopicsArg,
     },
@@ -212,8 +223,38 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
             auto,
             no_send,
             hold,
+            from_motion,
+            walk,
+            motion_model,
             topics,
         } => {
+            anyhow::ensure!(
+                (8.0..=20.0).contains(&walk.as_secs_f64()),
+                "--walk {walk:?}: expected 8s to 20s"
+            );
+            anyhow::ensure!(
+                from_motion || motion_model.is_none(),
+                "--motion-model needs --from-motion"
+            );
+            let from_motion = if from_motion {
+                use Segment::*;
+                let missing: Vec<&str> = [LeftUpperLeg, LeftLowerLeg, RightUpperLeg, RightLowerLeg]
+                    .into_iter()
+                    .filter(|s| !segments.0.contains(s))
+                    .map(|s| s.name())
+                    .collect();
+                anyhow::ensure!(
+                    missing.is_empty(),
+                    "--from-motion needs both thighs and shanks worn (the walk's direction comes from the knees); {} not declared: use the pose procedure (without --from-motion)",
+                    missing.join(", ")
+                );
+                Some(flextrack_calib::live::MotionRun {
+                    model: flextrack_calib::motion::MotionModel::load(motion_model.as_deref())?,
+                    walk,
+                })
+            } else {
+                None
+            };
             anyhow::ensure!(
                 (0.5..=2.5).contains(&height),
                 "--height {height}: expected metres, 0.5 to 2.5"
@@ -236,6 +277,7 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                 pose_timeout: std::time::Duration::from_secs(60),
                 wait_nodes: std::time::Duration::from_secs(20),
                 max_attempts: 3,
+                from_motion,
             };
             let r = flextrack_calib::live::run(&cfg, &stop)?;
             println!(

@@ -223,3 +223,22 @@ impl Model {
         best
     }
 }
+
+impl crate::motion::MotionModel {
+    /// The motion model in `path`, or the shipped one.
+    pub fn load(path: Option<&std::path::Path>) -> Result<crate::motion::MotionModel, ModelError> {
+        let Some(p) = path else {
+            return crate::motion::MotionModel::default_model().map_err(|source| {
+                ModelError::Parse {
+                    path: "(built-in motion model)".into(),
+                    source,
+                }
+            });
+        };
+        let text = flextrack_app::read_input_to_string(p, flextrack_app::limits::MODEL)?;
+        serde_json::from_str(&text).map_err(|source| ModelError::Parse {
+            path: p.to_owned(),
+            source,
+        })
+    }
+}

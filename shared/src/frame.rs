@@ -631,6 +631,11 @@ pub mod prompt_state {
     pub const FAILED: u8 = 5;
 }
 
+/// The [`CalibrationPrompt::pose`] of the walk that binding from motion records
+/// (`flextrack-calib run --from-motion`): walk about, arms swinging, with a few turns;
+/// `progress` is the share of the walk recorded so far.
+pub const WALK_PROMPT_POSE: u8 = 64;
+
 /// What the calibration tool is waiting for, published whenever it changes (so that a virtual
 /// performer, or a display, can follow).
 #[repr(C)]
@@ -648,7 +653,7 @@ pub struct CalibrationPrompt {
     /// Number of poses in the procedure.
     pub steps: u16,
     /// Pose id ([`crate::pose::Gesture::id`]: 0 T-pose, 1 upper limbs, 2 left leg,
-    /// 3 right leg, 4 arms down, 5 bow).
+    /// 3 right leg, 4 arms down, 5 bow; [`WALK_PROMPT_POSE`] (64): walk about).
     pub pose: u8,
     /// [`prompt_state`].
     pub state: u8,

@@ -1,7 +1,8 @@
 //! `--follow-prompts`: the virtual performer obeys the calibration tool's prompts like a person
 //! would: after a reaction time of 0.5-1.5 s it moves into the pose it is asked for (about a
 //! second of transition) and holds it, swaying slightly. Asked to repeat a pose, it first
-//! relaxes its arms, then does the pose again (a new execution, with new variation). When the
+//! relaxes its arms, then does the pose again (a new execution, with new variation). Asked to
+//! walk (binding from motion), it walks a path with turns until the next prompt. When the
 //! calibration is done (the tool's final prompt, done or failed; or no prompt for
 //! [`Reactions::give_up_s`] in the middle of the procedure: the tool is gone) it does what it
 //! was told to do afterwards ([`crate::SimConfig::after_calibration`]: walk, play a BVH clip, a
@@ -10,7 +11,7 @@
 use crate::performer::Performer;
 
 use flextrack_ipc::Ipc;
-use flextrack_shared::frame::{Topics, prompt_state};
+use flextrack_shared::frame::{Topics, WALK_PROMPT_POSE, prompt_state};
 use flextrack_shared::pose::Gesture;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -88,6 +89,11 @@ pub fn follow(
             let now = epoch.elapsed().as_secs_f64();
             let react = rng.random_range(reactions.min_reaction_s..=reactions.max_reaction_s);
             match p.state {
+                prompt_state::WAITING if fresh && p.pose == WALK_PROMPT_POSE => {
+                    // Binding from motion: walk about (longer than any recording: the next
+                    // prompt, the T-pose, ends it).
+                    performer.push(now + react, performer.walk_path(30.0), 0.8, 0.0);
+                }
                 prompt_state::WAITING if fresh => {
                     let Some(g) = Gesture::from_id(p.pose) else {
                         continue;

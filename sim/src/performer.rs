@@ -1177,6 +1177,10 @@ struct Upper {
     flex: [f64; 2],
     /// Elbow flexion, left and right, degrees.
     elbow: [f64; 2],
+    /// Shoulder girdle protraction (the clavicle's outer end forward), left and right, degrees.
+    protraction: [f64; 2],
+    /// Wrist flexion (the hand relative to the forearm, palm towards the body), degrees.
+    wrist: [f64; 2],
 }
 
 /// The body pose of everything above the legs (the leg slots follow the pelvis).
@@ -1191,20 +1195,21 @@ fn upper_body(pelvis: Rotation, u: &Upper) -> BodyPose {
         Head,
         chest * rot_x(0.7 * u.lean) * rot_z(u.head_yaw) * rot_x(-u.head_down),
     );
-    p.set(LeftShoulder, chest);
-    p.set(RightShoulder, chest);
     let down = ARM_DOWN_DEG;
-    for (i, (upper, fore, hand, side)) in [
-        (LeftUpperArm, LeftForearm, LeftHand, -1.0),
-        (RightUpperArm, RightForearm, RightHand, 1.0),
+    for (i, (shoulder, upper, fore, hand, side)) in [
+        (LeftShoulder, LeftUpperArm, LeftForearm, LeftHand, -1.0),
+        (RightShoulder, RightUpperArm, RightForearm, RightHand, 1.0),
     ]
     .into_iter()
     .enumerate()
     {
-        p.set(upper, chest * rot_x(u.flex[i]) * rot_y(side * down));
-        let f = chest * rot_x(u.flex[i] + u.elbow[i]) * rot_y(side * down);
+        // Protraction turns the clavicle about the vertical, its outer end forward.
+        let girdle = chest * rot_z(side * u.protraction[i]);
+        p.set(shoulder, girdle);
+        p.set(upper, girdle * rot_x(u.flex[i]) * rot_y(side * down));
+        let f = girdle * rot_x(u.flex[i] + u.elbow[i]) * rot_y(side * down);
         p.set(fore, f);
-        p.set(hand, f);
+        p.set(hand, f * rot_x(u.wrist[i]));
     }
     p
 }
@@ -1624,6 +1629,53 @@ pub struct Gait {
     duration: f64,
     /// Final stance: floor point and heading, in the gait's frame.
     end: (Vector2<f64>, f64),
+    /// How this walker swings arms, pelvis and head.
+    style: GaitStyle,
+}
+
+/// How one walker moves above the legs: people differ in how much they swing their arms and
+/// pelvis, how loosely the hands hang and how often they look about.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GaitStyle {
+    /// Arm swing at the shoulder, degrees (each way).
+    arm_swing_deg: f64,
+    /// Pelvis rotation about the vertical, degrees (each way).
+    pelvis_yaw_deg: f64,
+    /// Shoulder girdle protraction per degree of arm swing.
+    girdle: f64,
+    /// How far the hands trail the swing, degrees.
+    wrist_deg: f64,
+    /// Looking about: amplitude (degrees), frequency and phase of the head's turn.
+    look_deg: f64,
+    look_hz: f64,
+    look_phase: f64,
+}
+
+impl GaitStyle {
+    const TYPICAL: GaitStyle = GaitStyle {
+        arm_swing_deg: ARM_SWING_DEG,
+        pelvis_yaw_deg: PELVIS_YAW_DEG,
+        girdle: 0.25,
+        wrist_deg: 6.0,
+        look_deg: 0.0,
+        look_hz: 0.1,
+        look_phase: 0.0,
+    };
+
+    /// A walker's style from a seed of its own (so that drawing it leaves the performer's
+    /// random stream, and every activity after it, as it was).
+    fn draw(seed: u64) -> GaitStyle {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        GaitStyle {
+            arm_swing_deg: rng.random_range(9.0..24.0),
+            pelvis_yaw_deg: rng.random_range(2.5..6.5),
+            girdle: rng.random_range(0.12..0.35),
+            wrist_deg: rng.random_range(2.0..10.0),
+            look_deg: rng.random_range(0.0..12.0),
+            look_hz: rng.random_range(0.05..0.2),
+            look_phase: rng.random_range(0.0..TAU),
+        }
+    }
 }
 
 /// Walking: fraction of a step the foot is in the air.
@@ -1692,6 +1744,7 @@ impl Gait {
             bob,
             duration: 0.0,
             end: (Vector2::zeros(), 0.0),
+            style: GaitStyle::draw(step_len.to_bits() ^ cadence.to_bits().rotate_left(17)),
         };
         let Track::Path { path, .. } = &g.track else {
             return g;
@@ -1782,6 +1835,7 @@ impl Gait {
             bob: 0.0,
             duration: land + SETTLE_S,
             end: (Vector2::zeros(), angle),
+            style: GaitStyle::TYPICAL,
         }
     }
 
@@ -1851,19 +1905,26 @@ impl Gait {
                 let nominal =
                     self.top - self.bob * (1.0 + (TAU * (t - 0.05 * ts) / ts).cos()) * 0.5;
                 let z = d.neutral - f * (d.neutral - nominal);
-                let yaw = f * PELVIS_YAW_DEG * right_strike;
+                let st = &self.style;
+                let yaw = f * st.pelvis_yaw_deg * right_strike;
                 let pelvis =
                     yaw_rotation(h) * rot_z(yaw) * rot_y(-f * PELVIS_DROP_DEG * right_stance);
-                let swing_l = f * ARM_SWING_DEG * right_strike;
+                let swing_l = f * st.arm_swing_deg * right_strike;
+                // The hands trail the swing a little (a quarter cycle behind).
+                let trail = f * st.wrist_deg * (PI * (t - 0.5 * ts) / ts).cos();
+                // Now and then the walker looks about.
+                let look = st.look_deg * (TAU * st.look_hz * t + st.look_phase).sin();
                 let u = Upper {
                     lean: 3.0 * f,
                     twist: -0.8 * yaw,
-                    head_yaw: -0.2 * yaw,
+                    head_yaw: -0.2 * yaw + look,
                     flex: [swing_l, -swing_l],
                     elbow: [
                         f * (12.0 + 8.0 * right_strike.max(0.0)),
                         f * (12.0 + 8.0 * (-right_strike).max(0.0)),
                     ],
+                    protraction: [st.girdle * swing_l, -st.girdle * swing_l],
+                    wrist: [8.0 + trail, 8.0 - trail],
                     ..Upper::default()
                 };
                 Rig {

@@ -3,6 +3,8 @@
 //!
 //! - `calibration_binds_every_node_and_drives_the_skeleton`: bindings equal the emulator's hidden
 //!   truth, the service accepts the calibration, and its skeleton frames follow the performer.
+//! - `binding_from_a_walk_binds_every_node_and_drives_the_skeleton`: the same with
+//!   `--from-motion` (a walk, the T-pose, and only the gestures the walk leaves open).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -18,7 +20,18 @@ use std::time::{Duration, Instant};
 
 #[test]
 fn calibration_binds_every_node_and_drives_the_skeleton() {
-    let u = unique("calib-e2e");
+    end_to_end("calib-e2e", false);
+}
+
+/// Binding from motion (issue 15): the performer walks when asked, then holds the T-pose and
+/// the one gesture that tells the shoulders apart; the bindings are the truth.
+#[test]
+fn binding_from_a_walk_binds_every_node_and_drives_the_skeleton() {
+    end_to_end("calib-walk", true);
+}
+
+fn end_to_end(name: &str, from_motion: bool) {
+    let u = unique(name);
     // A fixed seed, so that a failure is reproducible; FLEXTRACK_TEST_SEED=N tries another.
     let seed: u64 = std::env::var("FLEXTRACK_TEST_SEED")
         .ok()
@@ -50,6 +63,10 @@ fn calibration_binds_every_node_and_drives_the_skeleton() {
         pose_timeout: Duration::from_secs(30),
         wait_nodes: Duration::from_secs(10),
         max_attempts: 3,
+        from_motion: from_motion.then(|| flextrack_calib::live::MotionRun {
+            model: flextrack_calib::motion::MotionModel::default_model().unwrap(),
+            walk: Duration::from_secs(12),
+        }),
     };
     let result = run(&cfg, &AtomicBool::new(false)).unwrap();
     eprintln!("calibration took {:.1} s", result.wall_time.as_secs_f64());
@@ -137,6 +154,7 @@ fn without_a_service_the_tool_says_so_and_how_to_start_one() {
         pose_timeout: Duration::from_secs(30),
         wait_nodes: Duration::from_secs(20),
         max_attempts: 3,
+        from_motion: None,
     };
     let started = Instant::now();
     let e = run(&cfg, &AtomicBool::new(false)).expect_err("no service: no calibration");

@@ -9,6 +9,8 @@
 //! - [`evaluate`]: bound / repeat / wrong over held-out seeds (never overlapping training).
 
 pub mod evaluate;
+pub mod motion;
+pub mod report;
 pub mod session;
 pub mod train;
 

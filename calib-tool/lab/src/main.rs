@@ -33,6 +33,18 @@ enum Cmd {
         #[arg(long, default_value = "calib-tool/models/default.json")]
         out: PathBuf,
     },
+    /// Train the motion model (binding from a walk) on virtual walks and save it as JSON.
+    TrainMotion {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 200)]
+        sessions: usize,
+        /// Log-likelihood every rival binding of a node must fall short by for it to be bound.
+        #[arg(long, default_value_t = 6.0)]
+        sure_margin: f64,
+        #[arg(long, default_value = "calib-tool/models/motion.json")]
+        out: PathBuf,
+    },
     /// Evaluate the model on held-out virtual sessions (no network) and print a table.
     Evaluate {
         #[arg(long, default_value_t = 1000)]
@@ -47,6 +59,20 @@ enum Cmd {
         segments: List<Segment>,
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Evaluate binding from motion (a walk, then the T-pose and only the gestures that
+        /// settle unsure nodes) instead of the pose procedure.
+        #[arg(long)]
+        from_motion: bool,
+        /// With --from-motion: also play every .bvh file of this folder through the performer
+        /// (real captures), with random strapping and heading per session.
+        #[arg(long)]
+        clips: Option<PathBuf>,
+        /// With --clips: sessions per clip.
+        #[arg(long, default_value_t = 20)]
+        per_clip: usize,
+        /// Motion model file (default: the one shipped with the tool).
+        #[arg(long)]
+        motion_model: Option<PathBuf>,
     },
 }
 
@@ -116,13 +142,61 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out.display()
             );
         }
+        Cmd::TrainMotion {
+            seed,
+            sessions,
+            sure_margin,
+            out,
+        } => {
+            anyhow::ensure!(sessions >= 20, "--sessions {sessions}: at least 20");
+            let model = flextrack_calib_lab::motion::train_motion(
+                seed,
+                sessions,
+                sure_margin,
+                progress("training walks", sessions),
+            )?;
+            let text = serde_json::to_string_pretty(&model)?;
+            flextrack_app::write_atomic(&out, text.as_bytes())
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!("motion model {} written to {}", model.id, out.display());
+        }
         Cmd::Evaluate {
             subjects,
             seed,
             model,
             segments,
             json,
+            from_motion: true,
+            clips,
+            per_clip,
+            motion_model,
         } => {
+            let pose = Model::load(model.as_deref())?;
+            let motion = flextrack_calib::motion::MotionModel::load(motion_model.as_deref())?;
+            flextrack_calib_lab::report::evaluate_motion_table(
+                &motion,
+                &pose,
+                subjects,
+                seed,
+                &segments.0,
+                clips.as_deref(),
+                per_clip,
+                json.as_deref(),
+            )?;
+        }
+        Cmd::Evaluate {
+            subjects,
+            seed,
+            model,
+            segments,
+            json,
+            clips,
+            ..
+        } => {
+            anyhow::ensure!(
+                clips.is_none(),
+                "--clips needs --from-motion (the pose procedure does not walk)"
+            );
             let model = Model::load(model.as_deref())?;
             let mut hard = Conditions::default();
             hard.execution.shape_sd_deg *= 2.0;

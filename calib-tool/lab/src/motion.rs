@@ -1,0 +1,417 @@
+//! Virtual walks for binding from motion: a subject drawn from a seed stands, walks a short
+//! path with turns (arms swinging), stops and stands still, wearing nodes with random strapping,
+//! drift and noise. Sampled directly from the performer (no network), at the rate the live tool
+//! resamples the stream to.
+
+use crate::LabError;
+use flextrack_calib::features::{Capture, max_deviation_deg, mean_rotation};
+use flextrack_calib::motion::Recording;
+use flextrack_shared::body::Segment;
+use flextrack_shared::bvh::Bvh;
+use flextrack_shared::math::{Rotation, yaw_rotation};
+use flextrack_shared::pose::Gesture;
+use flextrack_sim::clip::Clip;
+use flextrack_sim::performer::{Activity, Execution, Performer};
+use flextrack_sim::{SimConfig, draw_session};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
+/// How a virtual walk is made.
+#[derive(Debug, Clone)]
+pub struct WalkConditions {
+    /// Seconds of walking (the path is drawn to take about this long).
+    pub walk_s: f64,
+    pub noise_deg: f64,
+    pub drift_deg_per_min: f64,
+    /// Play this BVH file (looping) instead of the performer's own walk.
+    pub clip: Option<(String, Arc<Bvh>)>,
+}
+
+impl Default for WalkConditions {
+    fn default() -> WalkConditions {
+        WalkConditions {
+            walk_s: 15.0,
+            noise_deg: 0.2,
+            drift_deg_per_min: 0.5,
+            clip: None,
+        }
+    }
+}
+
+/// One virtual walk: the recording the tool would make, and the truth.
+#[derive(Debug, Clone)]
+pub struct WalkSession {
+    pub seed: u64,
+    pub body_height_m: f64,
+    /// Segment and `segment_from_sensor` of every node, in node order.
+    pub truth: Vec<(Segment, Rotation)>,
+    pub recording: Recording,
+    /// Seconds of walk recorded.
+    pub walk_s: f64,
+    /// The still T-pose after the walk.
+    pub tpose: Capture,
+    /// Every gesture, after the T-pose, for the follow-up of unsure nodes.
+    pub gestures: Vec<Capture>,
+}
+
+/// The resampling rate of recordings, Hz.
+pub const RATE_HZ: f64 = 100.0;
+
+/// Simulates a walk for a subject drawn from `seed` wearing one node on each of `segments`.
+pub fn simulate_walk(
+    seed: u64,
+    segments: &[Segment],
+    cond: &WalkConditions,
+) -> Result<WalkSession, LabError> {
+    let cfg = SimConfig {
+        nodes: segments.len(),
+        segments: segments.to_vec(),
+        seed: Some(seed),
+        noise_deg: cond.noise_deg,
+        drift_deg_per_min: cond.drift_deg_per_min,
+        ..SimConfig::default()
+    };
+    let (body, heading, specs) = draw_session(&cfg, seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x3A1C_0B1D);
+    let performer = Performer::new(
+        body.clone(),
+        heading,
+        Execution::default(),
+        ChaCha8Rng::seed_from_u64(seed.wrapping_mul(17) ^ 3),
+    );
+    let stand_s = rng.random_range(0.8..2.0);
+    performer.push(0.0, Activity::Stand, 0.0, 0.0);
+    let walk_end = match &cond.clip {
+        None => {
+            // Straight legs joined by turns either way, about `walk_s` long at ~1.1 m/s.
+            let mut legs = Vec::new();
+            let mut left = cond.walk_s * 1.1;
+            while left > 0.5 {
+                let len = rng.random_range(2.5..5.0f64).min(left);
+                let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                legs.push((len, sign * rng.random_range(60.0..150.0)));
+                left -= len + 1.5;
+            }
+            let walk = performer.walk_legs(&legs);
+            let d = walk.duration().unwrap_or(cond.walk_s);
+            performer.push(stand_s, walk, 0.0, 0.0);
+            stand_s + d
+        }
+        Some((name, bvh)) => {
+            let clip = Clip::from_bvh(bvh, name, &body).map_err(|e| LabError::Svm {
+                what: format!("clip {name}"),
+                detail: e.to_string(),
+            })?;
+            performer.push(stand_s, Activity::Clip(Arc::new(clip)), 0.6, 0.0);
+            stand_s + cond.walk_s
+        }
+    };
+    // The recording stops with the walk; then the T-pose and (for the lab to pick from) every
+    // gesture, as the prompts would ask for them.
+    let recorded = walk_end.min(stand_s + cond.walk_s + 3.0);
+    let react = rng.random_range(0.5..1.5);
+    let t_tpose = recorded + react;
+    performer.push(t_tpose, performer.hold(Gesture::TPose), 1.0, 0.0);
+    let mut windows = vec![(Gesture::TPose, t_tpose + 1.5)];
+    let mut t = t_tpose + 2.4;
+    for g in flextrack_calib::model::GESTURES {
+        performer.push(t, performer.hold(g), 1.0, 0.0);
+        windows.push((g, t + 1.5));
+        t += 3.0;
+    }
+    let sd = cond.noise_deg.to_radians();
+    let sensor = |rng: &mut ChaCha8Rng, pose: &flextrack_sim::performer::WorldPose, t: f64| {
+        specs
+            .iter()
+            .map(|spec| {
+                let m = &spec.model;
+                let mut v = Vector3::zeros();
+                for c in 0..3 {
+                    let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
+                    v[c] = sd * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                }
+                yaw_rotation(m.drift_rad_per_s * t)
+                    * pose.world_from_segment[m.segment.index()]
+                    * m.segment_from_sensor
+                    * Rotation::from_scaled_axis(v)
+            })
+            .collect::<Vec<Rotation>>()
+    };
+    let n = (recorded * RATE_HZ) as usize;
+    let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(n); specs.len()];
+    for k in 0..n {
+        let t = k as f64 / RATE_HZ;
+        let pose = performer.sample(t);
+        for (i, q) in sensor(&mut rng, &pose, t).into_iter().enumerate() {
+            series[i].push(q);
+        }
+    }
+    let mut captures = Vec::new();
+    for (g, start) in windows {
+        let mut per_node: Vec<Vec<Rotation>> = vec![Vec::new(); specs.len()];
+        for k in 0..8 {
+            let ts = start + 0.4 * k as f64 / 7.0;
+            let pose = performer.sample(ts);
+            for (i, q) in sensor(&mut rng, &pose, ts).into_iter().enumerate() {
+                per_node[i].push(q);
+            }
+        }
+        let means: Vec<Rotation> = per_node.iter().map(|q| mean_rotation(q)).collect();
+        let dev = per_node
+            .iter()
+            .zip(&means)
+            .map(|(q, m)| max_deviation_deg(q, m))
+            .fold(0.0, f64::max);
+        captures.push(Capture {
+            pose: g,
+            world_from_sensor: means,
+            max_deviation_deg: dev,
+        });
+    }
+    let tpose = captures.remove(0);
+    Ok(WalkSession {
+        seed,
+        body_height_m: body.height_m,
+        truth: specs
+            .iter()
+            .map(|s| (s.model.segment, s.model.segment_from_sensor))
+            .collect(),
+        recording: Recording {
+            rate_hz: RATE_HZ,
+            world_from_sensor: series,
+        },
+        walk_s: recorded,
+        tpose,
+        gestures: captures,
+    })
+}
+
+/// Trains the motion model on `sessions` virtual walks drawn from `seed` (training seeds).
+pub fn train_motion(
+    seed: u64,
+    sessions: usize,
+    sure_margin: f64,
+    mut progress: impl FnMut(usize),
+) -> Result<flextrack_calib::motion::MotionModel, LabError> {
+    let segments = Segment::ALL.to_vec();
+    let mut walks = Vec::with_capacity(sessions);
+    for k in 0..sessions {
+        let s = simulate_walk(
+            crate::train::training_seed(seed, k),
+            &segments,
+            &WalkConditions::default(),
+        )?;
+        let a = flextrack_calib::motion::analyse(&s.recording).map_err(|e| LabError::Svm {
+            what: format!("training walk {k}"),
+            detail: e.to_string(),
+        })?;
+        walks.push((a, s.truth.iter().map(|t| t.0).collect()));
+        progress(k + 1);
+    }
+    Ok(flextrack_calib::motion::MotionModel::fit(
+        &walks,
+        seed,
+        sure_margin,
+    ))
+}
+
+/// Bound / unsure / wrong over held-out virtual walks.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct MotionTally {
+    pub condition: String,
+    pub sessions: usize,
+    /// Every node sure from the walk alone.
+    pub bound_by_motion: usize,
+    /// Bound after the gestures that settle the unsure nodes.
+    pub bound_after_gestures: usize,
+    /// Nodes bound from the walk (sure), over all sessions.
+    pub nodes_sure: usize,
+    pub nodes: usize,
+    /// Gestures asked for, over all sessions.
+    pub gestures_asked: usize,
+    /// Sessions where a gesture had to be repeated, or no heading came out (nothing written).
+    pub not_bound: usize,
+    /// Sessions written with at least one node on the wrong segment.
+    pub wrong_bindings_written: usize,
+    /// Nodes the walk was sure of but had wrong (caught or not).
+    pub sure_but_wrong: usize,
+    /// Mean seconds from the start of the walk to the result (walk, T-pose, gestures).
+    pub mean_time_s: f64,
+    pub mean_strapping_deg: f64,
+    pub worst_strapping_deg: f64,
+    /// Why sessions were not bound (first few).
+    pub reasons: Vec<String>,
+}
+
+/// Runs the motion method on `sessions` held-out walks.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_motion(
+    model: &flextrack_calib::motion::MotionModel,
+    pose_model: &flextrack_calib::model::Model,
+    name: &str,
+    cond: &WalkConditions,
+    sessions: usize,
+    seed: u64,
+    segments: &[Segment],
+    mut progress: impl FnMut(usize),
+) -> Result<MotionTally, LabError> {
+    use flextrack_calib::motion::{Settled, analyse, bind, gestures_to_settle, settle};
+    let mut t = MotionTally {
+        condition: name.to_owned(),
+        sessions,
+        ..MotionTally::default()
+    };
+    let (mut strap_sum, mut strap_n, mut time_sum) = (0.0, 0usize, 0.0);
+    for k in 0..sessions {
+        let s = simulate_walk(crate::train::evaluation_seed(seed, k), segments, cond)?;
+        let body = flextrack_shared::body::BodyModel::from_height(s.body_height_m);
+        let a = match analyse(&s.recording) {
+            Ok(a) => a,
+            Err(e) => {
+                t.not_bound += 1;
+                if t.reasons.len() < 8 {
+                    t.reasons.push(format!("session {k}: {e}"));
+                }
+                progress(k + 1);
+                continue;
+            }
+        };
+        let b = bind(model, &a, segments);
+        let gestures = gestures_to_settle(&b);
+        t.nodes += b.len();
+        for r in &b {
+            if r.sure {
+                t.nodes_sure += 1;
+                if r.segment != s.truth[r.node].0 {
+                    t.sure_but_wrong += 1;
+                }
+            }
+        }
+        t.gestures_asked += gestures.len();
+        time_sum += s.walk_s + 1.0 + 1.9 + 3.0 * gestures.len() as f64;
+        match settle(
+            pose_model,
+            &s.recording,
+            &a,
+            &b,
+            &s.tpose,
+            &s.gestures,
+            &body,
+        )? {
+            Settled::Bound { nodes, .. } => {
+                let wrong = nodes.iter().any(|r| r.segment != s.truth[r.node].0);
+                if wrong {
+                    t.wrong_bindings_written += 1;
+                } else if gestures.is_empty() {
+                    t.bound_by_motion += 1;
+                } else {
+                    t.bound_after_gestures += 1;
+                }
+                for r in &nodes {
+                    if r.segment == s.truth[r.node].0 {
+                        let e = r
+                            .segment_from_sensor
+                            .angle_to(&s.truth[r.node].1)
+                            .to_degrees();
+                        strap_sum += e;
+                        strap_n += 1;
+                        t.worst_strapping_deg = t.worst_strapping_deg.max(e);
+                    }
+                }
+            }
+            Settled::Repeat { gesture, reason } => {
+                t.not_bound += 1;
+                if t.reasons.len() < 8 {
+                    t.reasons
+                        .push(format!("session {k}: {gesture} again: {reason}"));
+                }
+            }
+            Settled::NoHeading(why) => {
+                t.not_bound += 1;
+                if t.reasons.len() < 8 {
+                    t.reasons.push(format!("session {k}: {why}"));
+                }
+            }
+        }
+        progress(k + 1);
+    }
+    t.mean_strapping_deg = strap_sum / strap_n.max(1) as f64;
+    t.mean_time_s = time_sum / sessions.max(1) as f64;
+    Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use flextrack_calib::motion::{MotionError, MotionModel, Problem, analyse, bind, problems};
+
+    fn walk(seed: u64) -> WalkSession {
+        simulate_walk(seed, &Segment::ALL, &WalkConditions::default()).unwrap()
+    }
+
+    #[test]
+    fn a_held_out_walk_binds_only_what_is_true() {
+        let model = MotionModel::default_model().unwrap();
+        for seed in [9_001, 9_002] {
+            let s = walk(crate::train::evaluation_seed(seed, 0));
+            let a = analyse(&s.recording).unwrap();
+            assert!(problems(&s.recording, &a).is_empty());
+            let b = bind(&model, &a, &Segment::ALL);
+            let sure: Vec<_> = b.iter().filter(|r| r.sure).collect();
+            assert!(sure.len() >= 15, "{b:?}");
+            for r in sure {
+                assert_eq!(r.segment, s.truth[r.node].0, "{r:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_node_that_does_not_move_is_named() {
+        let mut s = walk(11);
+        let still = s.recording.world_from_sensor[3][0];
+        for q in &mut s.recording.world_from_sensor[3] {
+            *q = still;
+        }
+        let a = analyse(&s.recording).unwrap();
+        assert_eq!(problems(&s.recording, &a), vec![Problem::Still(vec![3])]);
+    }
+
+    #[test]
+    fn two_nodes_on_one_segment_are_named() {
+        let mut s = walk(12);
+        let other = flextrack_shared::pose::rot_x(70.0);
+        let copy: Vec<Rotation> = s.recording.world_from_sensor[4]
+            .iter()
+            .map(|q| q * other)
+            .collect();
+        s.recording.world_from_sensor[9] = copy;
+        let a = analyse(&s.recording).unwrap();
+        assert_eq!(problems(&s.recording, &a), vec![Problem::Together(4, 9)]);
+    }
+
+    #[test]
+    fn a_subject_who_stands_still_is_told_to_walk() {
+        let mut s = walk(13);
+        for node in &mut s.recording.world_from_sensor {
+            let q = node[0];
+            for v in node.iter_mut() {
+                *v = q;
+            }
+        }
+        assert!(matches!(
+            analyse(&s.recording),
+            Err(MotionError::NoWalking(_))
+        ));
+        s.recording
+            .world_from_sensor
+            .iter_mut()
+            .for_each(|n| n.truncate(300));
+        assert!(matches!(
+            analyse(&s.recording),
+            Err(MotionError::TooShort(_))
+        ));
+    }
+}

@@ -1,0 +1,956 @@
+//! Binding from natural motion: which node is on which segment, from a short walk.
+//!
+//! Everything here is computed from quantities that do not depend on how a node is strapped on
+//! or which way the subject faces:
+//! - a node's angular velocity in the world frame (ENU) is its segment's, whatever the
+//!   strapping: `ω_world = R_world_from_sensor · ω_sensor` and the strap is rigid;
+//! - the subject's heading turns it about the vertical only, so the vertical component (the yaw
+//!   rate) and horizontal magnitudes are heading-free;
+//! - the angle of one node's orientation relative to another's, measured from its mean, is the
+//!   same for any strapping of either (`S_j⁻¹ X̄⁻¹ X(t) S_j` has the angle of `X̄⁻¹ X(t)`).
+
+use flextrack_shared::math::{Rotation, rotation_vector};
+use nalgebra::Vector3;
+
+/// Orientations of every node, resampled on one clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    pub rate_hz: f64,
+    /// `world_from_sensor` of every node (wire order w, x, y, z; world ENU), one per tick, all
+    /// of the same length.
+    pub world_from_sensor: Vec<Vec<Rotation>>,
+}
+
+impl Recording {
+    pub fn nodes(&self) -> usize {
+        self.world_from_sensor.len()
+    }
+
+    pub fn ticks(&self) -> usize {
+        self.world_from_sensor
+            .iter()
+            .map(Vec::len)
+            .min()
+            .unwrap_or(0)
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        self.ticks() as f64 / self.rate_hz
+    }
+}
+
+/// World-frame angular velocity of every node at every tick (rad/s), with the rotation that all
+/// nodes share about the vertical (the subject turning) taken out.
+pub fn body_rates(rec: &Recording) -> Vec<Vec<Vector3<f64>>> {
+    let n = rec.ticks();
+    let mut rates: Vec<Vec<Vector3<f64>>> = rec
+        .world_from_sensor
+        .iter()
+        .map(|q| {
+            (0..n.saturating_sub(1))
+                .map(|t| rotation_vector(&(q[t + 1] * q[t].inverse())) * rec.rate_hz)
+                .collect()
+        })
+        .collect();
+    let m = n.saturating_sub(1);
+    if rates.is_empty() || m == 0 {
+        return rates;
+    }
+    // The shared turn: median yaw rate over nodes, smoothed over 0.6 s.
+    let mut turn: Vec<f64> = (0..m)
+        .map(|t| {
+            let mut z: Vec<f64> = rates.iter().map(|r| r[t].z).collect();
+            z.sort_by(f64::total_cmp);
+            z[z.len() / 2]
+        })
+        .collect();
+    let half = ((0.3 * rec.rate_hz) as usize).max(1);
+    turn = moving_average(&turn, half);
+    for r in &mut rates {
+        for (w, c) in r.iter_mut().zip(&turn) {
+            w.z -= c;
+        }
+    }
+    rates
+}
+
+/// Centred moving average over `2 half + 1` samples (shorter at the ends).
+pub fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
+    let mut prefix = Vec::with_capacity(x.len() + 1);
+    prefix.push(0.0);
+    for v in x {
+        prefix.push(prefix.last().copied().unwrap_or(0.0) + v);
+    }
+    (0..x.len())
+        .map(|i| {
+            let a = i.saturating_sub(half);
+            let b = (i + half + 1).min(x.len());
+            (prefix[b] - prefix[a]) / (b - a) as f64
+        })
+        .collect()
+}
+
+/// Root mean square.
+pub fn rms(x: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for v in x {
+        s += v * v;
+        n += 1;
+    }
+    if n == 0 { 0.0 } else { (s / n as f64).sqrt() }
+}
+
+/// Pearson correlation of two equally long series (0 when either is constant).
+pub fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    if n < 2 {
+        return 0.0;
+    }
+    let ma = a[..n].iter().sum::<f64>() / n as f64;
+    let mb = b[..n].iter().sum::<f64>() / n as f64;
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for k in 0..n {
+        let (x, y) = (a[k] - ma, b[k] - mb);
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    if saa < 1e-18 || sbb < 1e-18 {
+        0.0
+    } else {
+        sab / (saa * sbb).sqrt()
+    }
+}
+
+/// RMS angle (radians) of node `j`'s orientation relative to node `i`'s, from its mean: how
+/// much the two move against each other, whatever their strapping.
+pub fn relative_motion(a: &[Rotation], b: &[Rotation]) -> f64 {
+    let rel: Vec<Rotation> = a.iter().zip(b).map(|(x, y)| x.inverse() * y).collect();
+    let mean = crate::features::mean_rotation(&rel);
+    rms(rel.iter().map(|r| r.angle_to(&mean)))
+}
+
+/// RMS angle (radians) of a node's vertical, seen from the node, from its mean direction: how
+/// far the segment tilts about.
+pub fn tilt_spread(q: &[Rotation]) -> f64 {
+    let ups: Vec<Vector3<f64>> = q.iter().map(|r| r.inverse() * Vector3::z()).collect();
+    let mean = ups.iter().sum::<Vector3<f64>>();
+    if mean.norm() < 1e-9 {
+        return std::f64::consts::FRAC_PI_2;
+    }
+    let mean = mean.normalize();
+    rms(ups.iter().map(|u| u.dot(&mean).clamp(-1.0, 1.0).acos()))
+}
+
+use flextrack_shared::body::{SEGMENT_COUNT, Segment};
+use serde::{Deserialize, Serialize};
+
+/// Per-node features (see [`Analysis`]).
+pub const UNARY: usize = 7;
+/// Per-pair features (see [`Analysis`]).
+pub const PAIR: usize = 3;
+
+/// What the binding reads from a walk.
+///
+/// Per node (`unary`):
+/// 0. ln RMS sagittal rate (deg/s): rotation about the body's lateral axis;
+/// 1. ln RMS roll rate (about the walking direction);
+/// 2. ln RMS yaw rate (about the vertical, the shared turn removed);
+/// 3. ln RMS tilt (the vertical seen from the node, degrees from its mean);
+/// 4. correlation of the sagittal swing angle with the roll rate: the one feature that changes
+///    sign between the left and the right limb (a mirror image keeps sagittal rotations and
+///    reverses roll and yaw), and needs no sign for the lateral axis (flipping it flips both);
+/// 5. ln of the power of the node's speed at twice the stride frequency over that at the stride
+///    frequency (arms swing through their fastest twice per stride, legs once);
+/// 6. ln of the node's sagittal RMS over the largest of all nodes.
+///
+/// Per pair (`pair[i][j]`, symmetric):
+/// 0. ln RMS relative rotation (degrees, from its mean): neighbours move little against
+///    each other;
+/// 1. cosine of the phase difference of their sagittal swings at the stride frequency;
+/// 2. correlation of their speeds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Analysis {
+    pub stride_hz: f64,
+    pub unary: Vec<[f64; UNARY]>,
+    pub pair: Vec<Vec<[f64; PAIR]>>,
+    /// RMS angular rate of every node (deg/s), the shared turn removed.
+    pub rate_dps: Vec<f64>,
+    /// The body's lateral axis (a unit horizontal vector, right or left: sign by continuity)
+    /// at every rate tick, and how strongly the limbs swing about it then.
+    pub lateral: Vec<Vector3<f64>>,
+    /// Sagittal swing angle (high-passed, radians) of every node at every rate tick, about
+    /// [`Analysis::lateral`].
+    pub swing: Vec<Vec<f64>>,
+    /// Sagittal rate (rad/s, about [`Analysis::lateral`]) of every node at every rate tick.
+    pub sagittal: Vec<Vec<f64>>,
+    /// Recording ticks per second.
+    pub rate_hz: f64,
+    /// Ticks of the recording the rates span (`rate tick k` is between ticks `k` and `k + 2h`).
+    pub half_baseline: usize,
+}
+
+/// Why a recording cannot be analysed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MotionError {
+    #[error("the recording is {0:.1} s long; at least 6 s of walking are needed")]
+    TooShort(f64),
+    #[error(
+        "no walking in the recording (the fastest node turned {0:.0} deg/s on average): walk for 10-20 s, arms swinging, with a few turns"
+    )]
+    NoWalking(f64),
+}
+
+/// Rate ticks per second are the recording's; the rate at tick `k` is from `k` to `k + 2h`.
+fn rates_with_baseline(rec: &Recording, h: usize) -> Vec<Vec<Vector3<f64>>> {
+    let n = rec.ticks();
+    let dt = 2.0 * h as f64 / rec.rate_hz;
+    rec.world_from_sensor
+        .iter()
+        .map(|q| {
+            (0..n.saturating_sub(2 * h))
+                .map(|t| rotation_vector(&(q[t + 2 * h] * q[t].inverse())) / dt)
+                .collect()
+        })
+        .collect()
+}
+
+fn goertzel_power(x: &[f64], rate_hz: f64, f: f64) -> f64 {
+    let (mut re, mut im) = (0.0, 0.0);
+    for (k, v) in x.iter().enumerate() {
+        let ph = std::f64::consts::TAU * f * k as f64 / rate_hz;
+        re += v * ph.cos();
+        im -= v * ph.sin();
+    }
+    (re * re + im * im) / (x.len().max(1) as f64).powi(2)
+}
+
+fn phasor(x: &[f64], rate_hz: f64, f: f64) -> (f64, f64) {
+    let (mut re, mut im) = (0.0, 0.0);
+    for (k, v) in x.iter().enumerate() {
+        let ph = std::f64::consts::TAU * f * k as f64 / rate_hz;
+        re += v * ph.cos();
+        im -= v * ph.sin();
+    }
+    (re, im)
+}
+
+fn high_pass(x: &[f64], half: usize) -> Vec<f64> {
+    let m = moving_average(x, half);
+    x.iter().zip(m).map(|(a, b)| a - b).collect()
+}
+
+/// Reads the features of a walk.
+pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
+    let rate = rec.rate_hz;
+    if rec.duration_s() < 6.0 {
+        return Err(MotionError::TooShort(rec.duration_s()));
+    }
+    let h = ((0.02 * rate).round() as usize).max(1);
+    let mut rates = rates_with_baseline(rec, h);
+    let m = rates.first().map_or(0, Vec::len);
+    let nodes = rates.len();
+    // The shared turn (median yaw rate, smoothed) out.
+    let turn: Vec<f64> = (0..m)
+        .map(|t| {
+            let mut z: Vec<f64> = rates.iter().map(|r| r[t].z).collect();
+            z.sort_by(f64::total_cmp);
+            z[z.len() / 2]
+        })
+        .collect();
+    let turn = moving_average(&turn, ((0.3 * rate) as usize).max(1));
+    for r in &mut rates {
+        for (w, c) in r.iter_mut().zip(&turn) {
+            w.z -= c;
+        }
+    }
+    let rate_dps: Vec<f64> = rates
+        .iter()
+        .map(|r| rms(r.iter().map(|w| w.norm())).to_degrees())
+        .collect();
+    let fastest = rate_dps.iter().copied().fold(0.0, f64::max);
+    if fastest < 25.0 {
+        return Err(MotionError::NoWalking(fastest));
+    }
+    // The lateral axis: the main axis of all nodes' horizontal rates over a second around each
+    // tick, its sign kept by continuity (held where nothing swings).
+    let (mut cxx, mut cyy, mut cxy) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+    for r in &rates {
+        for t in 0..m {
+            cxx[t] += r[t].x * r[t].x;
+            cyy[t] += r[t].y * r[t].y;
+            cxy[t] += r[t].x * r[t].y;
+        }
+    }
+    let win = ((0.5 * rate) as usize).max(1);
+    let (cxx, cyy, cxy) = (
+        moving_average(&cxx, win),
+        moving_average(&cyy, win),
+        moving_average(&cxy, win),
+    );
+    let mut lateral = Vec::with_capacity(m);
+    let mut prev: Option<Vector3<f64>> = None;
+    for t in 0..m {
+        let a = 0.5 * (2.0 * cxy[t]).atan2(cxx[t] - cyy[t]);
+        let mut v = Vector3::new(a.cos(), a.sin(), 0.0);
+        let strength = cxx[t] + cyy[t];
+        let aniso =
+            ((cxx[t] - cyy[t]).powi(2) + 4.0 * cxy[t] * cxy[t]).sqrt() / strength.max(1e-12);
+        match prev {
+            Some(p) if aniso < 0.3 => v = p,
+            Some(p) if v.dot(&p) < 0.0 => v = -v,
+            _ => {}
+        }
+        prev = Some(v);
+        lateral.push(v);
+    }
+    // Swing, roll and yaw of every node.
+    let dt = 1.0 / rate;
+    let hp = ((1.0 * rate) as usize).max(1);
+    let mut swing = Vec::with_capacity(nodes);
+    let mut roll = Vec::with_capacity(nodes);
+    let mut sag = Vec::with_capacity(nodes);
+    let mut speed = Vec::with_capacity(nodes);
+    for r in &rates {
+        let s: Vec<f64> = r.iter().zip(&lateral).map(|(w, l)| w.dot(l)).collect();
+        let ro: Vec<f64> = r
+            .iter()
+            .zip(&lateral)
+            .map(|(w, l)| w.dot(&Vector3::z().cross(l)))
+            .collect();
+        let mut acc = 0.0;
+        let theta: Vec<f64> = s
+            .iter()
+            .map(|v| {
+                acc += v * dt;
+                acc
+            })
+            .collect();
+        swing.push(high_pass(&theta, hp));
+        roll.push(ro);
+        sag.push(s);
+        speed.push(r.iter().map(|w| w.norm()).collect::<Vec<f64>>());
+    }
+    // Stride frequency: where the summed swing power peaks, 0.5-1.5 Hz.
+    let mut stride_hz = 0.9;
+    let mut best = -1.0;
+    let mut f = 0.5;
+    while f <= 1.5 {
+        let p: f64 = swing.iter().map(|x| goertzel_power(x, rate, f)).sum();
+        if p > best {
+            best = p;
+            stride_hz = f;
+        }
+        f += 0.01;
+    }
+    let sag_rms: Vec<f64> = sag
+        .iter()
+        .map(|s| rms(s.iter().copied()).to_degrees())
+        .collect();
+    let max_sag = sag_rms.iter().copied().fold(1e-9, f64::max);
+    let phasors: Vec<(f64, f64)> = swing.iter().map(|x| phasor(x, rate, stride_hz)).collect();
+    let unary: Vec<[f64; UNARY]> = (0..nodes)
+        .map(|i| {
+            let q = &rec.world_from_sensor[i];
+            let sp = &speed[i];
+            let mean_sp = sp.iter().sum::<f64>() / sp.len().max(1) as f64;
+            let sp0: Vec<f64> = sp.iter().map(|v| v - mean_sp).collect();
+            let p1 = goertzel_power(&sp0, rate, stride_hz);
+            let p2 = goertzel_power(&sp0, rate, 2.0 * stride_hz);
+            [
+                (sag_rms[i] + 1.0).ln(),
+                (rms(roll[i].iter().copied()).to_degrees() + 1.0).ln(),
+                (rms(rates[i].iter().map(|w| w.z)).to_degrees() + 1.0).ln(),
+                (tilt_spread(q).to_degrees() + 0.5).ln(),
+                correlation(&swing[i], &roll[i]),
+                ((p2 + 1e-6) / (p1 + 1e-6)).ln(),
+                ((sag_rms[i] + 0.5) / max_sag).ln(),
+            ]
+        })
+        .collect();
+    let mut pair = vec![vec![[0.0; PAIR]; nodes]; nodes];
+    for i in 0..nodes {
+        for j in i + 1..nodes {
+            let rel = relative_motion(&rec.world_from_sensor[i], &rec.world_from_sensor[j]);
+            let (a, b) = (phasors[i], phasors[j]);
+            let na = (a.0 * a.0 + a.1 * a.1).sqrt();
+            let nb = (b.0 * b.0 + b.1 * b.1).sqrt();
+            let cos = if na * nb > 1e-12 {
+                (a.0 * b.0 + a.1 * b.1) / (na * nb)
+            } else {
+                0.0
+            };
+            let e = [
+                (rel.to_degrees() + 0.2).ln(),
+                cos,
+                correlation(&speed[i], &speed[j]),
+            ];
+            pair[i][j] = e;
+            pair[j][i] = e;
+        }
+    }
+    Ok(Analysis {
+        stride_hz,
+        unary,
+        pair,
+        rate_dps,
+        lateral,
+        swing,
+        sagittal: sag,
+        rate_hz: rate,
+        half_baseline: h,
+    })
+}
+
+/// A feature's distribution for one class: a Student-t (ν = 4) per feature, so that one odd
+/// feature costs a bounded amount instead of overruling the rest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Dist {
+    pub mean: Vec<f64>,
+    pub sd: Vec<f64>,
+}
+
+const NU: f64 = 4.0;
+
+impl Dist {
+    pub fn fit(samples: &[Vec<f64>], floor: &[f64]) -> Dist {
+        let k = floor.len();
+        let n = samples.len().max(1) as f64;
+        let mut mean = vec![0.0; k];
+        for s in samples {
+            for d in 0..k {
+                mean[d] += s[d] / n;
+            }
+        }
+        let mut sd = vec![0.0; k];
+        for s in samples {
+            for d in 0..k {
+                sd[d] += (s[d] - mean[d]).powi(2) / n;
+            }
+        }
+        for d in 0..k {
+            sd[d] = sd[d].sqrt().max(floor[d]);
+        }
+        Dist { mean, sd }
+    }
+
+    pub fn log_likelihood(&self, x: &[f64]) -> f64 {
+        let mut l = 0.0;
+        for ((v, m), s) in x.iter().zip(&self.mean).zip(&self.sd) {
+            let z = (v - m) / s;
+            l += -0.5 * (NU + 1.0) * (1.0 + z * z / NU).ln() - s.ln();
+        }
+        l
+    }
+}
+
+/// The motion model: what each segment's node and each pair of segments' nodes look like in a
+/// walk, learned from virtual subjects (`flextrack-calib-lab train-motion`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MotionModel {
+    pub format: String,
+    pub id: String,
+    pub seed: u64,
+    pub sessions: usize,
+    /// A node is bound only when every other binding of it (a swap with any node, or the
+    /// mirror image of its side) scores at least this much (log-likelihood) worse.
+    pub sure_margin: f64,
+    /// The lowest score per node of a training walk's true binding: a walk whose best binding
+    /// scores below this (less [`OOD_SLACK`]) does not look like the walks the model knows,
+    /// and nothing of it is trusted.
+    pub lowest_training_score: f64,
+    /// Per segment, in id order.
+    pub unary: Vec<Dist>,
+    /// Per pair of segments `a < b`, at `a * 17 + b`.
+    pub pair: Vec<Option<Dist>>,
+}
+
+/// How far below [`MotionModel::lowest_training_score`] (per node) a walk may score.
+pub const OOD_SLACK: f64 = 1.0;
+
+pub const MOTION_MODEL_FORMAT: &str = "flextrack-calib-motion-model/1";
+
+/// The motion model shipped with the tool.
+pub const DEFAULT_MOTION_MODEL_JSON: &str = include_str!("../models/motion.json");
+
+const UNARY_FLOOR: [f64; UNARY] = [0.08, 0.08, 0.08, 0.08, 0.08, 0.25, 0.08];
+const PAIR_FLOOR: [f64; PAIR] = [0.08, 0.1, 0.06];
+
+impl MotionModel {
+    pub fn default_model() -> Result<MotionModel, serde_json::Error> {
+        serde_json::from_str(DEFAULT_MOTION_MODEL_JSON)
+    }
+
+    /// Fits the model to analysed walks with their true segments (node order).
+    pub fn fit(walks: &[(Analysis, Vec<Segment>)], seed: u64, sure_margin: f64) -> MotionModel {
+        let mut u: Vec<Vec<Vec<f64>>> = vec![Vec::new(); SEGMENT_COUNT];
+        let mut p: Vec<Vec<Vec<f64>>> = vec![Vec::new(); SEGMENT_COUNT * SEGMENT_COUNT];
+        for (a, segs) in walks {
+            for (i, s) in segs.iter().enumerate() {
+                u[s.index()].push(a.unary[i].to_vec());
+                for (j, t) in segs.iter().enumerate() {
+                    if s.index() < t.index() {
+                        p[s.index() * SEGMENT_COUNT + t.index()].push(a.pair[i][j].to_vec());
+                    }
+                }
+            }
+        }
+        let mut m = MotionModel {
+            format: MOTION_MODEL_FORMAT.to_owned(),
+            id: format!("motion-seed{seed}-n{}", walks.len()),
+            seed,
+            sessions: walks.len(),
+            sure_margin,
+            lowest_training_score: f64::NEG_INFINITY,
+            unary: u.iter().map(|x| Dist::fit(x, &UNARY_FLOOR)).collect(),
+            pair: p
+                .iter()
+                .map(|x| (x.len() >= 3).then(|| Dist::fit(x, &PAIR_FLOOR)))
+                .collect(),
+        };
+        m.lowest_training_score = walks
+            .iter()
+            .map(|(a, segs)| m.score(a, segs) / segs.len().max(1) as f64)
+            .fold(f64::INFINITY, f64::min);
+        m
+    }
+
+    fn pair_dist(&self, a: Segment, b: Segment) -> Option<&Dist> {
+        let (a, b) = if a.index() < b.index() {
+            (a, b)
+        } else {
+            (b, a)
+        };
+        self.pair
+            .get(a.index() * SEGMENT_COUNT + b.index())
+            .and_then(Option::as_ref)
+    }
+
+    /// Log-likelihood of binding node `i` to `segs[i]` for every node.
+    pub fn score(&self, a: &Analysis, segs: &[Segment]) -> f64 {
+        let mut s = 0.0;
+        for (i, seg) in segs.iter().enumerate() {
+            s += self.unary[seg.index()].log_likelihood(&a.unary[i]);
+            for (j, t) in segs.iter().enumerate().skip(i + 1) {
+                if let Some(d) = self.pair_dist(*seg, *t) {
+                    s += d.log_likelihood(&a.pair[i][j]);
+                }
+            }
+        }
+        s
+    }
+}
+
+/// One node's binding from motion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotionBinding {
+    pub node: usize,
+    pub segment: Segment,
+    /// How much worse (log-likelihood) the best other binding of this node scores.
+    pub margin: f64,
+    /// The segment that other binding would give it.
+    pub rival: Option<Segment>,
+    pub sure: bool,
+}
+
+/// The moves tried against a binding: the mirror image of every lateral node, of the arms
+/// (with their shoulders) only, of the legs only.
+fn mirror_groups(declared: &[Segment]) -> Vec<Vec<Segment>> {
+    use Segment::*;
+    let arms = [
+        LeftShoulder,
+        LeftUpperArm,
+        LeftForearm,
+        LeftHand,
+        RightShoulder,
+        RightUpperArm,
+        RightForearm,
+        RightHand,
+    ];
+    let legs = [
+        LeftUpperLeg,
+        LeftLowerLeg,
+        LeftFoot,
+        RightUpperLeg,
+        RightLowerLeg,
+        RightFoot,
+    ];
+    let all: Vec<Segment> = arms.iter().chain(&legs).copied().collect();
+    let mut groups = vec![all, arms.to_vec(), legs.to_vec()];
+    for g in &mut groups {
+        g.retain(|s| declared.contains(s) && declared.contains(&s.mirror()));
+    }
+    groups.retain(|g| !g.is_empty());
+    groups
+}
+
+fn mirrored(segs: &[Segment], group: &[Segment]) -> Vec<Segment> {
+    segs.iter()
+        .map(|s| if group.contains(s) { s.mirror() } else { *s })
+        .collect()
+}
+
+/// The most likely binding of nodes to `declared` (one node each, node order as analysed), with
+/// every node's margin against its best rival binding.
+pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<MotionBinding> {
+    let n = a.unary.len().min(declared.len());
+    // Start: the best one-to-one match on the per-node terms alone.
+    let weights = pathfinding::matrix::Matrix::from_fn(n, n, |(i, j)| {
+        (model.unary[declared[j].index()]
+            .log_likelihood(&a.unary[i])
+            .clamp(-1e6, 1e6)
+            * 1e3)
+            .round() as i64
+    });
+    let (_, start) = pathfinding::kuhn_munkres::kuhn_munkres(&weights);
+    let mut segs: Vec<Segment> = start.iter().map(|&j| declared[j]).collect();
+    let groups = mirror_groups(declared);
+    // Climb: swaps of two nodes and mirror images, while any improves.
+    let mut best = model.score(a, &segs);
+    for _ in 0..200 {
+        let mut improved = false;
+        for i in 0..n {
+            for j in i + 1..n {
+                segs.swap(i, j);
+                let s = model.score(a, &segs);
+                if s > best + 1e-9 {
+                    best = s;
+                    improved = true;
+                } else {
+                    segs.swap(i, j);
+                }
+            }
+        }
+        for g in &groups {
+            let m = mirrored(&segs, g);
+            let s = model.score(a, &m);
+            if s > best + 1e-9 {
+                best = s;
+                segs = m;
+                improved = true;
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    // Margins: the best rival of every node.
+    let mut margin = vec![(f64::INFINITY, None); n];
+    for i in 0..n {
+        for j in i + 1..n {
+            let mut alt = segs.clone();
+            alt.swap(i, j);
+            let d = best - model.score(a, &alt);
+            if d < margin[i].0 {
+                margin[i] = (d, Some(segs[j]));
+            }
+            if d < margin[j].0 {
+                margin[j] = (d, Some(segs[i]));
+            }
+        }
+    }
+    for g in &groups {
+        let alt = mirrored(&segs, g);
+        let d = best - model.score(a, &alt);
+        for i in 0..n {
+            if g.contains(&segs[i]) && d < margin[i].0 {
+                margin[i] = (d, Some(segs[i].mirror()));
+            }
+        }
+    }
+    // A walk unlike the training walks (another activity, a strange gait): trust nothing.
+    let familiar = best / n.max(1) as f64 >= model.lowest_training_score - OOD_SLACK;
+    (0..n)
+        .map(|i| MotionBinding {
+            node: i,
+            segment: segs[i],
+            margin: margin[i].0,
+            rival: margin[i].1,
+            sure: familiar && margin[i].0 >= model.sure_margin,
+        })
+        .collect()
+}
+
+/// Something in a walk that rules binding out; each names the nodes concerned (node indices
+/// in recording order).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Problem {
+    /// These nodes hardly moved while others walked: not worn, or worn on something still.
+    Still(Vec<usize>),
+    /// These two nodes moved as one: both on one segment.
+    Together(usize, usize),
+}
+
+/// Nodes that cannot be bound from this walk.
+pub fn problems(rec: &Recording, a: &Analysis) -> Vec<Problem> {
+    let mut out = Vec::new();
+    // Still: the orientation hardly strays from its mean (a worn node turns with the subject
+    // and sways with every step).
+    let still: Vec<usize> = (0..rec.nodes())
+        .filter(|&i| {
+            let q = &rec.world_from_sensor[i];
+            let mean = crate::features::mean_rotation(q);
+            rms(q.iter().map(|r| r.angle_to(&mean))).to_degrees() < 1.0
+        })
+        .collect();
+    if !still.is_empty() {
+        out.push(Problem::Still(still.clone()));
+    }
+    let n = rec.nodes();
+    for i in 0..n {
+        for j in i + 1..n {
+            if still.contains(&i) || still.contains(&j) {
+                continue;
+            }
+            // ln(deg + 0.2): below ~0.4 deg RMS the two are strapped to one rigid body.
+            if a.pair[i][j][0] < (0.4f64 + 0.2).ln() {
+                out.push(Problem::Together(i, j));
+            }
+        }
+    }
+    out
+}
+
+/// +1 when [`Analysis::lateral`] points to the subject's right, -1 when to the left, from the
+/// knees: a knee bends one way only, so its angle (thigh swing minus shank swing, about the
+/// right-pointing axis) rests near straight and peaks in flexion: its skew is positive. `None`
+/// without a bound thigh and shank on one side.
+pub fn lateral_sign(a: &Analysis, segs: &[Segment]) -> Option<f64> {
+    use Segment::*;
+    let node = |s: Segment| segs.iter().position(|x| *x == s);
+    let dt = 1.0 / a.rate_hz;
+    let mut total = 0.0;
+    let mut any = false;
+    for (thigh, shank) in [(LeftUpperLeg, LeftLowerLeg), (RightUpperLeg, RightLowerLeg)] {
+        if let (Some(t), Some(s)) = (node(thigh), node(shank)) {
+            // The knee angle: the integral of the relative sagittal rate, its trend removed
+            // (not high-passed: that would bend the shape the skew reads).
+            let mut acc = 0.0;
+            let k: Vec<f64> = a.sagittal[t]
+                .iter()
+                .zip(&a.sagittal[s])
+                .map(|(x, y)| {
+                    acc += (x - y) * dt;
+                    acc
+                })
+                .collect();
+            total += quantile_skew(&detrend(&k));
+            any = true;
+        }
+    }
+    (any && total.abs() > 0.02).then(|| total.signum())
+}
+
+/// Removes the least-squares line.
+fn detrend(y: &[f64]) -> Vec<f64> {
+    let n = y.len() as f64;
+    if y.len() < 2 {
+        return y.to_vec();
+    }
+    let mx = (n - 1.0) / 2.0;
+    let my = y.iter().sum::<f64>() / n;
+    let sxy: f64 = y
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (i as f64 - mx) * (v - my))
+        .sum();
+    let sxx: f64 = (0..y.len()).map(|i| (i as f64 - mx).powi(2)).sum();
+    let b = sxy / sxx;
+    y.iter()
+        .enumerate()
+        .map(|(i, v)| v - my - b * (i as f64 - mx))
+        .collect()
+}
+
+/// Quantile skewness ((p90 - p50) - (p50 - p10)) / (p90 - p10): positive when the long tail is
+/// on the high side, whatever the outliers.
+fn quantile_skew(x: &[f64]) -> f64 {
+    let mut v = x.to_vec();
+    v.sort_by(f64::total_cmp);
+    if v.len() < 10 {
+        return 0.0;
+    }
+    let q = |p: f64| v[((v.len() - 1) as f64 * p) as usize];
+    let (lo, mid, hi) = (q(0.1), q(0.5), q(0.9));
+    if hi - lo < 1e-12 {
+        return 0.0;
+    }
+    ((hi - mid) - (mid - lo)) / (hi - lo)
+}
+
+/// The subject's heading in a still T-pose (radians, counter-clockwise from north) from the walk
+/// and the T-pose: each bound leg node's lateral (knee or ankle) axis, as the node saw it while
+/// walking, is the segment's x axis, which in the T-pose points to the subject's right.
+/// Returns the heading and the spread (radians, RMS) of the nodes' estimates.
+pub fn heading_from_walk(
+    rec: &Recording,
+    a: &Analysis,
+    segs: &[Segment],
+    tpose_world_from_sensor: &[Rotation],
+) -> Option<(f64, f64)> {
+    use Segment::*;
+    let sign = lateral_sign(a, segs)?;
+    let h = a.half_baseline;
+    let mut est = Vec::new();
+    for (i, s) in segs.iter().enumerate() {
+        if !matches!(
+            s,
+            LeftUpperLeg | LeftLowerLeg | LeftFoot | RightUpperLeg | RightLowerLeg | RightFoot
+        ) {
+            continue;
+        }
+        let mut v = Vector3::zeros();
+        for (k, lat) in a.lateral.iter().enumerate() {
+            let q = rec.world_from_sensor[i].get(k + h)?;
+            // Weighted by how much the node swings about the axis then.
+            let w = if k + 1 < a.swing[i].len() {
+                (a.swing[i][k + 1] - a.swing[i][k]).abs()
+            } else {
+                0.0
+            };
+            v += q.inverse() * (lat * sign) * w;
+        }
+        if v.norm() < 1e-9 {
+            continue;
+        }
+        let right = tpose_world_from_sensor.get(i)? * v.normalize();
+        est.push(right.y.atan2(right.x));
+    }
+    if est.is_empty() {
+        return None;
+    }
+    let (sx, sy) = est
+        .iter()
+        .fold((0.0, 0.0), |(x, y), e| (x + e.cos(), y + e.sin()));
+    let mean = sy.atan2(sx);
+    let spread = rms(est.iter().map(|e| {
+        let d = e - mean;
+        (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+    }));
+    Some((mean, spread))
+}
+
+/// After the walk: the follow-up that settles unsure nodes, then strapping and heading from the
+/// T-pose.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Settled {
+    /// Every node bound. `from_motion[i]`: node i was sure from the walk alone.
+    Bound {
+        nodes: Vec<crate::classify::NodeResult>,
+        heading: f64,
+        from_motion: Vec<bool>,
+    },
+    /// A gesture must be done (again) to settle the unsure nodes.
+    Repeat {
+        gesture: flextrack_shared::pose::Gesture,
+        reason: String,
+    },
+    /// No heading from the walk (the legs' swing axes disagree in the T-pose): the strapping
+    /// cannot be trusted.
+    NoHeading(String),
+}
+
+/// The gestures that settle the unsure nodes of `bindings` (empty when all are sure).
+pub fn gestures_to_settle(bindings: &[MotionBinding]) -> Vec<flextrack_shared::pose::Gesture> {
+    let unsure: Vec<Segment> = bindings
+        .iter()
+        .filter(|b| !b.sure)
+        .map(|b| b.segment)
+        .collect();
+    if unsure.is_empty() {
+        return Vec::new();
+    }
+    crate::model::gestures_for(&unsure)
+}
+
+/// Settles the binding: unsure nodes by the pose model on the gestures captured (only those
+/// nodes, only among their segments), then every node's strapping from the T-pose and the
+/// heading from the walk.
+#[allow(clippy::too_many_arguments)]
+pub fn settle(
+    pose_model: &crate::model::Model,
+    rec: &Recording,
+    a: &Analysis,
+    bindings: &[MotionBinding],
+    tpose: &crate::features::Capture,
+    captures: &[crate::features::Capture],
+    body: &flextrack_shared::body::BodyModel,
+) -> Result<Settled, crate::classify::ClassifyError> {
+    use crate::classify::{NodeResult, Outcome, classify};
+    use crate::features::Capture;
+    let mut segs: Vec<Segment> = bindings.iter().map(|b| b.segment).collect();
+    let unsure: Vec<usize> = bindings
+        .iter()
+        .filter(|b| !b.sure)
+        .map(|b| b.node)
+        .collect();
+    let mut pose_heading = None;
+    if !unsure.is_empty() {
+        let useg: Vec<Segment> = unsure.iter().map(|&i| segs[i]).collect();
+        let gestures = crate::model::gestures_for(&useg);
+        let sub = |c: &Capture| Capture {
+            pose: c.pose,
+            world_from_sensor: unsure.iter().map(|&i| c.world_from_sensor[i]).collect(),
+            max_deviation_deg: c.max_deviation_deg,
+        };
+        let sub_captures: Vec<Capture> = captures.iter().map(sub).collect();
+        match classify(
+            pose_model,
+            &useg,
+            &sub(tpose),
+            &sub_captures,
+            &gestures,
+            body,
+        )? {
+            Outcome::Repeat {
+                gesture, reason, ..
+            } => {
+                // The pose classifier numbers the nodes it saw; name them as the walk did.
+                return Ok(Settled::Repeat { gesture, reason });
+            }
+            Outcome::Bound { nodes, heading, .. } => {
+                for r in nodes {
+                    segs[unsure[r.node]] = r.segment;
+                }
+                // The gestures' heading when they judged most nodes (a walk the model found
+                // unfamiliar gives no trustworthy direction either).
+                if 2 * unsure.len() >= segs.len() {
+                    pose_heading = Some(heading);
+                }
+            }
+        }
+    }
+    let walk_heading = match pose_heading {
+        Some(h) => Some((h, 0.0)),
+        None => heading_from_walk(rec, a, &segs, &tpose.world_from_sensor),
+    };
+    let Some((heading, spread)) = walk_heading else {
+        return Ok(Settled::NoHeading(
+            "no thigh and shank of one leg were bound, or the knees did not bend: the walk gives no direction".into(),
+        ));
+    };
+    if spread > 20f64.to_radians() {
+        return Ok(Settled::NoHeading(format!(
+            "the legs disagree by {:.0} deg about which way the subject faces in the T-pose: stand still, facing ahead, feet together",
+            spread.to_degrees()
+        )));
+    }
+    let undo = flextrack_shared::math::yaw_rotation(-heading);
+    let nodes = segs
+        .iter()
+        .enumerate()
+        .map(|(i, s)| NodeResult {
+            node: i,
+            segment: *s,
+            margin: bindings[i].margin,
+            limited_by: None,
+            segment_from_sensor: undo * tpose.world_from_sensor[i],
+            alpha: heading,
+        })
+        .collect();
+    Ok(Settled::Bound {
+        nodes,
+        heading,
+        from_motion: bindings.iter().map(|b| b.sure).collect(),
+    })
+}
