@@ -10,7 +10,7 @@
 //!    T-pose (the nodes share the ENU world), found by matching the horizontal part of every
 //!    measured transform's rotation vector to the nominal gesture's, pooled over all nodes.
 
-use crate::features::{Capture, compensated_transforms, horizontal};
+use crate::features::{Capture, compensated_transforms, compensated_with, horizontal};
 use crate::model::Model;
 use flextrack_shared::body::{BodyModel, Segment};
 use flextrack_shared::math::{Feature, Rotation, yaw_rotation};
@@ -72,6 +72,21 @@ pub fn classify(
     gestures: &[Gesture],
     body: &BodyModel,
 ) -> Result<Outcome, ClassifyError> {
+    classify_with_turns(model, declared, tpose, captures, gestures, body, None)
+}
+
+/// [`classify`] with the subject's turn between the T-pose and each gesture given (radians, in
+/// `gestures` order) instead of estimated from these nodes: for classifying a few nodes, none
+/// of which may stand still in the gestures, with the turn found from all of them.
+pub fn classify_with_turns(
+    model: &Model,
+    declared: &[Segment],
+    tpose: &Capture,
+    captures: &[Capture],
+    gestures: &[Gesture],
+    body: &BodyModel,
+    turns: Option<&[f64]>,
+) -> Result<Outcome, ClassifyError> {
     let n = tpose.world_from_sensor.len();
     if n != declared.len() {
         return Err(ClassifyError::Count {
@@ -81,12 +96,15 @@ pub fn classify(
     }
     // 1. Features and compensated transforms per gesture.
     let mut per_gesture = Vec::new();
-    for g in gestures {
+    for (k, g) in gestures.iter().enumerate() {
         let c = captures
             .iter()
             .find(|c| c.pose == *g)
             .ok_or(ClassifyError::Missing(*g))?;
-        let (q_t, turn) = compensated_transforms(tpose, c);
+        let (q_t, turn) = match turns.and_then(|t| t.get(k)) {
+            Some(&turn) => (compensated_with(tpose, c, turn), turn),
+            None => compensated_transforms(tpose, c),
+        };
         per_gesture.push((*g, q_t, turn));
     }
     let node_features: Vec<Vec<(Gesture, Feature)>> = (0..n)

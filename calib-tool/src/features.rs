@@ -105,6 +105,17 @@ pub fn compensated_transforms(tpose: &Capture, gesture: &Capture) -> (Vec<Rotati
     (q_t.iter().map(|q| undo * q).collect(), turn)
 }
 
+/// The transform quaternions of one gesture with a known turn taken out.
+pub fn compensated_with(tpose: &Capture, gesture: &Capture, turn: f64) -> Vec<Rotation> {
+    let undo = yaw_rotation(-turn);
+    tpose
+        .world_from_sensor
+        .iter()
+        .zip(&gesture.world_from_sensor)
+        .map(|(p, c)| undo * transform_quaternion(p, c))
+        .collect()
+}
+
 /// Every node's feature in one gesture (turn compensated).
 pub fn features(tpose: &Capture, gesture: &Capture) -> (Vec<Feature>, f64) {
     let (q_t, turn) = compensated_transforms(tpose, gesture);

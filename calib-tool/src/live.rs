@@ -118,6 +118,11 @@ struct Stream {
     nodes: Vec<NodeAddr>,
     index: HashMap<NodeAddr, usize>,
     recent: Vec<VecDeque<(Instant, Rotation)>>,
+    /// Fresh samples of every node over the last half second, by the service's receive time
+    /// (unix ns): orientation and specific force (g, sensor frame; zero when not sent).
+    fresh: Vec<VecDeque<(u64, Rotation, nalgebra::Vector3<f64>)>>,
+    /// Whether every node has sent acceleration with every fresh sample so far.
+    all_acc: bool,
 }
 
 impl Stream {
@@ -129,6 +134,30 @@ impl Stream {
             let Some(&i) = self.index.get(&s.addr) else {
                 continue;
             };
+            if !s.has(sample_flags::REPEAT)
+                && let Some(f) = self.fresh.get_mut(i)
+            {
+                let acc = if s.has(sample_flags::HAS_ACCELERATION) {
+                    nalgebra::Vector3::new(
+                        f64::from(s.acc_g[0]),
+                        f64::from(s.acc_g[1]),
+                        f64::from(s.acc_g[2]),
+                    )
+                } else {
+                    self.all_acc = false;
+                    nalgebra::Vector3::zeros()
+                };
+                // Receive times only move forward per node; an older one is dropped.
+                if f.back().is_none_or(|b| s.receive_time_ns > b.0) {
+                    f.push_back((s.receive_time_ns, quat_from_wxyz_f32(s.quat_wxyz), acc));
+                }
+                while f
+                    .front()
+                    .is_some_and(|x| s.receive_time_ns.saturating_sub(x.0) > 500_000_000)
+                {
+                    f.pop_front();
+                }
+            }
             let q = self.recent.get_mut(i);
             if let Some(q) = q {
                 q.push_back((now, quat_from_wxyz_f32(s.quat_wxyz)));
@@ -140,6 +169,39 @@ impl Stream {
                 }
             }
         }
+    }
+
+    /// Every node's orientation and specific force at `t_ns` (unix ns), interpolated between
+    /// its fresh samples around it (nodes are sampled at different instants: taking each one's
+    /// latest would skew them by up to a sample period). `None` until every node has a sample
+    /// after `t_ns`, except that a node silent for `stall_ns` past it is held at its latest.
+    fn at(
+        &self,
+        t_ns: u64,
+        now_ns: u64,
+        stall_ns: u64,
+    ) -> Option<Vec<(Rotation, nalgebra::Vector3<f64>)>> {
+        let mut out = Vec::with_capacity(self.fresh.len());
+        for f in &self.fresh {
+            let last = f.back()?;
+            if last.0 < t_ns {
+                if now_ns.saturating_sub(t_ns) < stall_ns {
+                    return None;
+                }
+                out.push((last.1, last.2));
+                continue;
+            }
+            let k = f.partition_point(|x| x.0 < t_ns);
+            let after = f[k];
+            let Some(before) = k.checked_sub(1).map(|j| f[j]) else {
+                out.push((after.1, after.2));
+                continue;
+            };
+            let u = (t_ns - before.0) as f64 / (after.0 - before.0).max(1) as f64;
+            let q = before.1.try_slerp(&after.1, u, 1e-9).unwrap_or(after.1);
+            out.push((q, before.2 + (after.2 - before.2) * u));
+        }
+        Some(out)
     }
 
     fn latest(&self) -> Option<Vec<Rotation>> {
@@ -289,6 +351,8 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
     let mut stream = Stream {
         index: nodes.iter().enumerate().map(|(i, a)| (*a, i)).collect(),
         recent: vec![VecDeque::new(); nodes.len()],
+        fresh: vec![VecDeque::new(); nodes.len()],
+        all_acc: true,
         nodes,
     };
 
@@ -545,14 +609,18 @@ fn run_motion(
         0.0,
         true,
     );
-    // Resample the stream at 100 Hz (the latest orientation of every node at each tick), on
-    // absolute deadlines, from the first movement on.
+    // Resample the stream at 100 Hz on the service's receive clock, from the first movement on:
+    // each tick 40 ms behind the newest data (so that every node has a sample after it), every
+    // node interpolated to the tick. Woken on absolute deadlines.
     let rate_hz = 100.0;
     let period = Duration::from_millis(10);
+    let tick_ns: u64 = 10_000_000;
+    let lag_ns: u64 = 40_000_000;
     let ticks = (m.walk.as_secs_f64() * rate_hz) as usize;
     let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(ticks); nodes.len()];
+    let mut acc: Vec<Vec<nalgebra::Vector3<f64>>> = vec![Vec::with_capacity(ticks); nodes.len()];
     let mut reference: Option<Vec<Rotation>> = None;
-    let mut moving = false;
+    let mut next_tick_ns: Option<u64> = None;
     let t0 = Instant::now();
     let mut next = Instant::now();
     let mut batches = Vec::new();
@@ -572,29 +640,39 @@ fn run_motion(
         for b in &batches {
             stream.push(b, now);
         }
-        let Some(latest) = stream.latest() else {
-            continue;
-        };
-        if !moving {
+        let now_ns = unix_ns();
+        let Some(t_next) = next_tick_ns else {
+            let Some(latest) = stream.latest() else {
+                continue;
+            };
             let r = reference.get_or_insert_with(|| latest.clone());
-            moving = latest
+            let moving = latest
                 .iter()
                 .zip(r.iter())
                 .any(|(a, b)| a.angle_to(b).to_degrees() > cfg.moved_deg);
-            if !moving {
-                if t0.elapsed() > cfg.pose_timeout {
-                    return Err(LiveError::Procedure(format!(
-                        "no node moved more than {} deg within {:?}: walk about, arms swinging",
-                        cfg.moved_deg, cfg.pose_timeout
-                    )));
-                }
-                continue;
+            if moving {
+                let _ = writeln!(err, "  recording the walk...");
+                next_tick_ns = Some(now_ns.saturating_sub(lag_ns));
+            } else if t0.elapsed() > cfg.pose_timeout {
+                return Err(LiveError::Procedure(format!(
+                    "no node moved more than {} deg within {:?}: walk about, arms swinging",
+                    cfg.moved_deg, cfg.pose_timeout
+                )));
             }
-            let _ = writeln!(err, "  recording the walk...");
+            continue;
+        };
+        let mut t = t_next;
+        while t + lag_ns <= now_ns && series[0].len() < ticks {
+            let Some(values) = stream.at(t, now_ns, 200_000_000) else {
+                break;
+            };
+            for ((s, a), (q, f)) in series.iter_mut().zip(acc.iter_mut()).zip(values) {
+                s.push(q);
+                a.push(f);
+            }
+            t += tick_ns;
         }
-        for (s, q) in series.iter_mut().zip(&latest) {
-            s.push(*q);
-        }
+        next_tick_ns = Some(t);
         let progress = series[0].len() as f64 / ticks.max(1) as f64;
         if last_draw.elapsed() > Duration::from_millis(200) {
             let _ = write!(err, "\r  walk {}", bar(progress));
@@ -610,6 +688,13 @@ fn run_motion(
             last_draw = Instant::now();
         }
     }
+    let all_acc = stream.all_acc;
+    if !all_acc {
+        let _ = writeln!(
+            err,
+            "  (not every node sends acceleration, frame 0x51: the sides of the shoulders will come from a gesture)"
+        );
+    }
     let _ = writeln!(err, "\r  walk {} recorded", bar(1.0));
     prompter.send_pose(
         flextrack_shared::frame::WALK_PROMPT_POSE,
@@ -622,6 +707,9 @@ fn run_motion(
     let rec = Recording {
         rate_hz,
         world_from_sensor: series,
+        // Without acceleration from every node the side test is off (the sides of the
+        // shoulders then come from a gesture).
+        acc_sensor_g: if all_acc { acc } else { Vec::new() },
     };
     let fail = |prompter: &mut Prompter, msg: String| {
         prompter.send(Gesture::TPose, prompt_state::FAILED, 0, 1, 0.0, true);
@@ -649,10 +737,23 @@ fn run_motion(
         ));
     }
     let bindings = bind(&m.model, &a, &cfg.segments);
+    let segs: Vec<Segment> = bindings.iter().map(|b| b.segment).collect();
+    let per_node = m.model.score(&a, &segs) / segs.len().max(1) as f64;
+    let _ = writeln!(
+        err,
+        "flextrack-calib: stride {:.2} Hz; the walk scores {per_node:.1} per node ({}: training walks score {:.1} or more)",
+        a.stride_hz,
+        if m.model.familiar(per_node) {
+            "like the walks the model knows"
+        } else {
+            "UNLIKE the walks the model knows, so nothing of it is trusted"
+        },
+        m.model.lowest_training_score
+    );
     for b in &bindings {
         let _ = writeln!(
             err,
-            "  {:<18} {:<14} {} (margin {:.1}{})",
+            "  {:<18} {:<14} {} (margin {:.1}{}{})",
             nodes[b.node].to_string(),
             b.segment.name(),
             if b.sure { "sure" } else { "NOT SURE" },
@@ -660,6 +761,13 @@ fn run_motion(
             b.rival
                 .filter(|_| !b.sure)
                 .map(|r| format!(", could be {r}"))
+                .unwrap_or_default(),
+            b.side_test
+                .map(|(d, se)| format!(
+                    "; side from the accelerations in turns: {:.0} cm from its mirror, +-{:.1}",
+                    100.0 * d,
+                    100.0 * se
+                ))
                 .unwrap_or_default()
         );
     }

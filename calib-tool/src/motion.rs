@@ -19,6 +19,9 @@ pub struct Recording {
     /// `world_from_sensor` of every node (wire order w, x, y, z; world ENU), one per tick, all
     /// of the same length.
     pub world_from_sensor: Vec<Vec<Rotation>>,
+    /// Specific force of every node in its own frame (g, as frame 0x51 gives it), one per
+    /// tick like `world_from_sensor`; empty when the nodes send no acceleration.
+    pub acc_sensor_g: Vec<Vec<Vector3<f64>>>,
 }
 
 impl Recording {
@@ -145,6 +148,9 @@ pub fn tilt_spread(q: &[Rotation]) -> f64 {
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
 use serde::{Deserialize, Serialize};
 
+/// Standard gravity, m/s² (the JY901 reports acceleration in g).
+pub const GRAVITY: f64 = 9.80665;
+
 /// Per-node features (see [`Analysis`]).
 pub const UNARY: usize = 7;
 /// Per-pair features (see [`Analysis`]).
@@ -186,6 +192,11 @@ pub struct Analysis {
     pub sagittal: Vec<Vec<f64>>,
     /// Recording ticks per second.
     pub rate_hz: f64,
+    /// Yaw rate of every node (rad/s, turn included) at every rate tick.
+    pub yaw_rate: Vec<Vec<f64>>,
+    /// Acceleration of every node in the world (m/s², gravity removed: strapping-free) at every
+    /// rate tick; empty without acceleration in the recording.
+    pub acc_world: Vec<Vec<Vector3<f64>>>,
     /// Ticks of the recording the rates span (`rate tick k` is between ticks `k` and `k + 2h`).
     pub half_baseline: usize,
 }
@@ -250,6 +261,25 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
     let mut rates = rates_with_baseline(rec, h);
     let m = rates.first().map_or(0, Vec::len);
     let nodes = rates.len();
+    let yaw_rate: Vec<Vec<f64>> = rates
+        .iter()
+        .map(|r| r.iter().map(|w| w.z).collect())
+        .collect();
+    let acc_world: Vec<Vec<Vector3<f64>>> =
+        if rec.acc_sensor_g.len() == nodes && rec.acc_sensor_g.iter().all(|a| a.len() >= m + h) {
+            (0..nodes)
+                .map(|i| {
+                    (0..m)
+                        .map(|k| {
+                            rec.world_from_sensor[i][k + h] * rec.acc_sensor_g[i][k + h] * GRAVITY
+                                - Vector3::new(0.0, 0.0, GRAVITY)
+                        })
+                        .collect()
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
     // The shared turn (median yaw rate, smoothed) out.
     let turn: Vec<f64> = (0..m)
         .map(|t| {
@@ -398,6 +428,8 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         swing,
         sagittal: sag,
         rate_hz: rate,
+        yaw_rate,
+        acc_world,
         half_baseline: h,
     })
 }
@@ -463,10 +495,15 @@ pub struct MotionModel {
     pub unary: Vec<Dist>,
     /// Per pair of segments `a < b`, at `a * 17 + b`.
     pub pair: Vec<Option<Dist>>,
+    /// The margin a binding must have over exchanging segments `a` and `b` (at `a * 17 + b`):
+    /// `sure_margin`, or more where in some training walk the model preferred that exchange
+    /// to the truth (1.5 times by how much, plus 2): the model is surer than it should be of
+    /// some look-alikes (head and sternum of a walker looking straight ahead).
+    pub required: Vec<f64>,
 }
 
 /// How far below [`MotionModel::lowest_training_score`] (per node) a walk may score.
-pub const OOD_SLACK: f64 = 1.0;
+pub const OOD_SLACK: f64 = 20.0;
 
 pub const MOTION_MODEL_FORMAT: &str = "flextrack-calib-motion-model/1";
 
@@ -481,8 +518,55 @@ impl MotionModel {
         serde_json::from_str(DEFAULT_MOTION_MODEL_JSON)
     }
 
-    /// Fits the model to analysed walks with their true segments (node order).
+    /// Fits the model to analysed walks with their true segments (node order), and calibrates
+    /// [`MotionModel::required`] by cross-validation.
     pub fn fit(walks: &[(Analysis, Vec<Segment>)], seed: u64, sure_margin: f64) -> MotionModel {
+        let mut m = MotionModel::fit_distributions(walks, seed, sure_margin);
+        m.lowest_training_score = walks
+            .iter()
+            .map(|(a, segs)| m.score(a, segs) / segs.len().max(1) as f64)
+            .fold(f64::INFINITY, f64::min);
+        // How far the model ever preferred an exchange to the truth, on walks it was not
+        // fitted to: fit on each half, judge the other (in-sample it never does).
+        let mut worst = vec![f64::NEG_INFINITY; SEGMENT_COUNT * SEGMENT_COUNT];
+        if walks.len() >= 4 {
+            let half = walks.len() / 2;
+            for (fit_on, judge) in [
+                (&walks[..half], &walks[half..]),
+                (&walks[half..], &walks[..half]),
+            ] {
+                let fold = MotionModel::fit_distributions(fit_on, seed, sure_margin);
+                for (a, segs) in judge {
+                    let truth = fold.score(a, segs);
+                    for i in 0..segs.len() {
+                        for j in i + 1..segs.len() {
+                            let mut alt = segs.clone();
+                            alt.swap(i, j);
+                            let d = fold.score(a, &alt) - truth;
+                            for k in [
+                                segs[i].index() * SEGMENT_COUNT + segs[j].index(),
+                                segs[j].index() * SEGMENT_COUNT + segs[i].index(),
+                            ] {
+                                worst[k] = worst[k].max(d);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        m.required = worst
+            .iter()
+            .map(|w| sure_margin.max(1.5 * w + 2.0))
+            .collect();
+        m
+    }
+
+    /// The distributions alone (no calibration).
+    fn fit_distributions(
+        walks: &[(Analysis, Vec<Segment>)],
+        seed: u64,
+        sure_margin: f64,
+    ) -> MotionModel {
         let mut u: Vec<Vec<Vec<f64>>> = vec![Vec::new(); SEGMENT_COUNT];
         let mut p: Vec<Vec<Vec<f64>>> = vec![Vec::new(); SEGMENT_COUNT * SEGMENT_COUNT];
         for (a, segs) in walks {
@@ -495,24 +579,29 @@ impl MotionModel {
                 }
             }
         }
-        let mut m = MotionModel {
+        MotionModel {
             format: MOTION_MODEL_FORMAT.to_owned(),
             id: format!("motion-seed{seed}-n{}", walks.len()),
             seed,
             sessions: walks.len(),
             sure_margin,
             lowest_training_score: f64::NEG_INFINITY,
+            required: Vec::new(),
             unary: u.iter().map(|x| Dist::fit(x, &UNARY_FLOOR)).collect(),
             pair: p
                 .iter()
                 .map(|x| (x.len() >= 3).then(|| Dist::fit(x, &PAIR_FLOOR)))
                 .collect(),
-        };
-        m.lowest_training_score = walks
-            .iter()
-            .map(|(a, segs)| m.score(a, segs) / segs.len().max(1) as f64)
-            .fold(f64::INFINITY, f64::min);
-        m
+        }
+    }
+
+    /// The margin needed against exchanging segments `a` and `b`.
+    pub fn required(&self, a: Segment, b: Segment) -> f64 {
+        self.required
+            .get(a.index() * SEGMENT_COUNT + b.index())
+            .copied()
+            .unwrap_or(self.sure_margin)
+            .max(self.sure_margin)
     }
 
     fn pair_dist(&self, a: Segment, b: Segment) -> Option<&Dist> {
@@ -524,6 +613,12 @@ impl MotionModel {
         self.pair
             .get(a.index() * SEGMENT_COUNT + b.index())
             .and_then(Option::as_ref)
+    }
+
+    /// Whether a walk whose best binding scores `per_node` (log-likelihood per node) looks like
+    /// the training walks.
+    pub fn familiar(&self, per_node: f64) -> bool {
+        per_node >= self.lowest_training_score - OOD_SLACK
     }
 
     /// Log-likelihood of binding node `i` to `segs[i]` for every node.
@@ -551,6 +646,9 @@ pub struct MotionBinding {
     /// The segment that other binding would give it.
     pub rival: Option<Segment>,
     pub sure: bool,
+    /// When its side came from the accelerations ([`lateral_offset`]): the distance between
+    /// the pair found (metres) and its standard error.
+    pub side_test: Option<(f64, f64)>,
 }
 
 /// The moves tried against a binding: the mirror image of every lateral node, of the arms
@@ -584,10 +682,161 @@ fn mirror_groups(declared: &[Segment]) -> Vec<Vec<Segment>> {
     groups
 }
 
+/// Segments whose nodes look alike in a walk: the trunk with the shoulders, the arms, the legs.
+fn look_alike_groups(declared: &[Segment]) -> Vec<Vec<Segment>> {
+    use Segment::*;
+    let groups = [
+        vec![Pelvis, Sternum, Head, LeftShoulder, RightShoulder],
+        vec![
+            LeftUpperArm,
+            LeftForearm,
+            LeftHand,
+            RightUpperArm,
+            RightForearm,
+            RightHand,
+        ],
+        vec![
+            LeftUpperLeg,
+            LeftLowerLeg,
+            LeftFoot,
+            RightUpperLeg,
+            RightLowerLeg,
+            RightFoot,
+        ],
+    ];
+    groups
+        .into_iter()
+        .map(|g| g.into_iter().filter(|s| declared.contains(s)).collect())
+        .collect()
+}
+
+/// Every permutation of `0..n` (Heap's algorithm), the identity first.
+fn permutations(n: usize) -> Vec<Vec<usize>> {
+    let mut a: Vec<usize> = (0..n).collect();
+    let mut out = vec![a.clone()];
+    let mut c = vec![0usize; n];
+    let mut i = 0;
+    while i < n {
+        if c[i] < i {
+            if i % 2 == 0 {
+                a.swap(0, i);
+            } else {
+                a.swap(c[i], i);
+            }
+            out.push(a.clone());
+            c[i] += 1;
+            i = 0;
+        } else {
+            c[i] = 0;
+            i += 1;
+        }
+    }
+    out
+}
+
 fn mirrored(segs: &[Segment], group: &[Segment]) -> Vec<Segment> {
     segs.iter()
         .map(|s| if group.contains(s) { s.mirror() } else { *s })
         .collect()
+}
+
+/// How far node `j` sits to the right of node `i` (metres) and the standard error, from what
+/// turning does to their accelerations: turning at ω about the vertical pulls a point `x` to the
+/// right of the axis by `-ω² x` along the right axis and, while ω changes at α, pushes it by
+/// `α x` forward. The two nodes' difference cancels everything they share (the body's own
+/// acceleration, gravity). `sign` is [`lateral_sign`]. `None` without accelerations or turns.
+pub fn lateral_offset(a: &Analysis, i: usize, j: usize, sign: f64) -> Option<(f64, f64)> {
+    let (ai, aj) = (a.acc_world.get(i)?, a.acc_world.get(j)?);
+    let m = ai.len().min(aj.len()).min(a.lateral.len());
+    if m < 10 {
+        return None;
+    }
+    // Everything low-passed alike (0.1 s), so that noise in the rate does not bias the fit.
+    let half = ((0.05 * a.rate_hz) as usize).max(1);
+    let w: Vec<f64> = (0..m)
+        .map(|k| 0.5 * (a.yaw_rate[i][k] + a.yaw_rate[j][k]))
+        .collect();
+    let w = moving_average(&w, half);
+    let mut y1: Vec<f64> = Vec::with_capacity(m);
+    let mut y2: Vec<f64> = Vec::with_capacity(m);
+    for k in 0..m {
+        let right = a.lateral[k] * sign;
+        let fwd = Vector3::z().cross(&right);
+        let d = aj[k] - ai[k];
+        y1.push(d.dot(&right));
+        y2.push(d.dot(&fwd));
+    }
+    let (y1, y2) = (moving_average(&y1, half), moving_average(&y2, half));
+    let (mut num, mut den) = (0.0, 0.0);
+    let mut rows = Vec::with_capacity(2 * m);
+    let span = 2 * half;
+    for k in span..m.saturating_sub(span) {
+        let alpha = (w[k + half] - w[k - half]) * a.rate_hz / (2 * half) as f64;
+        let c = -w[k] * w[k];
+        num += c * y1[k] + alpha * y2[k];
+        den += c * c + alpha * alpha;
+        rows.push((c, y1[k]));
+        rows.push((alpha, y2[k]));
+    }
+    if den < 1e-6 {
+        return None;
+    }
+    let dx = num / den;
+    let ss: f64 = rows.iter().map(|(c, y)| (y - c * dx).powi(2)).sum();
+    // Residuals are correlated over a step or so: count one independent sample per 0.25 s.
+    let eff = (rows.len() as f64 / (0.25 * a.rate_hz)).max(2.0);
+    let var = ss / rows.len() as f64;
+    let se = (var / den * rows.len() as f64 / eff).sqrt();
+    Some((dx, se))
+}
+
+/// The two shoulder nodes, which the walk leaves as either-way-round mirror images (the
+/// girdle turns as one), are settled by [`lateral_offset`] when the accelerations tell the
+/// sides apart clearly: at least 3 cm, and 5 standard errors; and only when the pair is sure
+/// of everything but the side (every other rival of each is `sure_margin` worse).
+fn settle_sides(a: &Analysis, out: &mut [MotionBinding], sure_but_side: &[bool]) {
+    let segs: Vec<Segment> = out.iter().map(|b| b.segment).collect();
+    let Some(sign) = lateral_sign(a, &segs) else {
+        return;
+    };
+    for i in 0..out.len() {
+        for j in 0..out.len() {
+            let (si, sj) = (out[i].segment, out[j].segment);
+            // Only the shoulders: nodes on the trunk turn with it, so the turn's pull tells
+            // where they sit; a limb's own swing drowns that out (a thigh pair reads the
+            // wrong way round).
+            if i == j
+                || si != Segment::LeftShoulder
+                || !sure_but_side[i]
+                || !sure_but_side[j]
+                || out[i].sure
+                || out[j].sure
+                || sj != si.mirror()
+                || si.side() >= 0
+                || out[i].rival != Some(sj)
+                || out[j].rival != Some(si)
+            {
+                continue;
+            }
+            // i is bound left of j: is it?
+            let Some((dx, se)) = lateral_offset(a, i, j, sign) else {
+                continue;
+            };
+            if dx.abs() < 0.03 || dx.abs() < 5.0 * se {
+                continue;
+            }
+            if dx < 0.0 {
+                out[i].segment = sj;
+                out[j].segment = si;
+                out[i].rival = Some(si);
+                out[j].rival = Some(sj);
+            }
+            out[i].sure = true;
+            out[j].sure = true;
+            out[i].side_test = Some((dx.abs(), se));
+            out[j].side_test = Some((dx.abs(), se));
+        }
+    }
 }
 
 /// The most likely binding of nodes to `declared` (one node each, node order as analysed), with
@@ -634,18 +883,69 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
             break;
         }
     }
-    // Margins: the best rival of every node.
+    // Within each group of look-alikes (the trunk; the arms; the legs) every permutation, not
+    // only swaps: a three-way mix-up is a rival too (and may be the best).
+    for group in look_alike_groups(declared) {
+        let members: Vec<usize> = (0..n).filter(|&i| group.contains(&segs[i])).collect();
+        if members.len() < 3 || members.len() > 6 {
+            continue;
+        }
+        let pool: Vec<Segment> = members.iter().map(|&i| segs[i]).collect();
+        for perm in permutations(pool.len()) {
+            let mut alt = segs.clone();
+            for (slot, &p) in members.iter().zip(&perm) {
+                alt[*slot] = pool[p];
+            }
+            let sc = model.score(a, &alt);
+            if sc > best + 1e-9 {
+                best = sc;
+                segs = alt;
+            }
+        }
+    }
+    // Margins: the best rival of every node; what it leaves over what that rival needs
+    // (`MotionModel::required`), over every rival and over those that are not its mirror image.
     let mut margin = vec![(f64::INFINITY, None); n];
+    let mut spare = vec![f64::INFINITY; n];
+    let mut spare_beside_mirror = vec![f64::INFINITY; n];
+    let mut note = |i: usize, d: f64, rival: Segment, segs: &[Segment]| {
+        if d < margin[i].0 {
+            margin[i] = (d, Some(rival));
+        }
+        let left = d - model.required(segs[i], rival);
+        spare[i] = spare[i].min(left);
+        if rival != segs[i].mirror() {
+            spare_beside_mirror[i] = spare_beside_mirror[i].min(left);
+        }
+    };
     for i in 0..n {
         for j in i + 1..n {
             let mut alt = segs.clone();
             alt.swap(i, j);
             let d = best - model.score(a, &alt);
-            if d < margin[i].0 {
-                margin[i] = (d, Some(segs[j]));
+            note(i, d, segs[j], &segs);
+            note(j, d, segs[i], &segs);
+        }
+    }
+    for group in look_alike_groups(declared) {
+        let members: Vec<usize> = (0..n).filter(|&i| group.contains(&segs[i])).collect();
+        if members.len() < 3 || members.len() > 6 {
+            continue;
+        }
+        let pool: Vec<Segment> = members.iter().map(|&i| segs[i]).collect();
+        for perm in permutations(pool.len()) {
+            let mut alt = segs.clone();
+            for (slot, &p) in members.iter().zip(&perm) {
+                alt[*slot] = pool[p];
             }
-            if d < margin[j].0 {
-                margin[j] = (d, Some(segs[i]));
+            if alt == segs {
+                continue;
+            }
+            let d = best - model.score(a, &alt);
+            for &i in &members {
+                if alt[i] != segs[i] {
+                    note(i, d, alt[i], &segs);
+                }
             }
         }
     }
@@ -653,22 +953,37 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
         let alt = mirrored(&segs, g);
         let d = best - model.score(a, &alt);
         for i in 0..n {
-            if g.contains(&segs[i]) && d < margin[i].0 {
-                margin[i] = (d, Some(segs[i].mirror()));
+            if g.contains(&segs[i]) {
+                note(i, d, segs[i].mirror(), &segs);
             }
         }
     }
     // A walk unlike the training walks (another activity, a strange gait): trust nothing.
-    let familiar = best / n.max(1) as f64 >= model.lowest_training_score - OOD_SLACK;
-    (0..n)
+    let familiar = model.familiar(best / n.max(1) as f64);
+    let mut out: Vec<MotionBinding> = (0..n)
         .map(|i| MotionBinding {
             node: i,
             segment: segs[i],
             margin: margin[i].0,
             rival: margin[i].1,
-            sure: familiar && margin[i].0 >= model.sure_margin,
+            sure: familiar && spare[i] >= 0.0,
+            side_test: None,
         })
-        .collect()
+        .collect();
+    if familiar {
+        let sure_but_side: Vec<bool> = spare_beside_mirror.iter().map(|m| *m >= 0.0).collect();
+        settle_sides(a, &mut out, &sure_but_side);
+    }
+    // Look-alikes stand or fall together: when the walk is unsure of one member of a group, a
+    // sure-looking member may hold that one's segment, so none of them is trusted.
+    for group in look_alike_groups(declared) {
+        if out.iter().any(|b| group.contains(&b.segment) && !b.sure) {
+            for b in out.iter_mut().filter(|b| group.contains(&b.segment)) {
+                b.sure = false;
+            }
+        }
+    }
+    out
 }
 
 /// Something in a walk that rules binding out; each names the nodes concerned (node indices
@@ -876,7 +1191,7 @@ pub fn settle(
     captures: &[crate::features::Capture],
     body: &flextrack_shared::body::BodyModel,
 ) -> Result<Settled, crate::classify::ClassifyError> {
-    use crate::classify::{NodeResult, Outcome, classify};
+    use crate::classify::{NodeResult, Outcome, classify_with_turns};
     use crate::features::Capture;
     let mut segs: Vec<Segment> = bindings.iter().map(|b| b.segment).collect();
     let unsure: Vec<usize> = bindings
@@ -894,13 +1209,24 @@ pub fn settle(
             max_deviation_deg: c.max_deviation_deg,
         };
         let sub_captures: Vec<Capture> = captures.iter().map(sub).collect();
-        match classify(
+        // The turn between the T-pose and each gesture from every node (the unsure ones alone
+        // may all move in the gesture, leaving none to tell the turn).
+        let mut turns = Vec::with_capacity(gestures.len());
+        for g in &gestures {
+            let c = captures
+                .iter()
+                .find(|c| c.pose == *g)
+                .ok_or(crate::classify::ClassifyError::Missing(*g))?;
+            turns.push(crate::features::compensated_transforms(tpose, c).1);
+        }
+        match classify_with_turns(
             pose_model,
             &useg,
             &sub(tpose),
             &sub_captures,
             &gestures,
             body,
+            Some(&turns),
         )? {
             Outcome::Repeat {
                 gesture, reason, ..

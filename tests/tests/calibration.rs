@@ -46,7 +46,7 @@ fn end_to_end(name: &str, from_motion: bool) {
     .unwrap();
     emu.follow_prompts(&u.topics, Reactions::default()).unwrap();
     let _svc = InProcessService::start(u.service());
-    let dir = std::env::temp_dir().join(format!("ft-calib-{}-{seed}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("ft-{name}-{}-{seed}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("calibration.json");
     let cfg = RunConfig {

@@ -5,8 +5,6 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use flextrack_app::List;
 use flextrack_calib::model::Model;
-use flextrack_calib_lab::evaluate::{Tally, evaluate};
-use flextrack_calib_lab::session::Conditions;
 use flextrack_calib_lab::train::train;
 use flextrack_shared::body::Segment;
 use std::io::Write as _;
@@ -37,10 +35,11 @@ enum Cmd {
     TrainMotion {
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 800)]
         sessions: usize,
-        /// Log-likelihood every rival binding of a node must fall short by for it to be bound.
-        #[arg(long, default_value_t = 6.0)]
+        /// Log-likelihood every rival binding of a node must fall short by for it to be bound
+        /// (more for look-alikes, as cross-validation on the training walks finds).
+        #[arg(long, default_value_t = 3.0)]
         sure_margin: f64,
         #[arg(long, default_value = "calib-tool/models/motion.json")]
         out: PathBuf,
@@ -86,25 +85,6 @@ fn progress(label: &str, total: usize) -> impl FnMut(usize) + '_ {
             }
         }
     }
-}
-
-fn print_tally(t: &Tally) {
-    println!(
-        "{:<34} {:>8} {:>13} {:>13} {:>6} {:>7} {:>6} {:>9} {:>9}",
-        t.condition,
-        t.sessions,
-        format!(
-            "{} ({:.1}%)",
-            t.fully_correct,
-            100.0 * t.fully_correct as f64 / t.sessions.max(1) as f64
-        ),
-        format!("{}/{}", t.nodes_correct, t.nodes_bound),
-        t.left_right_swaps,
-        t.asked_to_repeat,
-        t.wrong_bindings_written,
-        format!("{:.3}", t.smallest_margin),
-        format!("{:.1}/{:.1}", t.mean_strapping_deg, t.worst_strapping_deg),
-    );
 }
 
 fn main() -> ExitCode {
@@ -198,61 +178,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "--clips needs --from-motion (the pose procedure does not walk)"
             );
             let model = Model::load(model.as_deref())?;
-            let mut hard = Conditions::default();
-            hard.execution.shape_sd_deg *= 2.0;
-            hard.execution.joint_sd_deg *= 2.0;
-            let conditions = [
-                ("default", Conditions::default()),
-                (
-                    "turns up to +-30 deg",
-                    Conditions {
-                        max_turn_deg: 30.0,
-                        ..Conditions::default()
-                    },
-                ),
-                ("double execution noise", hard),
-                (
-                    "double noise and turns +-30 deg",
-                    Conditions {
-                        max_turn_deg: 30.0,
-                        ..hard
-                    },
-                ),
-            ];
-            println!(
-                "model {}; {} held-out subjects per condition, seed {seed}",
-                model.id, subjects
-            );
-            println!(
-                "{:<34} {:>8} {:>13} {:>13} {:>6} {:>7} {:>6} {:>9} {:>9}",
-                "condition",
-                "sessions",
-                "fully correct",
-                "nodes",
-                "swaps",
-                "repeat",
-                "wrong",
-                "min marg",
-                "strap deg"
-            );
-            let mut all = Vec::new();
-            for (name, c) in conditions {
-                let t = evaluate(
-                    &model,
-                    name,
-                    &c,
-                    subjects,
-                    seed,
-                    &segments.0,
-                    progress(name, subjects),
-                )?;
-                print_tally(&t);
-                all.push(t);
-            }
-            if let Some(p) = json {
-                flextrack_app::write_atomic(&p, serde_json::to_string_pretty(&all)?.as_bytes())
-                    .with_context(|| format!("writing {}", p.display()))?;
-            }
+            flextrack_calib_lab::report::evaluate_pose_table(
+                &model,
+                subjects,
+                seed,
+                &segments.0,
+                json.as_deref(),
+            )?;
         }
     }
     Ok(())

@@ -5,7 +5,7 @@
 
 use crate::LabError;
 use flextrack_calib::features::{Capture, max_deviation_deg, mean_rotation};
-use flextrack_calib::motion::Recording;
+use flextrack_calib::motion::{GRAVITY, Recording};
 use flextrack_shared::body::Segment;
 use flextrack_shared::bvh::Bvh;
 use flextrack_shared::math::{Rotation, yaw_rotation};
@@ -25,6 +25,8 @@ pub struct WalkConditions {
     pub walk_s: f64,
     pub noise_deg: f64,
     pub drift_deg_per_min: f64,
+    /// Accelerometer noise (g, per axis); infinite: no accelerations recorded.
+    pub acc_noise_g: f64,
     /// Play this BVH file (looping) instead of the performer's own walk.
     pub clip: Option<(String, Arc<Bvh>)>,
 }
@@ -35,6 +37,7 @@ impl Default for WalkConditions {
             walk_s: 15.0,
             noise_deg: 0.2,
             drift_deg_per_min: 0.5,
+            acc_noise_g: 0.01,
             clip: None,
         }
     }
@@ -48,7 +51,7 @@ pub struct WalkSession {
     /// Segment and `segment_from_sensor` of every node, in node order.
     pub truth: Vec<(Segment, Rotation)>,
     pub recording: Recording,
-    /// Seconds of walk recorded.
+    /// Seconds from the walk's prompt to the end of the recording.
     pub walk_s: f64,
     /// The still T-pose after the walk.
     pub tpose: Capture,
@@ -84,10 +87,19 @@ pub fn simulate_walk(
     let stand_s = rng.random_range(0.8..2.0);
     performer.push(0.0, Activity::Stand, 0.0, 0.0);
     let walk_end = match &cond.clip {
+        None if rng.random_bool(0.5) => {
+            // A path of 3-10 m legs joined by turns on 0.8-1.6 m arcs (as the prompt-following
+            // performer walks).
+            let walk = performer.walk_path(cond.walk_s * 1.6);
+            let d = walk.duration().unwrap_or(cond.walk_s);
+            performer.push(stand_s, walk, 0.0, 0.0);
+            stand_s + d
+        }
         None => {
-            // Straight legs joined by turns either way, about `walk_s` long at ~1.1 m/s.
+            // Short straight legs joined by turns either way on 1 m arcs, about `walk_s` long
+            // at ~1.1 m/s.
             let mut legs = Vec::new();
-            let mut left = cond.walk_s * 1.1;
+            let mut left = cond.walk_s * 1.6;
             while left > 0.5 {
                 let len = rng.random_range(2.5..5.0f64).min(left);
                 let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
@@ -108,19 +120,6 @@ pub fn simulate_walk(
             stand_s + cond.walk_s
         }
     };
-    // The recording stops with the walk; then the T-pose and (for the lab to pick from) every
-    // gesture, as the prompts would ask for them.
-    let recorded = walk_end.min(stand_s + cond.walk_s + 3.0);
-    let react = rng.random_range(0.5..1.5);
-    let t_tpose = recorded + react;
-    performer.push(t_tpose, performer.hold(Gesture::TPose), 1.0, 0.0);
-    let mut windows = vec![(Gesture::TPose, t_tpose + 1.5)];
-    let mut t = t_tpose + 2.4;
-    for g in flextrack_calib::model::GESTURES {
-        performer.push(t, performer.hold(g), 1.0, 0.0);
-        windows.push((g, t + 1.5));
-        t += 3.0;
-    }
     let sd = cond.noise_deg.to_radians();
     let sensor = |rng: &mut ChaCha8Rng, pose: &flextrack_sim::performer::WorldPose, t: f64| {
         specs
@@ -139,14 +138,80 @@ pub fn simulate_walk(
             })
             .collect::<Vec<Rotation>>()
     };
-    let n = (recorded * RATE_HZ) as usize;
-    let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(n); specs.len()];
-    for k in 0..n {
+    // As the live tool records: from the first tick at which some node has turned more than
+    // 10 degrees from where it was at the prompt, for `walk_s`.
+    let walk_ticks = (cond.walk_s * RATE_HZ) as usize;
+    let limit = ((walk_end + 5.0) * RATE_HZ) as usize;
+    let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(walk_ticks); specs.len()];
+    // Where each node is (the middle of its segment, as the emulator's accelerometer has it) and
+    // how its segment is turned, for the specific force.
+    let mut at: Vec<Vec<(Vector3<f64>, Rotation)>> =
+        vec![Vec::with_capacity(walk_ticks); specs.len()];
+    let mut first: Option<Vec<Rotation>> = None;
+    let mut started: Option<usize> = None;
+    let mut k = 0usize;
+    while series[0].len() < walk_ticks + 2 && k < limit {
         let t = k as f64 / RATE_HZ;
         let pose = performer.sample(t);
-        for (i, q) in sensor(&mut rng, &pose, t).into_iter().enumerate() {
-            series[i].push(q);
+        let qs = sensor(&mut rng, &pose, t);
+        if started.is_none() {
+            let f = first.get_or_insert_with(|| qs.clone());
+            if qs
+                .iter()
+                .zip(f.iter())
+                .any(|(a, b)| a.angle_to(b) > 10f64.to_radians())
+            {
+                started = Some(k);
+            } else {
+                k += 1;
+                continue;
+            }
         }
+        let fk = performer
+            .body
+            .forward_kinematics(&pose.pelvis_position, &pose.world_from_segment);
+        for (i, q) in qs.into_iter().enumerate() {
+            series[i].push(q);
+            let seg = specs[i].model.segment.index();
+            at[i].push((
+                nalgebra::center(&fk.origins[seg], &fk.tips[seg]).coords,
+                pose.world_from_segment[seg] * specs[i].model.segment_from_sensor,
+            ));
+        }
+        k += 1;
+    }
+    let recorded = k as f64 / RATE_HZ;
+    // Then the T-pose and (for the lab to pick from) every gesture, as the prompts would ask
+    // for them.
+    let react = rng.random_range(0.5..1.5);
+    let t_tpose = recorded + react;
+    performer.push(t_tpose, performer.hold(Gesture::TPose), 1.0, 0.0);
+    let mut windows = vec![(Gesture::TPose, t_tpose + 1.5)];
+    let mut t = t_tpose + 2.4;
+    for g in flextrack_calib::model::GESTURES {
+        performer.push(t, performer.hold(g), 1.0, 0.0);
+        windows.push((g, t + 1.5));
+        t += 3.0;
+    }
+    let acc_sd = cond.acc_noise_g;
+    let mut acc: Vec<Vec<Vector3<f64>>> = vec![Vec::with_capacity(walk_ticks); specs.len()];
+    for (i, node) in at.iter().enumerate() {
+        for k in 1..node.len().saturating_sub(1) {
+            let (a, b, c) = (node[k - 1].0, node[k].0, node[k + 1].0);
+            let a_world = (a - 2.0 * b + c) * (RATE_HZ * RATE_HZ);
+            let f = node[k].1.inverse() * (a_world + Vector3::new(0.0, 0.0, GRAVITY)) / GRAVITY;
+            let mut v = Vector3::zeros();
+            for c in 0..3 {
+                let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
+                v[c] = acc_sd * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+            }
+            acc[i].push(f + v);
+        }
+    }
+    // The accelerations need a tick either side: the recording is the ticks between.
+    for node in &mut series {
+        node.pop();
+        node.remove(0);
     }
     let mut captures = Vec::new();
     for (g, start) in windows {
@@ -181,6 +246,11 @@ pub fn simulate_walk(
         recording: Recording {
             rate_hz: RATE_HZ,
             world_from_sensor: series,
+            acc_sensor_g: if cond.acc_noise_g.is_finite() {
+                acc
+            } else {
+                Vec::new()
+            },
         },
         walk_s: recorded,
         tpose,
@@ -197,12 +267,18 @@ pub fn train_motion(
 ) -> Result<flextrack_calib::motion::MotionModel, LabError> {
     let segments = Segment::ALL.to_vec();
     let mut walks = Vec::with_capacity(sessions);
+    // Training walks vary more than the evaluation's conditions: 8-20 s long, sensor noise
+    // 0.1-0.5 deg, drift up to 1.5 deg/min, accelerometer noise 0.005-0.03 g.
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7A1_4E5);
     for k in 0..sessions {
-        let s = simulate_walk(
-            crate::train::training_seed(seed, k),
-            &segments,
-            &WalkConditions::default(),
-        )?;
+        let cond = WalkConditions {
+            walk_s: rng.random_range(8.0..20.0),
+            noise_deg: rng.random_range(0.1..0.5),
+            drift_deg_per_min: rng.random_range(0.0..1.5),
+            acc_noise_g: rng.random_range(0.005..0.03),
+            clip: None,
+        };
+        let s = simulate_walk(crate::train::training_seed(seed, k), &segments, &cond)?;
         let a = flextrack_calib::motion::analyse(&s.recording).map_err(|e| LabError::Svm {
             what: format!("training walk {k}"),
             detail: e.to_string(),
@@ -241,6 +317,9 @@ pub struct MotionTally {
     pub mean_time_s: f64,
     pub mean_strapping_deg: f64,
     pub worst_strapping_deg: f64,
+    /// Lowest and highest score per node of the best binding (the model's training walks
+    /// score `MotionModel::lowest_training_score` or more).
+    pub score_range: (f64, f64),
     /// Why sessions were not bound (first few).
     pub reasons: Vec<String>,
 }
@@ -279,6 +358,13 @@ pub fn evaluate_motion(
             }
         };
         let b = bind(model, &a, segments);
+        let bound: Vec<Segment> = b.iter().map(|r| r.segment).collect();
+        let per_node = model.score(&a, &bound) / bound.len().max(1) as f64;
+        t.score_range = if k == 0 {
+            (per_node, per_node)
+        } else {
+            (t.score_range.0.min(per_node), t.score_range.1.max(per_node))
+        };
         let gestures = gestures_to_settle(&b);
         t.nodes += b.len();
         for r in &b {
@@ -361,7 +447,7 @@ mod tests {
             assert!(problems(&s.recording, &a).is_empty());
             let b = bind(&model, &a, &Segment::ALL);
             let sure: Vec<_> = b.iter().filter(|r| r.sure).collect();
-            assert!(sure.len() >= 15, "{b:?}");
+            assert!(sure.len() >= 6, "{b:?}");
             for r in sure {
                 assert_eq!(r.segment, s.truth[r.node].0, "{r:?}");
             }

@@ -46,6 +46,10 @@ fn row(t: &MotionTally) {
         t.mean_time_s,
         format!("{:.1}/{:.1}", t.mean_strapping_deg, t.worst_strapping_deg),
     );
+    println!(
+        "    score per node {:.1} to {:.1}",
+        t.score_range.0, t.score_range.1
+    );
     for r in t.reasons.iter().take(3) {
         println!("    {r}");
     }
@@ -173,6 +177,90 @@ pub fn evaluate_motion_table(
     if let Some(p) = json {
         flextrack_app::write_atomic(p, serde_json::to_string_pretty(&all)?.as_bytes())
             .map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?;
+    }
+    Ok(all)
+}
+
+/// The pose procedure's table: bound / repeat / wrong over held-out subjects in the four
+/// conditions (default, turns, doubled execution variation, both).
+pub fn evaluate_pose_table(
+    model: &Model,
+    subjects: usize,
+    seed: u64,
+    segments: &[Segment],
+    json: Option<&Path>,
+) -> anyhow::Result<Vec<crate::evaluate::Tally>> {
+    use crate::evaluate::evaluate;
+    use crate::session::Conditions;
+    let mut hard = Conditions::default();
+    hard.execution.shape_sd_deg *= 2.0;
+    hard.execution.joint_sd_deg *= 2.0;
+    let conditions = [
+        ("default", Conditions::default()),
+        (
+            "turns up to +-30 deg",
+            Conditions {
+                max_turn_deg: 30.0,
+                ..Conditions::default()
+            },
+        ),
+        ("double execution noise", hard),
+        (
+            "double noise and turns +-30 deg",
+            Conditions {
+                max_turn_deg: 30.0,
+                ..hard
+            },
+        ),
+    ];
+    println!(
+        "pose procedure: model {}; {} held-out subjects per condition, seed {seed}",
+        model.id, subjects
+    );
+    println!(
+        "{:<34} {:>8} {:>13} {:>13} {:>6} {:>7} {:>6} {:>9} {:>9}",
+        "condition",
+        "sessions",
+        "fully correct",
+        "nodes",
+        "swaps",
+        "repeat",
+        "wrong",
+        "min marg",
+        "strap deg"
+    );
+    let mut all = Vec::new();
+    for (name, c) in conditions {
+        let t = evaluate(
+            model,
+            name,
+            &c,
+            subjects,
+            seed,
+            segments,
+            progress(name.to_owned(), subjects),
+        )?;
+        println!(
+            "{:<34} {:>8} {:>13} {:>13} {:>6} {:>7} {:>6} {:>9} {:>9}",
+            t.condition,
+            t.sessions,
+            format!(
+                "{} ({:.1}%)",
+                t.fully_correct,
+                100.0 * t.fully_correct as f64 / t.sessions.max(1) as f64
+            ),
+            format!("{}/{}", t.nodes_correct, t.nodes_bound),
+            t.left_right_swaps,
+            t.asked_to_repeat,
+            t.wrong_bindings_written,
+            format!("{:.3}", t.smallest_margin),
+            format!("{:.1}/{:.1}", t.mean_strapping_deg, t.worst_strapping_deg),
+        );
+        all.push(t);
+    }
+    if let Some(p) = json {
+        flextrack_app::write_atomic(p, serde_json::to_string_pretty(&all)?.as_bytes())
+            .map_err(|e| anyhow::anyhow!("writing {}", p.display()).context(e))?;
     }
     Ok(all)
 }

@@ -71,10 +71,23 @@ enum Cmd {
         #[arg(long, default_value_t = 200.0)]
         sensor_rate: f64,
     },
-    /// Classification time of a 17-node calibration (features, scores, assignment, strapping).
+    /// Both binding methods: the pose procedure and binding from a walk, bound / repeat /
+    /// wrong over held-out virtual subjects per condition, per BVH clip for the walk; then the
+    /// time a decision takes.
     Calibration {
+        /// Sessions for the decision-time figures.
         #[arg(long, default_value_t = 200)]
         sessions: usize,
+        /// Held-out virtual subjects per condition (0: timing only).
+        #[arg(long, default_value_t = 1000)]
+        subjects: usize,
+        /// BVH clips to play through the performer for the walk method (scripts/fetch-clips.sh
+        /// fetches them; skipped when the folder does not exist).
+        #[arg(long, default_value = "target/clips")]
+        clips: PathBuf,
+        /// Sessions per clip.
+        #[arg(long, default_value_t = 20)]
+        per_clip: usize,
     },
     /// Query-loop period jitter and service CPU per sample, idle and with a stopped subscriber.
     Loop {
@@ -632,12 +645,60 @@ fn loop_bench(nodes: usize, seconds: f64) -> anyhow::Result<serde_json::Value> {
     Ok(json!({"loop": rows}))
 }
 
-fn calibration(sessions: usize) -> anyhow::Result<serde_json::Value> {
+fn calibration(
+    sessions: usize,
+    subjects: usize,
+    clips: &std::path::Path,
+    per_clip: usize,
+) -> anyhow::Result<serde_json::Value> {
     use flextrack_calib::classify::classify;
     use flextrack_calib::model::{GESTURES, Model};
+    use flextrack_calib::motion::MotionModel;
     use flextrack_calib_lab::session::{Conditions, simulate};
     use flextrack_shared::body::{BodyModel, Segment};
     let model = Model::default_model()?;
+    let motion = MotionModel::default_model()?;
+    let (mut pose_rows, mut motion_rows) = (Vec::new(), Vec::new());
+    if subjects > 0 {
+        pose_rows = flextrack_calib_lab::report::evaluate_pose_table(
+            &model,
+            subjects,
+            7,
+            &Segment::ALL,
+            None,
+        )?;
+        println!();
+        let clips = clips.is_dir().then_some(clips);
+        if clips.is_none() {
+            println!("(no clips: run scripts/fetch-clips.sh for the per-clip rows)");
+        }
+        motion_rows = flextrack_calib_lab::report::evaluate_motion_table(
+            &motion,
+            &model,
+            subjects,
+            7,
+            &Segment::ALL,
+            clips,
+            per_clip,
+            None,
+        )?;
+        println!();
+    }
+    // Decision time of the walk method: features of a 15 s walk and the binding.
+    let mut walk_times = Vec::new();
+    for k in 0..sessions.min(50) {
+        let s = flextrack_calib_lab::motion::simulate_walk(
+            flextrack_calib_lab::train::evaluation_seed(99, k),
+            &Segment::ALL,
+            &flextrack_calib_lab::motion::WalkConditions::default(),
+        )?;
+        let t0 = Instant::now();
+        let a = flextrack_calib::motion::analyse(&s.recording)?;
+        let b = flextrack_calib::motion::bind(&motion, &a, &Segment::ALL);
+        walk_times.push(t0.elapsed().as_secs_f64() * 1e3);
+        std::hint::black_box(b);
+    }
+    walk_times.sort_by(f64::total_cmp);
     let mut times = Vec::with_capacity(sessions);
     for k in 0..sessions {
         let s = simulate(
@@ -671,7 +732,19 @@ fn calibration(sessions: usize) -> anyhow::Result<serde_json::Value> {
     );
     println!("{:>9} {:>9} {:>9}", "p50_us", "p99_us", "max_us");
     println!("{p50:>9.0} {p99:>9.0} {max:>9.0}");
-    Ok(json!({"calibration": {"nodes": 17, "p50_us": p50, "p99_us": p99, "max_us": max}}))
+    let (w50, wmax) = (
+        pct(&walk_times, 0.5),
+        walk_times.last().copied().unwrap_or(f64::NAN),
+    );
+    println!(
+        "binding from a 15 s walk, 17 nodes, {} sessions: p50 {w50:.0} ms, max {wmax:.0} ms",
+        walk_times.len()
+    );
+    Ok(
+        json!({"calibration": {"nodes": 17, "p50_us": p50, "p99_us": p99, "max_us": max,
+        "walk_p50_ms": w50, "walk_max_ms": wmax,
+        "pose": pose_rows, "motion": motion_rows}}),
+    )
 }
 
 fn main() -> anyhow::Result<()> {
@@ -723,7 +796,12 @@ fn main() -> anyhow::Result<()> {
             seconds,
             kills,
         } => bridge::bridge(nodes, seconds, kills)?,
-        Cmd::Calibration { sessions } => calibration(sessions)?,
+        Cmd::Calibration {
+            sessions,
+            subjects,
+            clips,
+            per_clip,
+        } => calibration(sessions, subjects, &clips, per_clip)?,
     };
     if let Some(path) = cli.json {
         std::fs::write(&path, serde_json::to_string_pretty(&v)?)
