@@ -1179,6 +1179,8 @@ struct Upper {
     elbow: [f64; 2],
     /// Shoulder girdle protraction (the clavicle's outer end forward), left and right, degrees.
     protraction: [f64; 2],
+    /// Shoulder girdle elevation (the clavicle's outer end up), left and right, degrees.
+    elevation: [f64; 2],
     /// Wrist flexion (the hand relative to the forearm, palm towards the body), degrees.
     wrist: [f64; 2],
 }
@@ -1203,8 +1205,9 @@ fn upper_body(pelvis: Rotation, u: &Upper) -> BodyPose {
     .into_iter()
     .enumerate()
     {
-        // Protraction turns the clavicle about the vertical, its outer end forward.
-        let girdle = chest * rot_z(side * u.protraction[i]);
+        // Protraction turns the clavicle about the vertical, its outer end forward; elevation
+        // about the forward axis, its outer end up.
+        let girdle = chest * rot_z(side * u.protraction[i]) * rot_y(-side * u.elevation[i]);
         p.set(shoulder, girdle);
         p.set(upper, girdle * rot_x(u.flex[i]) * rot_y(side * down));
         let f = girdle * rot_x(u.flex[i] + u.elbow[i]) * rot_y(side * down);
@@ -1924,6 +1927,11 @@ impl Gait {
                         f * (12.0 + 8.0 * (-right_strike).max(0.0)),
                     ],
                     protraction: [st.girdle * swing_l, -st.girdle * swing_l],
+                    // Each shoulder rises a little as its arm swings out either way.
+                    elevation: [
+                        0.5 * st.girdle * swing_l.abs(),
+                        0.5 * st.girdle * swing_l.abs(),
+                    ],
                     wrist: [8.0 + trail, 8.0 - trail],
                     ..Upper::default()
                 };
