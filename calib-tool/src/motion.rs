@@ -710,6 +710,29 @@ fn look_alike_groups(declared: &[Segment]) -> Vec<Vec<Segment>> {
         .collect()
 }
 
+/// The nodes bound to `group` (when 3 to 6 are), and every rearrangement of their segments
+/// among them (the binding itself included).
+fn rearrangements(group: &[Segment], segs: &[Segment]) -> Option<(Vec<usize>, Vec<Vec<Segment>>)> {
+    let members: Vec<usize> = (0..segs.len())
+        .filter(|&i| group.contains(&segs[i]))
+        .collect();
+    if members.len() < 3 || members.len() > 6 {
+        return None;
+    }
+    let pool: Vec<Segment> = members.iter().map(|&i| segs[i]).collect();
+    let alts = permutations(pool.len())
+        .into_iter()
+        .map(|perm| {
+            let mut alt = segs.to_vec();
+            for (slot, &p) in members.iter().zip(&perm) {
+                alt[*slot] = pool[p];
+            }
+            alt
+        })
+        .collect();
+    Some((members, alts))
+}
+
 /// Every permutation of `0..n` (Heap's algorithm), the identity first.
 fn permutations(n: usize) -> Vec<Vec<usize>> {
     let mut a: Vec<usize> = (0..n).collect();
@@ -886,16 +909,11 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
     // Within each group of look-alikes (the trunk; the arms; the legs) every permutation, not
     // only swaps: a three-way mix-up is a rival too (and may be the best).
     for group in look_alike_groups(declared) {
-        let members: Vec<usize> = (0..n).filter(|&i| group.contains(&segs[i])).collect();
-        if members.len() < 3 || members.len() > 6 {
+        // From the binding as it stands after the groups before.
+        let Some((_, alts)) = rearrangements(&group, &segs) else {
             continue;
-        }
-        let pool: Vec<Segment> = members.iter().map(|&i| segs[i]).collect();
-        for perm in permutations(pool.len()) {
-            let mut alt = segs.clone();
-            for (slot, &p) in members.iter().zip(&perm) {
-                alt[*slot] = pool[p];
-            }
+        };
+        for alt in alts {
             let sc = model.score(a, &alt);
             if sc > best + 1e-9 {
                 best = sc;
@@ -928,16 +946,10 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
         }
     }
     for group in look_alike_groups(declared) {
-        let members: Vec<usize> = (0..n).filter(|&i| group.contains(&segs[i])).collect();
-        if members.len() < 3 || members.len() > 6 {
+        let Some((members, alts)) = rearrangements(&group, &segs) else {
             continue;
-        }
-        let pool: Vec<Segment> = members.iter().map(|&i| segs[i]).collect();
-        for perm in permutations(pool.len()) {
-            let mut alt = segs.clone();
-            for (slot, &p) in members.iter().zip(&perm) {
-                alt[*slot] = pool[p];
-            }
+        };
+        for alt in alts {
             if alt == segs {
                 continue;
             }

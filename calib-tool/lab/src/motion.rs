@@ -126,11 +126,7 @@ pub fn simulate_walk(
             .iter()
             .map(|spec| {
                 let m = &spec.model;
-                let mut v = Vector3::zeros();
-                for c in 0..3 {
-                    let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
-                    v[c] = sd * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-                }
+                let v = crate::session::gaussian3(rng, sd);
                 yaw_rotation(m.drift_rad_per_s * t)
                     * pose.world_from_segment[m.segment.index()]
                     * m.segment_from_sensor
@@ -200,11 +196,7 @@ pub fn simulate_walk(
             let (a, b, c) = (node[k - 1].0, node[k].0, node[k + 1].0);
             let a_world = (a - 2.0 * b + c) * (RATE_HZ * RATE_HZ);
             let f = node[k].1.inverse() * (a_world + Vector3::new(0.0, 0.0, GRAVITY)) / GRAVITY;
-            let mut v = Vector3::zeros();
-            for c in 0..3 {
-                let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
-                v[c] = acc_sd * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-            }
+            let v = crate::session::gaussian3(&mut rng, acc_sd);
             acc[i].push(f + v);
         }
     }

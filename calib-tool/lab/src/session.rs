@@ -48,6 +48,17 @@ pub struct SyntheticSession {
 
 const HOLD_SAMPLES: usize = 8;
 
+/// Three independent normal draws of standard deviation `sd` (Box-Muller: rand_distr is not
+/// needed for this), in the order the lab has always drawn them.
+pub fn gaussian3(rng: &mut ChaCha8Rng, sd: f64) -> Vector3<f64> {
+    let mut v = Vector3::zeros();
+    for k in 0..3 {
+        let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
+        v[k] = sd * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+    }
+    v
+}
+
 /// Simulates the T-pose and `gestures` for a subject drawn from `seed`, wearing one node on
 /// each of `segments`.
 pub fn simulate(
@@ -88,14 +99,7 @@ pub fn simulate(
         t += 3.0;
     }
     let noise = |rng: &mut ChaCha8Rng| {
-        let sd = cond.noise_deg.to_radians();
-        let mut v = Vector3::zeros();
-        for k in 0..3 {
-            // Box-Muller: rand_distr is not needed for this.
-            let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
-            v[k] = sd * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-        }
-        Rotation::from_scaled_axis(v)
+        Rotation::from_scaled_axis(gaussian3(rng, cond.noise_deg.to_radians()))
     };
     let mut captures = Vec::new();
     for (g, start) in windows {
