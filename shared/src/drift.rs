@@ -27,6 +27,13 @@
 //!    at the gate, never faster than [`DriftConfig::max_rate_rad_s`]. A head turned to look
 //!    around, or a foot turned out far, is left alone; drift, which grows slowly, is always
 //!    inside the gate.
+//! 4. **Posture.** Head, shoulders, arms, hands and feet are pulled towards the consensus plus
+//!    their own posture, and vote in the consensus turned back by it, so that the drift common
+//!    to the voters averages over all seventeen nodes rather than the six of trunk and legs
+//!    (with six, four or five drifting the same way carry the whole body with them). The
+//!    posture is zero after a calibration (its pose defines every heading) and is refined over
+//!    the first 30 s of rest and, apart, of slow motion (hands trail in a walk), while the
+//!    drift is still small.
 //!
 //! The output is one yaw per segment (radians, about the world vertical, ENU `z`), applied on
 //! the left: `corrected = yaw_rotation(c[i]) * world_from_segment[i]`. What the corrector can
@@ -196,15 +203,53 @@ pub struct DriftCorrector {
     correcting: bool,
     /// Voters kept out of the consensus's mean until they are back.
     outlier: [bool; SEGMENT_COUNT],
-    /// The subject's own rest posture: each segment's heading relative to the consensus,
-    /// averaged over the first [`POSTURE_LEARN_S`] seconds of rest after a calibration (a foot
-    /// turned out, the head's mean direction), as sum of deviation·dt and the time.
-    posture: [(f64, f64); SEGMENT_COUNT],
+    /// The subject's own posture, at rest ([`REST`]) and in slow motion ([`MOTION`]): each
+    /// segment's heading relative to the trunk and legs' consensus (a foot turned out, hands
+    /// trailing in a walk, the head's mean direction).
+    posture: [[Learned; SEGMENT_COUNT]; 2],
 }
 
-/// Seconds of rest over which each segment's own rest posture is learned before it is pulled:
-/// long enough that looking around averages out, short against the drift (0.5 deg/min).
-const POSTURE_LEARN_S: f64 = 20.0;
+/// Index of [`DriftCorrector::posture`] for the body at rest.
+const REST: usize = 0;
+/// Index of [`DriftCorrector::posture`] for the body in slow motion (walking, turning).
+const MOTION: usize = 1;
+
+/// A segment's heading relative to the consensus, learned from a prior: the calibration's pose
+/// defines every segment's heading as the body's ([`POSTURE_PRIOR_S`] seconds of zero), and
+/// the first [`POSTURE_LEARN_S`] seconds after it (at rest, or in motion, each its own) refine
+/// it. Learning early is what makes it right: the drift is still small then (0.5 deg/min).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Learned {
+    /// Sum of deviation·dt, radian-seconds.
+    sum: f64,
+    /// Seconds, the prior's included.
+    time: f64,
+}
+
+impl Learned {
+    const PRIOR: Learned = Learned {
+        sum: 0.0,
+        time: POSTURE_PRIOR_S,
+    };
+
+    /// Radians.
+    fn value(&self) -> f64 {
+        self.sum / self.time.max(1e-9)
+    }
+
+    fn learn(&mut self, deviation: f64, dt: f64) {
+        if self.time < POSTURE_PRIOR_S + POSTURE_LEARN_S && deviation.is_finite() {
+            self.sum += deviation * dt;
+            self.time += dt;
+        }
+    }
+}
+
+/// Weight of the calibration's pose in each learned posture, seconds.
+const POSTURE_PRIOR_S: f64 = 5.0;
+/// Seconds of rest (and, apart, of slow motion) over which each segment's posture is learned:
+/// long enough that looking around averages out, short against the drift.
+const POSTURE_LEARN_S: f64 = 30.0;
 /// Head, hands and feet are pulled this many times slower (they are turned on purpose often;
 /// the slow pull averages that out).
 const EXTREMITY_SLOWER: f64 = 3.0;
@@ -224,7 +269,7 @@ impl DriftCorrector {
             still_since: None,
             correcting: false,
             outlier: [false; SEGMENT_COUNT],
-            posture: [(0.0, 0.0); SEGMENT_COUNT],
+            posture: [[Learned::PRIOR; SEGMENT_COUNT]; 2],
         }
     }
 
@@ -239,7 +284,7 @@ impl DriftCorrector {
         self.still_since = None;
         self.correcting = false;
         self.outlier = [false; SEGMENT_COUNT];
-        self.posture = [(0.0, 0.0); SEGMENT_COUNT];
+        self.posture = [[Learned::PRIOR; SEGMENT_COUNT]; 2];
     }
 
     /// One skeleton frame. `t_s`: monotonic seconds. Per segment (index [`Segment::index`]):
@@ -319,7 +364,7 @@ impl DriftCorrector {
         let Some(consensus) = consensus(&heading, &mut self.outlier) else {
             return &self.corrections;
         };
-        let pull_to = self.all_voters(&heading).unwrap_or(consensus);
+        let pull_to = self.all_voters(&heading, REST).unwrap_or(consensus);
         let alpha = 1.0 - (-dt / self.cfg.time_constant_s.max(1e-3)).exp();
         let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
         for s in Segment::ALL {
@@ -332,20 +377,18 @@ impl DriftCorrector {
             } else {
                 self.cfg.gate_rad
             };
-            let raw = wrap(heading[i] - consensus);
-            // Learn this subject's rest posture first; pull only once it is known.
-            // (Trunk and legs face forward in any standing posture: their posture is 0.)
-            let (sum, time) = &mut self.posture[i];
-            if CORE.contains(&s) {
-                *time = POSTURE_LEARN_S.max(*time);
-            } else if *time < POSTURE_LEARN_S {
+            // Trunk and legs face forward in any standing posture: their posture is 0.
+            let posture = if CORE.contains(&s) {
+                0.0
+            } else {
+                let raw = wrap(heading[i] - consensus);
+                let learned = &mut self.posture[REST][i];
                 if raw.abs() < gate {
-                    *sum += raw * dt;
-                    *time += dt;
+                    learned.learn(raw, dt);
                 }
-                continue;
-            }
-            let deviation = wrap(heading[i] - pull_to - *sum / time.max(1e-9));
+                learned.value()
+            };
+            let deviation = wrap(heading[i] - pull_to - posture);
             let a = if is_extremity(s) {
                 1.0 - (-dt / (EXTREMITY_SLOWER * self.cfg.time_constant_s).max(1e-3)).exp()
             } else {
@@ -381,7 +424,7 @@ impl DriftCorrector {
         let Some(core) = consensus(&heading, &mut outlier) else {
             return;
         };
-        let consensus = self.all_voters(&heading).unwrap_or(core);
+        let consensus = self.all_voters(&heading, MOTION).unwrap_or(core);
         let a = 1.0 - (-dt / self.cfg.motion_time_constant_s).exp();
         let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
         for s in IN_MOTION {
@@ -389,14 +432,6 @@ impl DriftCorrector {
             if !heading[i].is_finite() {
                 continue;
             }
-            // Against this subject's own posture where it is known (arms).
-            let (sum, time) = self.posture[i];
-            let posture = if CORE.contains(&s) || time < POSTURE_LEARN_S {
-                0.0
-            } else {
-                sum / time
-            };
-            let deviation = wrap(heading[i] - consensus - posture);
             let (gate, a) = if is_extremity(s) {
                 (
                     self.cfg.extremity_gate_rad,
@@ -405,6 +440,18 @@ impl DriftCorrector {
             } else {
                 (self.cfg.gate_rad, a)
             };
+            // Against this subject's own posture in motion (hands trail in a walk).
+            let posture = if CORE.contains(&s) {
+                0.0
+            } else {
+                let raw = wrap(heading[i] - core);
+                let learned = &mut self.posture[MOTION][i];
+                if raw.abs() < gate {
+                    learned.learn(raw, dt);
+                }
+                learned.value()
+            };
+            let deviation = wrap(heading[i] - consensus - posture);
             let step = (-weight(deviation, gate) * deviation * a).clamp(-max_step, max_step);
             if step.is_finite() && step != 0.0 {
                 self.corrections[i] = wrap(self.corrections[i] + step);
@@ -415,19 +462,18 @@ impl DriftCorrector {
 
     /// The consensus of every segment whose rest posture is known (trunk and legs: zero), each
     /// heading turned back by it.
-    fn all_voters(&self, heading: &[f64; SEGMENT_COUNT]) -> Option<f64> {
+    fn all_voters(&self, heading: &[f64; SEGMENT_COUNT], state: usize) -> Option<f64> {
         let mut adjusted = [f64::NAN; SEGMENT_COUNT];
         for s in Segment::ALL {
             let i = s.index();
-            let (sum, time) = self.posture[i];
             if !heading[i].is_finite() {
                 continue;
             }
-            if CORE.contains(&s) {
-                adjusted[i] = heading[i];
-            } else if time >= POSTURE_LEARN_S {
-                adjusted[i] = wrap(heading[i] - sum / time);
-            }
+            adjusted[i] = if CORE.contains(&s) {
+                heading[i]
+            } else {
+                wrap(heading[i] - self.posture[state][i].value())
+            };
         }
         let mut scratch = [false; SEGMENT_COUNT];
         consensus_of(&adjusted, &mut scratch, false)
@@ -829,6 +875,29 @@ mod tests {
         assert!(c.at_rest());
         assert!(c.corrections()[lf].abs() > 0.01, "{:?}", c.corrections());
         assert_eq!(Some(c.corrections()[rh]), hand);
+    }
+
+    #[test]
+    fn a_hand_that_faces_elsewhere_in_a_walk_is_not_dragged_to_its_rest_heading() {
+        // No drift at all; in slow motion the left hand faces 4 deg off the body (it trails),
+        // at rest it faces forward. Its posture in motion is learned, so it keeps no correction.
+        let live = [true; N];
+        let mut c = DriftCorrector::default();
+        let lh = Segment::LeftHand.index();
+        let mut t = 0.0;
+        while t < 600.0 {
+            let walking = (t % 60.0) >= 10.0;
+            let mut w = standing(0.5, t);
+            let mut rates = [0.01; N];
+            if walking {
+                w[lh] = yaw_rotation(4f64.to_radians()) * w[lh];
+                rates[Segment::Pelvis.index()] = 1.0;
+            }
+            c.update(t, &w, &live, &rates);
+            t += 0.01;
+        }
+        let hand = c.corrections()[lh].to_degrees();
+        assert!(hand.abs() < 1.0, "the hand was dragged by {hand} deg");
     }
 
     #[test]

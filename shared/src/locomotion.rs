@@ -87,6 +87,10 @@ pub const LEGS: [[Segment; 3]; 2] = [
     ],
 ];
 
+/// A carrying foot this much higher than the other (fully at twice that) is leaving the floor:
+/// higher than a swinging heel dips below a planted sole, metres.
+const LIFT_ON_M: f64 = 0.01;
+
 /// Pelvis positions kept for the take-off velocity (120 ms at 200 Hz).
 const HISTORY: usize = 24;
 
@@ -975,8 +979,11 @@ impl RootEstimator {
             let share = self.out.contact_weight;
             let carrier = |k: usize| smoothstep((share[k] - share[1 - k]) / 0.8);
             let high = smoothstep(rel[i] / cfg.slip_rel_m.max(1e-6));
+            // ... but a carrier that is itself the higher one is leaving the floor (toe-off):
+            // it is the mover then.
             let mover = if both {
-                (high * (1.0 - carrier(i))).max(carrier(1 - i))
+                let lifting = smoothstep((rel[1 - i] - LIFT_ON_M) / LIFT_ON_M);
+                (high * (1.0 - carrier(i))).max(carrier(1 - i) * (1.0 - lifting))
             } else {
                 high
             };

@@ -124,6 +124,9 @@ enum Cmd {
         /// White orientation noise per sample, degrees (per axis).
         #[arg(long, default_value_t = 0.2)]
         noise: f64,
+        /// Also print each run's mean error per segment at the end, worst first.
+        #[arg(long)]
+        per_segment: bool,
     },
     /// Two prefixes joined by flextrack-bridge export/import over loopback TCP: equality,
     /// added latency, CPU per 1,000 node samples, recovery after kill -9 of either side.
@@ -782,8 +785,9 @@ fn main() -> anyhow::Result<()> {
             walk,
             mounting_error,
             noise,
+            per_segment,
         } => motion::motion(
-            &seeds,
+            (&seeds, per_segment),
             minutes,
             rate,
             drift,

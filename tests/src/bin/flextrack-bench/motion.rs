@@ -11,8 +11,8 @@
 //!   segments and the 10 s before each mark);
 //! - root horizontal error at the end as a percentage of the distance walked (a 100 m walk with
 //!   turns, and the mixed session), and the largest error on the way;
-//! - foot skate per stance: how far the skeleton's toe point slides while the true foot is
-//!   planted (cm);
+//! - foot skate per stance: how far the skeleton's toe point slides, against the true toe,
+//!   while the true foot is planted (cm);
 //! - floor penetration: the lowest sole point below the true floor (cm);
 //! - crouch and sitting depth: pelvis height error while the true pelvis is below 80 % of its
 //!   standing height (cm).
@@ -122,6 +122,8 @@ struct RunOut {
     crouch_err_cm: Vec<f64>,
     /// Share of the frames the drift corrector saw the body at rest.
     rest_share: f64,
+    /// Mean error per segment (deg) in the window of the last mark.
+    per_segment: [f64; SEGMENT_COUNT],
 }
 
 fn horizontal(v: Vector3<f64>) -> f64 {
@@ -140,11 +142,14 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
     let mut out = RunOut::default();
     let marks = [1.0, 5.0, 10.0, 30.0, 60.0];
     let mut window: Vec<f64> = Vec::new();
+    let mut per_segment = [0.0; SEGMENT_COUNT];
     let mut next_mark = 0;
     let mut prev: Option<WorldPose> = None;
     let mut rng = ChaCha8Rng::seed_from_u64(0x0015E);
     let (mut rests, mut frames) = (0u64, 0u64);
-    // Per foot: the estimated toe where the true stance began, and the largest slide since.
+    // Per foot: the estimated toe less the true toe where the true stance began, and the
+    // largest slide of that difference since (what the skeleton's foot does that the subject's
+    // does not; the subject's own planted toe may settle by a centimetre or two).
     let mut stance: [Option<(Vector3<f64>, f64)>; 2] = [None, None];
     let pos = |w: &WorldPose, which: usize| match which {
         0 => w.pelvis_position.coords,
@@ -188,8 +193,15 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
             if t >= m - 10.0 {
                 // What the skeleton shows: the estimator's orientations (legs turned onto
                 // their planted feet).
-                for (m, t) in est.world_from_segment.iter().zip(&truth.world_from_segment) {
-                    window.push(angle_between(m, t).to_degrees());
+                for (i, (m, t)) in est
+                    .world_from_segment
+                    .iter()
+                    .zip(&truth.world_from_segment)
+                    .enumerate()
+                {
+                    let e = angle_between(m, t).to_degrees();
+                    window.push(e);
+                    per_segment[i] += e;
                 }
             }
             if t >= m - 1e-9 {
@@ -197,6 +209,9 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
                 let mean = window.iter().sum::<f64>() / window.len().max(1) as f64;
                 out.orientation
                     .push((marks[next_mark], mean, pct(&window, 0.95)));
+                let frames = (window.len() / SEGMENT_COUNT).max(1) as f64;
+                out.per_segment = per_segment.map(|e| e / frames);
+                per_segment = [0.0; SEGMENT_COUNT];
                 window.clear();
                 next_mark += 1;
             }
@@ -208,9 +223,10 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
         let err = horizontal(est.pelvis_position - truth.pelvis_position);
         out.root_err_max_m = out.root_err_max_m.max(err);
         out.root_err_end_m = err;
-        // Skate: the skeleton's toe while the true foot is planted (grounded activities only).
+        // Skate: the skeleton's toe against the true toe while the true foot is planted
+        // (grounded activities only).
         for (k, foot, seg) in [(0, LEFT, Segment::LeftFoot), (1, RIGHT, Segment::RightFoot)] {
-            let toe = est.pose.tips[seg.index()].coords;
+            let toe = est.pose.tips[seg.index()].coords - truth.feet[foot].toe.coords;
             let planted = truth.grounded && truth.feet[foot].contact;
             match (&mut stance[k], planted) {
                 (None, true) => stance[k] = Some((toe, 0.0)),
@@ -238,8 +254,9 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
     out
 }
 
+/// `verbose`: also print each run's mean error per segment at the end.
 pub fn motion(
-    seeds: &[u64],
+    (seeds, verbose): (&[u64], bool),
     minutes: f64,
     rate: f64,
     drift_deg_per_min: f64,
@@ -337,6 +354,15 @@ pub fn motion(
                 err_at(10.0),
                 common.to_degrees(),
             );
+            if verbose {
+                let mut by: Vec<(Segment, f64)> = Segment::ALL
+                    .iter()
+                    .map(|seg| (*seg, s.per_segment[seg.index()]))
+                    .collect();
+                by.sort_by(|a, b| b.1.total_cmp(&a.1));
+                let list: Vec<String> = by.iter().map(|(g, e)| format!("{g} {e:.1}")).collect();
+                println!("{:>17} at the end, deg: {}", "", list.join(", "));
+            }
             let key = if correct { "on" } else { "off" };
             let last = s.orientation.last().map_or(f64::NAN, |o| o.1);
             for (name, v) in [
@@ -364,6 +390,9 @@ pub fn motion(
                             "end_err_pct": session_pct, "max_err_m": s.root_err_max_m},
                 "skate_cm": {"stances": skate.len(), "p95": skate95, "max": skatemax},
                 "penetration_cm": pen,
+                "segment_err_deg_end": Segment::ALL.iter()
+                    .map(|g| json!({"segment": g.to_string(), "mean": s.per_segment[g.index()]}))
+                    .collect::<Vec<_>>(),
                 "crouch_err_cm": {"frames": crouch.len(), "p95": crouch95,
                                   "max": crouch.last().copied().unwrap_or(0.0)},
             }));
