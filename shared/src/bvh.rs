@@ -283,6 +283,19 @@ impl Bvh {
     /// [`MAX_JOINTS`] joints; the declared frame count is checked against the size of the text
     /// before anything is allocated for it.
     pub fn parse(text: &str) -> Result<Bvh, BvhError> {
+        Bvh::parse_with(text, false).map(|(b, _)| b)
+    }
+
+    /// [`Bvh::parse`] for playing a clip: a `Frames:` count that disagrees with the motion
+    /// lines the file holds (an exporter off by one, a file cut short) is not an error; every
+    /// complete motion line is read (as the Python `bvh` package reads them), and the second value says so
+    /// (`None` when the count was right). Everything else is checked as strictly; a file
+    /// without a single motion line is still refused.
+    pub fn parse_lenient(text: &str) -> Result<(Bvh, Option<String>), BvhError> {
+        Bvh::parse_with(text, true)
+    }
+
+    fn parse_with(text: &str, lenient: bool) -> Result<(Bvh, Option<String>), BvhError> {
         let mut tk = Tokens::new(text);
         tk.expect("HIERARCHY")?;
         tk.expect("ROOT")?;
@@ -338,7 +351,7 @@ impl Bvh {
         // last one 2n - 1): a count the text cannot hold is refused before any allocation.
         if channel_count > 0 {
             let max = (motion.len() + 1) / (2 * channel_count);
-            if declared > max {
+            if declared > max && !lenient {
                 return Err(BvhError::FramesBeyondFile {
                     line: count_line,
                     declared,
@@ -356,7 +369,7 @@ impl Bvh {
                 continue;
             }
             found += 1;
-            if found > declared {
+            if found > declared && !lenient {
                 continue; // counted for the error below, not parsed
             }
             let mut values = Vec::with_capacity(channel_count);
@@ -379,14 +392,23 @@ impl Bvh {
             }
             frames.push(values);
         }
+        let mut note = None;
         if found != declared {
-            return Err(BvhError::FrameCount { declared, found });
+            if !lenient || found == 0 {
+                return Err(BvhError::FrameCount { declared, found });
+            }
+            note = Some(format!(
+                "the file declares {declared} frames but holds {found}: reading {found}"
+            ));
         }
-        Ok(Bvh {
-            joints,
-            frame_time,
-            frames,
-        })
+        Ok((
+            Bvh {
+                joints,
+                frame_time,
+                frames,
+            },
+            note,
+        ))
     }
     /// Channels per motion line.
     pub fn channel_count(&self) -> usize {
@@ -1434,6 +1456,31 @@ Frame Time: 0.033333
         assert!(matches!(
             Bvh::parse(&padded),
             Err(BvhError::FrameCount { found: 3, .. })
+        ));
+        // Played as a clip, a count off either way reads every complete line, and says so.
+        let (b, note) = Bvh::parse_lenient(&padded).expect("one line more than declared");
+        assert_eq!(b.frames.len(), 3);
+        assert!(note.is_some_and(|n| n.contains("declares 2 frames but holds 3")));
+        let (b, note) = Bvh::parse_lenient(&short).expect("one line fewer than declared");
+        assert_eq!(b.frames.len(), 2);
+        assert!(note.is_some());
+        let (b, note) = Bvh::parse_lenient(SMALL).expect("a right count");
+        assert_eq!((b.frames.len(), note), (2, None));
+        // ... but a malformed line, or no motion at all, is still refused.
+        let none = SMALL
+            .split("Frames: 2")
+            .next()
+            .unwrap_or_default()
+            .to_owned()
+            + "Frames: 2\nFrame Time: 0.033333\n";
+        assert!(matches!(
+            Bvh::parse_lenient(&none),
+            Err(BvhError::FrameCount { found: 0, .. })
+        ));
+        let ragged = format!("{SMALL}0 0 0\n");
+        assert!(matches!(
+            Bvh::parse_lenient(&ragged),
+            Err(BvhError::LineLength { .. })
         ));
         assert!(Bvh::parse("").is_err());
     }

@@ -725,10 +725,13 @@ impl Plan {
                 source,
             },
         )?;
-        let bvh = Bvh::parse(&text).map_err(|source| SimError::Bvh {
+        let (bvh, note) = Bvh::parse_lenient(&text).map_err(|source| SimError::Bvh {
             path: path.clone(),
             source,
         })?;
+        if let Some(note) = note {
+            tracing::warn!("{}: {note}", path.display());
+        }
         let name = path
             .file_name()
             .map_or("clip".into(), |n| n.to_string_lossy().into_owned());

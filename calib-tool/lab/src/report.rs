@@ -88,9 +88,14 @@ pub fn clips_in(dir: &Path) -> anyhow::Result<Vec<(String, Arc<Bvh>)>> {
             .unwrap_or_default();
         match flextrack_app::read_input_to_string(&p, flextrack_app::limits::BVH)
             .map_err(|e| e.to_string())
-            .and_then(|t| Bvh::parse(&t).map_err(|e| e.to_string()))
+            .and_then(|t| Bvh::parse_lenient(&t).map_err(|e| e.to_string()))
         {
-            Ok(b) => out.push((name, Arc::new(b))),
+            Ok((b, note)) => {
+                if let Some(note) = note {
+                    println!("{name}: {note}");
+                }
+                out.push((name, Arc::new(b)))
+            }
             Err(e) => println!("{name}: skipped: {e}"),
         }
     }
