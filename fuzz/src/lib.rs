@@ -159,11 +159,21 @@ pub fn datagram_decode(data: &[u8]) {
 }
 
 /// `Bvh::parse` on arbitrary text: what it accepts is within every limit, its forward
-/// kinematics is finite, and it writes back to text that parses to the same hierarchy.
+/// kinematics is finite, and it writes back to text that parses to the same hierarchy. The
+/// lenient reader for clips accepts whatever the strict one does, with the same frames.
 pub fn bvh_parse(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };
+    let lenient = Bvh::parse_lenient(text);
+    if let Ok(strict) = Bvh::parse(text) {
+        assert_eq!(lenient, Ok((strict, None)));
+    }
+    if let Ok((b, note)) = &lenient {
+        assert!(b.frames.iter().all(|f| f.len() == b.channel_count()));
+        // A count put right says so, and only when it read some frames.
+        assert!(note.is_none() || !b.frames.is_empty());
+    }
     let Ok(b) = Bvh::parse(text) else {
         return;
     };

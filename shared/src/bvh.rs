@@ -288,9 +288,9 @@ impl Bvh {
 
     /// [`Bvh::parse`] for playing a clip: a `Frames:` count that disagrees with the motion
     /// lines the file holds (an exporter off by one, a file cut short) is not an error; every
-    /// complete motion line is read (as the Python `bvh` package reads them), and the second value says so
-    /// (`None` when the count was right). Everything else is checked as strictly; a file
-    /// without a single motion line is still refused.
+    /// complete motion line is read (as the Python `bvh` package reads them), and the second
+    /// value says so (`None` when the count was right). Everything else is checked as
+    /// strictly; a file without a single motion line is still refused.
     pub fn parse_lenient(text: &str) -> Result<(Bvh, Option<String>), BvhError> {
         Bvh::parse_with(text, true)
     }
