@@ -53,8 +53,9 @@ struct Cli {
     /// Log a statistics summary every this many seconds (0: never).
     #[arg(long, default_value_t = 10)]
     log_every: u32,
-    /// Do not pull drifting node headings back (on by default: at rest, and slowly while
-    /// walking, each segment's heading is drawn towards what the trunk and legs agree on).
+    /// Do not pull drifting node headings back (on by default, live and with --replay: at
+    /// rest, and slowly while walking, each segment's heading is drawn towards what all
+    /// segments agree on, each against its own posture).
     #[arg(long)]
     no_drift_correction: bool,
     /// Publish a raw log (flextrack-record --raw) as if it were live, instead of querying nodes.
@@ -90,7 +91,14 @@ fn main_with(cli: Cli, stop: StopFlag) -> Result<(), ServiceError> {
             Some(p) => Some(flextrack_service::load_calibration(p)?),
             None => None,
         };
-        let s = flextrack_service::replay::run(&cfg.topics, path, cli.speed, cal.as_ref(), &stop)?;
+        let s = flextrack_service::replay::run_with(
+            &cfg.topics,
+            path,
+            cli.speed,
+            cal.as_ref(),
+            cfg.drift_correction,
+            &stop,
+        )?;
         eprintln!("flextrack-service: replayed {s} from {}", path.display());
         return Ok(());
     }

@@ -1,7 +1,9 @@
 //! `flextrack-service --replay FILE`: publishes a raw log as if it were live, at the recorded
 //! pace times `--speed`, so that every client works on recorded sessions. Node samples keep
 //! their recorded address, sequence and receive time, with the `REPLAYED` flag; skeleton frames
-//! use the calibration the log carries (or `--calibration`).
+//! use the calibration the log carries (or `--calibration`) and, like the live loop, the
+//! heading drift correction (`--no-drift-correction` turns it off), each node's angular rate
+//! taken from its gyro or from its orientations over the log's own times.
 //!
 //! A replay never hangs and never panics on what a file holds:
 //! - the file is streamed (any size, constant memory) through [`rawlog::Decoder`]: damaged
@@ -21,9 +23,10 @@ use flextrack_app::unix_ns;
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT};
 use flextrack_shared::calibration::Calibration;
+use flextrack_shared::drift::DriftCorrector;
 use flextrack_shared::frame::{NodeAddr, NodeSample, NodeSamples, Topics, sample_flags};
 use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
-use flextrack_shared::math::{Rotation, quat_from_wxyz_f32};
+use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
 use flextrack_shared::rawlog::{self, Record, Step};
 use std::collections::HashMap;
 use std::io::Read as _;
@@ -312,6 +315,19 @@ pub fn run(
     calibration: Option<&Calibration>,
     stop: &AtomicBool,
 ) -> Result<ReplaySummary, ServiceError> {
+    run_with(topics, path, speed, calibration, true, stop)
+}
+
+/// [`run`], with the heading drift correction on or off.
+pub fn run_with(
+    topics: &Topics,
+    path: &Path,
+    speed: f64,
+    calibration: Option<&Calibration>,
+    drift_correction: bool,
+    stop: &AtomicBool,
+) -> Result<ReplaySummary, ServiceError> {
+    let mut drift = drift_correction.then(|| Box::new(DriftCorrector::default()));
     let speed = check_speed(speed).map_err(|e| ServiceError::Invalid(format!("--speed {e}")))?;
     let mut reader = LogReader::open(path)?;
     let _lock = crate::lock_prefix(topics)?;
@@ -354,6 +370,10 @@ pub fn run(
                         latest.clear();
                         let lc = LoopCalibration::new(&c, &last_id);
                         root.set_body(&lc.body);
+                        // The new strapping re-aligned the headings.
+                        if let Some(d) = drift.as_mut() {
+                            d.reset();
+                        }
                         cal = Some(lc);
                     }
                     Err(e) => {
@@ -383,7 +403,7 @@ pub fn run(
                             &skeleton_pub,
                             c,
                             &latest,
-                            (&mut root, started),
+                            (&mut root, drift.as_deref_mut(), started),
                             &mut frame_no,
                             &mut summary,
                         );
@@ -398,11 +418,8 @@ pub fn run(
                 if s.has(sample_flags::HAS_QUATERNION)
                     && cal.as_ref().is_some_and(|c| c.binding_of(s.addr).is_some())
                 {
-                    let q = quat_from_wxyz_f32(s.quat_wxyz);
-                    let force = s
-                        .has(sample_flags::HAS_ACCELERATION)
-                        .then(|| SpecificForce::of_sensor(&q, s.acc_g));
-                    latest.insert(s.addr, (q, force, Instant::now()));
+                    let before = latest.get(&s.addr).copied();
+                    latest.insert(s.addr, Latest::of(&s, at, before, Instant::now()));
                 }
                 if batch.push(s).is_err() {
                     publish(&mut batch, &mut batch_no, &mut summary);
@@ -419,7 +436,7 @@ pub fn run(
             &skeleton_pub,
             c,
             &latest,
-            (&mut root, started),
+            (&mut root, drift.as_deref_mut(), started),
             &mut frame_no,
             &mut summary,
         );
@@ -454,34 +471,105 @@ pub fn run(
     Ok(summary)
 }
 
-/// A node's latest orientation, specific force (world, m/s²) and when it came.
-type Latest = (Rotation, Option<nalgebra::Vector3<f64>>, Instant);
+/// The shortest baseline over which an angular rate is measured from orientations (shorter
+/// ones measure the noise), as the live loop does, in the log's time.
+const RATE_BASELINE_NS: u64 = 100_000_000;
+
+/// A node's latest sample as the skeleton needs it.
+#[derive(Debug, Clone, Copy)]
+struct Latest {
+    world_from_sensor: Rotation,
+    /// Specific force, world, m/s².
+    force: Option<nalgebra::Vector3<f64>>,
+    /// When it was published.
+    at: Instant,
+    /// Angular rate magnitude, rad/s: the gyro's, or the orientation's change since
+    /// `rate_from` (orientation, log time in ns).
+    rate_rad_s: f64,
+    rate_from: (Rotation, u64),
+}
+
+impl Latest {
+    /// `s` (with a quaternion), placed at `log_ns` on the log's timeline; `before`: the node's
+    /// previous one.
+    fn of(s: &NodeSample, log_ns: u64, before: Option<Latest>, at: Instant) -> Latest {
+        let q = quat_from_wxyz_f32(s.quat_wxyz);
+        let (mut rate_rad_s, rate_from) = match before {
+            Some(b) if log_ns.saturating_sub(b.rate_from.1) >= RATE_BASELINE_NS => (
+                angle_between(&b.rate_from.0, &q) / ((log_ns - b.rate_from.1) as f64 * 1e-9),
+                (q, log_ns),
+            ),
+            Some(b) if log_ns >= b.rate_from.1 => (b.rate_rad_s, b.rate_from),
+            _ => (0.0, (q, log_ns)),
+        };
+        if s.has(sample_flags::HAS_ANGULAR_VELOCITY) {
+            let g = s.gyro_dps.map(f64::from);
+            rate_rad_s = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+                .sqrt()
+                .to_radians();
+        }
+        Latest {
+            world_from_sensor: q,
+            force: s
+                .has(sample_flags::HAS_ACCELERATION)
+                .then(|| SpecificForce::of_sensor(&q, s.acc_g)),
+            at,
+            rate_rad_s: if rate_rad_s.is_finite() {
+                rate_rad_s
+            } else {
+                0.0
+            },
+            rate_from,
+        }
+    }
+}
+
+/// The skeleton's inputs from the nodes' latest samples at `now`, drift corrected at `t_s`
+/// (monotonic seconds) when a corrector is given.
+fn frame_inputs(
+    cal: &LoopCalibration,
+    latest: &HashMap<NodeAddr, Latest>,
+    now: Instant,
+    drift: Option<&mut DriftCorrector>,
+    t_s: f64,
+) -> ([SegmentInput; SEGMENT_COUNT], SpecificForce) {
+    let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
+    let mut force = SpecificForce::NONE;
+    let mut rates = [0.0; SEGMENT_COUNT];
+    for &(a, seg, sensor_from_segment) in &cal.bindings {
+        if let Some(l) = latest.get(&a) {
+            inputs[seg.index()] = Some((
+                l.world_from_sensor * sensor_from_segment,
+                a,
+                now.duration_since(l.at)
+                    .as_micros()
+                    .min(u128::from(u32::MAX)) as u32,
+            ));
+            force.set(seg, l.force);
+            rates[seg.index()] = l.rate_rad_s;
+        }
+    }
+    if let Some(d) = drift {
+        skeleton::correct_drift(d, &mut inputs, &rates, t_s);
+    }
+    (inputs, force)
+}
 
 fn publish_skeleton(
     out: &flextrack_ipc::Publishing<flextrack_shared::frame::SkeletonFrame>,
     cal: &LoopCalibration,
     latest: &HashMap<NodeAddr, Latest>,
-    (root, started): (&mut RootEstimator, Instant),
+    (root, drift, started): (&mut RootEstimator, Option<&mut DriftCorrector>, Instant),
     frame_no: &mut u64,
     summary: &mut ReplaySummary,
 ) {
     let now = Instant::now();
-    let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
-    let mut force = SpecificForce::NONE;
-    for &(a, seg, sensor_from_segment) in &cal.bindings {
-        if let Some((q, f, at)) = latest.get(&a) {
-            inputs[seg.index()] = Some((
-                q * sensor_from_segment,
-                a,
-                now.duration_since(*at).as_micros() as u32,
-            ));
-            force.set(seg, *f);
-        }
-    }
+    let t_s = now.duration_since(started).as_secs_f64();
+    let (inputs, force) = frame_inputs(cal, latest, now, drift, t_s);
     let clock = skeleton::FrameClock {
         frame_no: *frame_no,
         time_ns: unix_ns(),
-        t_s: now.duration_since(started).as_secs_f64(),
+        t_s,
     };
     if out
         .send_with(|f| skeleton::fill(f, cal, &inputs, root, &force, &clock))

@@ -198,3 +198,63 @@ fn files_that_are_not_logs_are_refused_with_their_name() {
     assert!(e.to_string().starts_with("--speed 1e-300: must be"), "{e}");
     let _ = std::fs::remove_file(&p);
 }
+
+/// Seventeen nodes standing still, facing north, one thigh's heading 10 deg off: a replay pulls
+/// it back like the live loop does, and leaves it without the correction.
+#[test]
+fn a_replay_corrects_heading_drift_like_the_live_loop() {
+    use flextrack_shared::body::Segment;
+    use flextrack_shared::math::{heading_of, yaw_rotation};
+    let addr = |k: usize| {
+        NodeAddr::from(std::net::SocketAddrV4::new(
+            [127, 0, 1, k as u8 + 1].into(),
+            9250,
+        ))
+    };
+    let bindings: Vec<String> = Segment::ALL
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            format!(
+                r#"{{ "node": "{}", "segment": "{s}", "segment_from_sensor": [1.0, 0.0, 0.0, 0.0] }}"#,
+                addr(k)
+            )
+        })
+        .collect();
+    let json = format!(
+        r#"{{ "format": "flextrack-calibration/1", "created_unix_ms": 1, "body_height_m": 1.75,
+             "heading_deg": 0.0, "model_id": "test", "bindings": [ {} ] }}"#,
+        bindings.join(", ")
+    );
+    let cal = Calibration::from_json(&json).expect("a valid calibration");
+    let cal = LoopCalibration::new(&cal, &AtomicU64::new(0));
+    let thigh = Segment::LeftUpperLeg;
+    let now = Instant::now();
+    let mut latest = HashMap::new();
+    for (k, s) in Segment::ALL.iter().enumerate() {
+        let mut smp = sample(0, T);
+        smp.addr = addr(k);
+        if *s == thigh {
+            let q = yaw_rotation(10f64.to_radians());
+            smp.quat_wxyz = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+        }
+        // Two samples 0.2 s apart: the rate is measured (zero: standing still).
+        let first = Latest::of(&smp, 0, None, now);
+        latest.insert(smp.addr, Latest::of(&smp, 200 * MS, Some(first), now));
+    }
+    let heading_deg = |inputs: &[SegmentInput; SEGMENT_COUNT]| {
+        let (r, _, _) = inputs[thigh.index()].expect("the thigh's node");
+        heading_of(&r).map_or(f64::NAN, f64::to_degrees)
+    };
+    let mut drift = DriftCorrector::default();
+    let mut end = (f64::NAN, f64::NAN);
+    for k in 0..6000 {
+        let t = k as f64 * 0.01;
+        let (with, _) = frame_inputs(&cal, &latest, now, Some(&mut drift), t);
+        let (without, _) = frame_inputs(&cal, &latest, now, None, t);
+        end = (heading_deg(&with), heading_deg(&without));
+    }
+    assert!((end.1 - 10.0).abs() < 1e-3, "without correction: {}", end.1);
+    // 60 s of rest with a 20 s time constant: most of the 10 deg pulled back.
+    assert!(end.0.abs() < 2.0, "with correction: {} deg still", end.0);
+}
