@@ -2151,6 +2151,31 @@ mod tests {
         assert!(worst < 0.05);
     }
 
+    /// Of two feet in contact moving apart fast, the one that has carried the body keeps its
+    /// weight while the other's heel dips below it (a short or turning step), but not once it
+    /// is itself clearly up: at toe-off the planted foot takes the body (else it slides along
+    /// with the lifting one).
+    #[test]
+    fn a_carrier_that_lifts_clear_hands_the_body_over() {
+        let body = BodyModel::from_height(1.75);
+        let mut est = RootEstimator::new(&body);
+        for f in &mut est.feet {
+            f.contact = true;
+        }
+        est.out.contact_weight = [1.0, 0.0];
+        est.rel_velocity = Vector3::new(0.0, 1.5, 0.0);
+        est.leader = 0;
+        est.leader_since = -10.0;
+        let share = |rel: [f64; 2]| {
+            let (w, _) = est.weights(&rel, 0.0);
+            w[0] / (w[0] + w[1])
+        };
+        // The other foot's heel 5 mm below the carrier: the carrier still carries.
+        assert!(share([0.005, 0.0]) > 0.9, "{}", share([0.005, 0.0]));
+        // The carrier 2.5 cm up: it is leaving, the other foot carries.
+        assert!(share([0.025, 0.0]) < 0.1, "{}", share([0.025, 0.0]));
+    }
+
     #[test]
     fn reset_and_a_new_body_model() {
         let body = BodyModel::from_height(1.7);
