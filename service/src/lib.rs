@@ -156,6 +156,9 @@ pub struct ServiceConfig {
     /// Pull drifting node headings back while the subject rests or moves slowly
     /// (`shared::drift`); `--no-drift-correction` to compare.
     pub drift_correction: bool,
+    /// Smooth the segments' orientations (`shared::smooth`, a One Euro filter);
+    /// `--no-smoothing` to compare.
+    pub smoothing: bool,
 }
 
 impl Default for ServiceConfig {
@@ -177,6 +180,7 @@ impl Default for ServiceConfig {
             calibration: None,
             log_every_s: 10,
             drift_correction: true,
+            smoothing: true,
         }
     }
 }
@@ -287,6 +291,7 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
             reply_timeout: cfg.reply_timeout,
             min_query_gap: cfg.min_query_gap,
             drift_correction: cfg.drift_correction,
+            smoothing: cfg.smoothing,
         };
         threads.push(spawn("query loop", &stop, move || {
             let ipc = Ipc::new(&topics, "flextrack-service-loop")?;

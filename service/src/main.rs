@@ -58,6 +58,10 @@ struct Cli {
     /// segments agree on, each against its own posture).
     #[arg(long)]
     no_drift_correction: bool,
+    /// Do not smooth the segments' orientations (on by default, live and with --replay: a One
+    /// Euro filter, strong while a segment is still, little lag while it turns fast).
+    #[arg(long)]
+    no_smoothing: bool,
     /// Publish a raw log (flextrack-record --raw) as if it were live, instead of querying nodes.
     #[arg(long)]
     replay: Option<PathBuf>,
@@ -85,6 +89,7 @@ fn main_with(cli: Cli, stop: StopFlag) -> Result<(), ServiceError> {
         calibration: cli.calibration,
         log_every_s: cli.log_every,
         drift_correction: !cli.no_drift_correction,
+        smoothing: !cli.no_smoothing,
     };
     if let Some(path) = &cli.replay {
         let cal = match &cfg.calibration {
@@ -96,7 +101,7 @@ fn main_with(cli: Cli, stop: StopFlag) -> Result<(), ServiceError> {
             path,
             cli.speed,
             cal.as_ref(),
-            cfg.drift_correction,
+            (cfg.drift_correction, cfg.smoothing),
             &stop,
         )?;
         eprintln!("flextrack-service: replayed {s} from {}", path.display());

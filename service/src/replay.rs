@@ -2,8 +2,9 @@
 //! pace times `--speed`, so that every client works on recorded sessions. Node samples keep
 //! their recorded address, sequence and receive time, with the `REPLAYED` flag; skeleton frames
 //! use the calibration the log carries (or `--calibration`) and, like the live loop, the
-//! heading drift correction (`--no-drift-correction` turns it off), each node's angular rate
-//! taken from its gyro or from its orientations over the log's own times.
+//! orientation smoothing (`--no-smoothing`) and the heading drift correction
+//! (`--no-drift-correction` turns it off), each node's angular rate taken from its gyro or from
+//! its orientations over the log's own times.
 //!
 //! A replay never hangs and never panics on what a file holds:
 //! - the file is streamed (any size, constant memory) through [`rawlog::Decoder`]: damaged
@@ -28,6 +29,7 @@ use flextrack_shared::frame::{NodeAddr, NodeSample, NodeSamples, Topics, sample_
 use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
 use flextrack_shared::rawlog::{self, Record, Step};
+use flextrack_shared::smooth::Smoother;
 use std::collections::HashMap;
 use std::io::Read as _;
 use std::ops::RangeInclusive;
@@ -315,19 +317,20 @@ pub fn run(
     calibration: Option<&Calibration>,
     stop: &AtomicBool,
 ) -> Result<ReplaySummary, ServiceError> {
-    run_with(topics, path, speed, calibration, true, stop)
+    run_with(topics, path, speed, calibration, (true, true), stop)
 }
 
-/// [`run`], with the heading drift correction on or off.
+/// [`run`], with the heading drift correction and the orientation smoothing on or off.
 pub fn run_with(
     topics: &Topics,
     path: &Path,
     speed: f64,
     calibration: Option<&Calibration>,
-    drift_correction: bool,
+    (drift_correction, smoothing): (bool, bool),
     stop: &AtomicBool,
 ) -> Result<ReplaySummary, ServiceError> {
     let mut drift = drift_correction.then(|| Box::new(DriftCorrector::default()));
+    let mut smooth = smoothing.then(|| Box::new(Smoother::default()));
     let speed = check_speed(speed).map_err(|e| ServiceError::Invalid(format!("--speed {e}")))?;
     let mut reader = LogReader::open(path)?;
     let _lock = crate::lock_prefix(topics)?;
@@ -374,6 +377,9 @@ pub fn run_with(
                         if let Some(d) = drift.as_mut() {
                             d.reset();
                         }
+                        if let Some(s) = smooth.as_mut() {
+                            s.reset();
+                        }
                         cal = Some(lc);
                     }
                     Err(e) => {
@@ -403,7 +409,11 @@ pub fn run_with(
                             &skeleton_pub,
                             c,
                             &latest,
-                            (&mut root, drift.as_deref_mut(), started),
+                            (
+                                &mut root,
+                                (drift.as_deref_mut(), smooth.as_deref_mut()),
+                                started,
+                            ),
                             &mut frame_no,
                             &mut summary,
                         );
@@ -436,7 +446,11 @@ pub fn run_with(
             &skeleton_pub,
             c,
             &latest,
-            (&mut root, drift.as_deref_mut(), started),
+            (
+                &mut root,
+                (drift.as_deref_mut(), smooth.as_deref_mut()),
+                started,
+            ),
             &mut frame_no,
             &mut summary,
         );
@@ -524,13 +538,13 @@ impl Latest {
     }
 }
 
-/// The skeleton's inputs from the nodes' latest samples at `now`, drift corrected at `t_s`
-/// (monotonic seconds) when a corrector is given.
+/// The skeleton's inputs from the nodes' latest samples at `now`, smoothed and drift corrected
+/// at `t_s` (monotonic seconds) when those are given.
 fn frame_inputs(
     cal: &LoopCalibration,
     latest: &HashMap<NodeAddr, Latest>,
     now: Instant,
-    drift: Option<&mut DriftCorrector>,
+    (drift, smooth): (Option<&mut DriftCorrector>, Option<&mut Smoother>),
     t_s: f64,
 ) -> ([SegmentInput; SEGMENT_COUNT], SpecificForce) {
     let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
@@ -549,6 +563,9 @@ fn frame_inputs(
             rates[seg.index()] = l.rate_rad_s;
         }
     }
+    if let Some(s) = smooth {
+        skeleton::smooth(s, &mut inputs, t_s);
+    }
     if let Some(d) = drift {
         skeleton::correct_drift(d, &mut inputs, &rates, t_s);
     }
@@ -559,13 +576,17 @@ fn publish_skeleton(
     out: &flextrack_ipc::Publishing<flextrack_shared::frame::SkeletonFrame>,
     cal: &LoopCalibration,
     latest: &HashMap<NodeAddr, Latest>,
-    (root, drift, started): (&mut RootEstimator, Option<&mut DriftCorrector>, Instant),
+    (root, filters, started): (
+        &mut RootEstimator,
+        (Option<&mut DriftCorrector>, Option<&mut Smoother>),
+        Instant,
+    ),
     frame_no: &mut u64,
     summary: &mut ReplaySummary,
 ) {
     let now = Instant::now();
     let t_s = now.duration_since(started).as_secs_f64();
-    let (inputs, force) = frame_inputs(cal, latest, now, drift, t_s);
+    let (inputs, force) = frame_inputs(cal, latest, now, filters, t_s);
     let clock = skeleton::FrameClock {
         frame_no: *frame_no,
         time_ns: unix_ns(),

@@ -250,8 +250,8 @@ fn a_replay_corrects_heading_drift_like_the_live_loop() {
     let mut end = (f64::NAN, f64::NAN);
     for k in 0..6000 {
         let t = k as f64 * 0.01;
-        let (with, _) = frame_inputs(&cal, &latest, now, Some(&mut drift), t);
-        let (without, _) = frame_inputs(&cal, &latest, now, None, t);
+        let (with, _) = frame_inputs(&cal, &latest, now, (Some(&mut drift), None), t);
+        let (without, _) = frame_inputs(&cal, &latest, now, (None, None), t);
         end = (heading_deg(&with), heading_deg(&without));
     }
     assert!((end.1 - 10.0).abs() < 1e-3, "without correction: {}", end.1);

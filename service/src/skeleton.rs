@@ -11,6 +11,7 @@ use flextrack_shared::drift::DriftCorrector;
 use flextrack_shared::frame::{NodeAddr, SegmentPose, SkeletonFrame, contact, root_phase};
 use flextrack_shared::locomotion::{LEGS, Phase, RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, quat_to_wxyz_f32};
+use flextrack_shared::smooth::Smoother;
 use nalgebra::Point3;
 
 /// One segment's input: `world_from_segment`, the node it came from, the sample's age (µs).
@@ -37,6 +38,15 @@ pub fn correct_drift(
     for (i, input) in inputs.iter_mut().enumerate() {
         if let Some((r, _, _)) = input.as_mut() {
             *r = drift.correction_at(i) * *r;
+        }
+    }
+}
+
+/// Smooths the orientation of every segment with a node (`shared::smooth`), in place.
+pub fn smooth(smoother: &mut Smoother, inputs: &mut [SegmentInput; SEGMENT_COUNT], t_s: f64) {
+    for (i, input) in inputs.iter_mut().enumerate() {
+        if let Some((r, _, _)) = input.as_mut() {
+            *r = smoother.filter(i, t_s, *r);
         }
     }
 }

@@ -21,4 +21,5 @@ pub mod math;
 pub mod pose;
 pub mod rawlog;
 pub mod rows;
+pub mod smooth;
 pub mod wire;

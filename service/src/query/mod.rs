@@ -31,6 +31,7 @@ use flextrack_shared::drift::DriftCorrector;
 use flextrack_shared::frame::{MAX_NODES, NodeAddr, NodeSamples, STALE_AFTER_US, SkeletonFrame};
 use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
 use flextrack_shared::math::Rotation;
+use flextrack_shared::smooth::Smoother;
 use flextrack_shared::wire::{self, Decoder};
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::AtomicBool;
@@ -69,6 +70,8 @@ pub(crate) struct LoopConfig {
     pub min_query_gap: Duration,
     /// Pull drifting headings back at rest (`--no-drift-correction` turns it off).
     pub drift_correction: bool,
+    /// Smooth the segments' orientations (`--no-smoothing` turns it off).
+    pub smoothing: bool,
 }
 
 #[derive(Clone, Copy)]
@@ -236,6 +239,8 @@ pub struct QueryLoop<'a> {
     started: Instant,
     /// Heading drift correction (None: off).
     drift: Option<Box<DriftCorrector>>,
+    /// Orientation smoothing (None: off).
+    smooth: Option<Box<Smoother>>,
     scratch: Decoder,
     buf: Box<[u8; 2048]>,
     last_tick: Option<Instant>,
@@ -278,6 +283,7 @@ impl<'a> QueryLoop<'a> {
             drift: cfg
                 .drift_correction
                 .then(|| Box::new(DriftCorrector::default())),
+            smooth: cfg.smoothing.then(|| Box::new(Smoother::default())),
             scratch: Decoder::new(),
             buf: Box::new([0u8; 2048]),
             last_tick: None,
@@ -468,9 +474,12 @@ impl<'a> QueryLoop<'a> {
             self.table.set_calibration_id(new.id);
             // A new calibration (a reset, a re-binding) keeps the body where it is.
             self.root.set_body(&new.body);
-            // The new strapping re-aligned the headings.
+            // The new strapping re-aligned the headings (and every orientation jumps).
             if let Some(d) = self.drift.as_mut() {
                 d.reset();
+            }
+            if let Some(s) = self.smooth.as_mut() {
+                s.reset();
             }
             if !self.root_placed {
                 self.root.reset_on_floor(0.0, 0.0, 0.0);
@@ -537,6 +546,9 @@ impl<'a> QueryLoop<'a> {
             t_s: now.duration_since(self.started).as_secs_f64(),
         };
         let root = &mut self.root;
+        if let Some(s) = self.smooth.as_deref_mut() {
+            skeleton::smooth(s, &mut inputs, clock.t_s);
+        }
         if let Some(d) = self.drift.as_deref_mut() {
             skeleton::correct_drift(d, &mut inputs, &rates, clock.t_s);
         }

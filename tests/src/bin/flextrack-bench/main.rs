@@ -127,6 +127,9 @@ enum Cmd {
         /// Also print each run's mean error per segment at the end, worst first.
         #[arg(long)]
         per_segment: bool,
+        /// Without the service's orientation smoothing (to compare).
+        #[arg(long)]
+        no_smoothing: bool,
     },
     /// Two prefixes joined by flextrack-bridge export/import over loopback TCP: equality,
     /// added latency, CPU per 1,000 node samples, recovery after kill -9 of either side.
@@ -786,8 +789,9 @@ fn main() -> anyhow::Result<()> {
             mounting_error,
             noise,
             per_segment,
+            no_smoothing,
         } => motion::motion(
-            (&seeds, per_segment),
+            (&seeds, per_segment, !no_smoothing),
             minutes,
             rate,
             drift,

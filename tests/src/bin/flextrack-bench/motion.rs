@@ -21,6 +21,7 @@ use flextrack_shared::body::{SEGMENT_COUNT, Segment};
 use flextrack_shared::drift::{DriftConfig, DriftCorrector};
 use flextrack_shared::locomotion::{GRAVITY, RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, angle_between, yaw_rotation};
+use flextrack_shared::smooth::Smoother;
 use flextrack_sim::performer::{Execution, LEFT, Performer, RIGHT, WorldPose};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -130,7 +131,13 @@ fn horizontal(v: Vector3<f64>) -> f64 {
     v.x.hypot(v.y)
 }
 
-fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct: bool) -> RunOut {
+fn run(
+    p: &Performer,
+    duration: f64,
+    rate: f64,
+    errors: &HeadingErrors,
+    (correct, smooth): (bool, bool),
+) -> RunOut {
     let dt = 1.0 / rate;
     let h = 0.005;
     let mut root = RootEstimator::new(&p.body);
@@ -143,6 +150,7 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
     let marks = [1.0, 5.0, 10.0, 30.0, 60.0];
     let mut window: Vec<f64> = Vec::new();
     let mut per_segment = [0.0; SEGMENT_COUNT];
+    let mut smoother = smooth.then(Smoother::default);
     let mut next_mark = 0;
     let mut prev: Option<WorldPose> = None;
     let mut rng = ChaCha8Rng::seed_from_u64(0x0015E);
@@ -176,6 +184,11 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
             rates[i] = prev.as_ref().map_or(0.0, |q| {
                 angle_between(&q.world_from_segment[i], &truth.world_from_segment[i]) / dt
             });
+        }
+        if let Some(sm) = smoother.as_mut() {
+            for (i, m) in measured.iter_mut().enumerate() {
+                *m = sm.filter(i, t, *m);
+            }
         }
         if correct {
             corrector.update(t, &measured, &live, &rates);
@@ -254,9 +267,10 @@ fn run(p: &Performer, duration: f64, rate: f64, errors: &HeadingErrors, correct:
     out
 }
 
-/// `verbose`: also print each run's mean error per segment at the end.
+/// `verbose`: also print each run's mean error per segment at the end; `smooth`: the
+/// service's orientation smoothing (`shared::smooth`), on by default as in the service.
 pub fn motion(
-    (seeds, verbose): (&[u64], bool),
+    (seeds, verbose, smooth): (&[u64], bool, bool),
     minutes: f64,
     rate: f64,
     drift_deg_per_min: f64,
@@ -274,8 +288,9 @@ pub fn motion(
     );
     anyhow::ensure!(!seeds.is_empty(), "--seeds: at least one");
     println!(
-        "motion: {} seeds, {minutes} min sessions at {rate} Hz, heading drift {drift_deg_per_min} deg/min per node (either sign), mounting error {mounting_deg} deg, noise {noise_deg} deg{}",
+        "motion: {} seeds, {minutes} min sessions at {rate} Hz, heading drift {drift_deg_per_min} deg/min per node (either sign), mounting error {mounting_deg} deg, noise {noise_deg} deg, smoothing {}{}",
         seeds.len(),
+        if smooth { "on" } else { "off" },
         if disturbance {
             ", magnetic disturbance episodes (10-40 deg, 10-40 s, one a minute)"
         } else {
@@ -321,11 +336,11 @@ pub fn motion(
         let walk_len = walk.duration().unwrap_or(walk_m);
         walker.push(0.0, walk, 0.0, 0.0);
         for correct in [false, true] {
-            let s = run(&session, duration, rate, &errors, correct);
+            let s = run(&session, duration, rate, &errors, (correct, smooth));
             if correct {
                 rest_share = rest_share.max(s.rest_share);
             }
-            let w = run(&walker, walk_len, rate, &errors, correct);
+            let w = run(&walker, walk_len, rate, &errors, (correct, smooth));
             let mut skate = s.skate_cm.clone();
             skate.extend(&w.skate_cm);
             skate.sort_by(f64::total_cmp);
