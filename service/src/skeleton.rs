@@ -99,6 +99,13 @@ pub fn fill(
         } else {
             0
         });
+        // The legs of a pinned foot are turned to keep it where it stands: the orientations
+        // sent are those the positions come from.
+        for s in flextrack_shared::locomotion::LEGS.iter().flatten() {
+            if live[s.index()] {
+                world[s.index()] = out.world_from_segment[s.index()];
+            }
+        }
         (out.pose.origins, phase, contacts, out.floor_z)
     } else {
         let pelvis = Point3::from(cal.body.offset(Segment::Pelvis));

@@ -42,6 +42,13 @@
 //!   `landing_impact`; the feet are then drawn down fast). A foot that reaches the floor while
 //!   the body still falls freely is held at the floor and the flight goes on. Without specific
 //!   force there is no flight: one foot always carries the body.
+//! - **Pinned feet.** The pelvis is the weighted mean of the two legs' proposals, and the two
+//!   chains disagree by the nodes' errors (a 1 deg error on a 0.9 m leg is 1.6 cm), so a foot
+//!   shown from its chain creeps while it stands. While a foot is in contact and its pivot, as
+//!   the orientations show it, moves slower than `pin_speed`, what it moves is taken back: the
+//!   output turns the thigh and shank (two-bone inverse kinematics, the foot's own orientation
+//!   kept) so that the foot stays, up to `pin_max_m`; otherwise the pin lets go over
+//!   `pin_release_tau_s`. Only the output is pinned: the estimate itself does not depend on it.
 //! - **Missing nodes.** A segment without a live node (or with a non-finite quaternion) follows
 //!   its parent, except a shank between a live thigh and foot, taken halfway between them. A
 //!   leg with such a segment cannot tell its foot's height, so with one such leg the other leg
@@ -86,6 +93,9 @@ pub const LEGS: [[Segment; 3]; 2] = [
         Segment::RightFoot,
     ],
 ];
+
+/// Time constant of a foot's speed for [`LocomotionConfig::pin_speed`], seconds.
+const PIN_SPEED_TAU_S: f64 = 0.15;
 
 /// A carrying foot this much higher than the other (fully at twice that) is leaving the floor:
 /// higher than a swinging heel dips below a planted sole, metres.
@@ -185,6 +195,16 @@ pub struct LocomotionConfig {
     pub velocity_tau_s: f64,
     /// A longer pause between frames restarts the velocity filters (and ends a flight).
     pub max_gap_s: f64,
+    /// Pinned feet: while a foot is in contact and nearly still, the skeleton shows it where
+    /// it was (the thigh and shank turned by a two-bone inverse kinematics so that its ankle
+    /// gets there), up to this far from where the orientations alone put it, metres (0: no
+    /// pinning) ...
+    pub pin_max_m: f64,
+    /// ... while its pivot, as the orientations show it, moves slower than this (m/s, over
+    /// 0.15 s: a swinging foot low enough to count as in contact is let go) ...
+    pub pin_speed: f64,
+    /// ... and lets go with this time constant otherwise.
+    pub pin_release_tau_s: f64,
 }
 
 impl Default for LocomotionConfig {
@@ -230,6 +250,9 @@ impl Default for LocomotionConfig {
             walking_speed: 0.25,
             velocity_tau_s: 0.15,
             max_gap_s: 0.25,
+            pin_max_m: 0.02,
+            pin_speed: 0.3,
+            pin_release_tau_s: 0.08,
         }
     }
 }
@@ -314,7 +337,8 @@ pub struct RootOutput {
     pub phase: Phase,
     /// The orientations used: a segment without a live node or with an invalid quaternion
     /// follows its parent, except a shank between a live thigh and foot, which is taken halfway
-    /// between them; the pelvis keeps its last valid orientation.
+    /// between them; the pelvis keeps its last valid orientation. The thigh and shank of a
+    /// pinned foot are turned to keep it where it stands (module documentation).
     pub world_from_segment: [Rotation; SEGMENT_COUNT],
     /// Forward kinematics from `pelvis_position` and `world_from_segment`.
     pub pose: SkeletonPose,
@@ -464,6 +488,8 @@ pub struct RootEstimator {
     /// The pelvis's specific force of the last frame (for the trapezoidal integration).
     prev_force: Option<Vector3<f64>>,
     prev_pelvis: Point3<f64>,
+    /// The pelvis the last output showed (for the pins: `prev_pelvis` moves with flights).
+    prev_pelvis_shown: Point3<f64>,
     history: [(f64, Point3<f64>); HISTORY],
     history_len: usize,
     history_head: usize,
@@ -475,6 +501,11 @@ pub struct RootEstimator {
     /// Since when the stance foot has been locked off the floor's level.
     off_level_since: Option<f64>,
     crouching: bool,
+    /// Per foot: how far the skeleton shows its pivot from where the orientations put it
+    /// (horizontal, world), metres; see [`LocomotionConfig::pin_max_m`].
+    pin: [Vector3<f64>; 2],
+    /// Per foot: the filtered speed of its pivot as the orientations show it, m/s.
+    pin_speed: [f64; 2],
     out: RootOutput,
 }
 
@@ -528,6 +559,7 @@ impl RootEstimator {
             inertial: None,
             prev_force: None,
             prev_pelvis: standing,
+            prev_pelvis_shown: standing,
             history: [(0.0, Point3::origin()); HISTORY],
             history_len: 0,
             history_head: 0,
@@ -536,6 +568,8 @@ impl RootEstimator {
             landed_at: f64::NEG_INFINITY,
             off_level_since: None,
             crouching: false,
+            pin: [Vector3::zeros(); 2],
+            pin_speed: [0.0; 2],
             out: RootOutput {
                 time_s: 0.0,
                 pelvis_position: standing,
@@ -762,6 +796,9 @@ impl RootEstimator {
         );
         self.history_len = 0;
         self.prev_sole = *sole;
+        self.pin = [Vector3::zeros(); 2];
+        self.pin_speed = [0.0; 2];
+        self.prev_pelvis_shown = pelvis;
         self.supported_since = None;
         self.landing_until = f64::NEG_INFINITY;
         self.off_level_since = None;
@@ -1204,6 +1241,11 @@ impl RootEstimator {
                 foot.lock = self.pelvis + s.point(p);
             }
         }
+        // How far each foot's pivot moved since the last frame as the orientations show it.
+        let moved: [Vector3<f64>; 2] = std::array::from_fn(|i| {
+            let p = self.feet[i].pivot;
+            (self.pelvis + sole[i].point(p)) - (self.prev_pelvis_shown + self.prev_sole[i].point(p))
+        });
         if !in_flight {
             let landing = now < self.landing_until;
             let tau = if landing {
@@ -1292,7 +1334,96 @@ impl RootEstimator {
         ];
         out.phase = phase;
         out.world_from_segment = *world;
-        out.pose = self.body.forward_kinematics(&self.pelvis, world);
+        // Pinned feet: a planted foot stays where it was although the two legs' chains do not
+        // quite agree (the pelvis is their weighted mean, and the weights move).
+        for (i, moved) in moved.iter().enumerate() {
+            if step > 0.0 {
+                let v = moved.xy().norm() / step;
+                let k = 1.0 - (-step / PIN_SPEED_TAU_S).exp();
+                self.pin_speed[i] += (v - self.pin_speed[i]) * k;
+                if !self.pin_speed[i].is_finite() {
+                    // Not known: not pinned now, and the filter starts again from there.
+                    self.pin_speed[i] = 1.0;
+                }
+            }
+            let contact = !in_flight && self.feet[i].contact && self.pin_speed[i] < cfg.pin_speed;
+            let pin = &mut self.pin[i];
+            if contact && step > 0.0 && cfg.pin_max_m > 0.0 {
+                *pin -= Vector3::new(moved.x, moved.y, 0.0);
+                let n = pin.norm();
+                if n > cfg.pin_max_m {
+                    *pin *= cfg.pin_max_m / n;
+                }
+            } else if step > 0.0 {
+                *pin *= (-step / cfg.pin_release_tau_s.max(1e-6)).exp();
+            }
+            if !pin.iter().all(|c| c.is_finite()) || cfg.pin_max_m <= 0.0 {
+                *pin = Vector3::zeros();
+            }
+            if pin.norm() > 1e-5 {
+                reach(
+                    &mut out.world_from_segment,
+                    &self.geom.joints[i],
+                    i,
+                    &self.pin[i],
+                );
+            }
+        }
+        self.prev_pelvis_shown = self.pelvis;
+        out.pose = self
+            .body
+            .forward_kinematics(&self.pelvis, &out.world_from_segment);
+    }
+}
+
+/// Two-bone inverse kinematics: turns leg `leg`'s thigh and shank in `world` (the foot keeps its
+/// orientation) so that its ankle moves by `by` (world, metres), as far as the leg reaches; the
+/// knee bends in the plane it bends in and the leg turns by the smallest rotation. `joints`:
+/// the hip, knee and ankle offsets ([`Geometry::joints`]).
+fn reach(
+    world: &mut [Rotation; SEGMENT_COUNT],
+    joints: &[Vector3<f64>; 3],
+    leg: usize,
+    by: &Vector3<f64>,
+) {
+    let [thigh, shank, _] = LEGS[leg];
+    let [_, knee_o, ankle_o] = joints;
+    let (rt, rs) = (world[thigh.index()], world[shank.index()]);
+    let upper = rt * knee_o;
+    let lower = rs * ankle_o;
+    let (l1, l2) = (upper.norm(), lower.norm());
+    let now = upper + lower;
+    let want = now + by;
+    let (d0, d) = (now.norm(), want.norm());
+    if !(l1 > 1e-6 && l2 > 1e-6 && d0 > 1e-6 && d > 1e-6) {
+        return;
+    }
+    // The knee: bend (or straighten) it about its own axis so that hip-to-ankle is `d` long.
+    let reachable = |x: f64| x.clamp((l1 - l2).abs() + 1e-4, l1 + l2 - 1e-4);
+    let interior = |x: f64| {
+        ((l1 * l1 + l2 * l2 - x * x) / (2.0 * l1 * l2))
+            .clamp(-1.0, 1.0)
+            .acos()
+    };
+    let bend = interior(reachable(d0)) - interior(reachable(d));
+    let axis = upper.cross(&lower);
+    let knee = if axis.norm() > 1e-9 && bend.abs() > 1e-9 {
+        Rotation::from_axis_angle(&nalgebra::Unit::new_normalize(axis), bend)
+    } else {
+        Rotation::identity()
+    };
+    let lower_new = knee * lower;
+    // Then the whole leg about the hip onto the wanted direction.
+    let swing =
+        Rotation::rotation_between(&(upper + lower_new), &want).unwrap_or_else(Rotation::identity);
+    let (t, s) = (swing * rt, swing * knee * rs);
+    if t.coords
+        .iter()
+        .chain(s.coords.iter())
+        .all(|c| c.is_finite())
+    {
+        world[thigh.index()] = t;
+        world[shank.index()] = s;
     }
 }
 
@@ -1854,6 +1985,66 @@ mod tests {
             let standing = outs.iter().filter(|o| o.phase == Phase::Standing).count();
             assert!(standing > outs.len() * 99 / 100);
         }
+    }
+
+    #[test]
+    fn the_leg_reaches_where_it_is_asked_to() {
+        let body = BodyModel::from_height(1.75);
+        let geom = Geometry::of(&body, &LocomotionConfig::default());
+        let mut world = [Rotation::identity(); SEGMENT_COUNT];
+        world[LeftUpperLeg.index()] = rx(20.0);
+        world[LeftLowerLeg.index()] = rx(-10.0);
+        let ankle = |w: &[Rotation; SEGMENT_COUNT]| {
+            body.forward_kinematics(&Point3::origin(), w).origins[LeftFoot.index()]
+        };
+        let before = ankle(&world);
+        let by = Vector3::new(0.012, -0.015, 0.0);
+        let foot = world[LeftFoot.index()];
+        reach(&mut world, &geom.joints[0], 0, &by);
+        assert!((ankle(&world) - (before + by)).norm() < 1e-6);
+        // The foot keeps its orientation; the right leg is untouched.
+        assert_eq!(world[LeftFoot.index()], foot);
+        assert_eq!(world[RightUpperLeg.index()], Rotation::identity());
+        // Beyond reach: no NaN, the leg as straight as it goes towards the point.
+        reach(
+            &mut world,
+            &geom.joints[0],
+            0,
+            &Vector3::new(0.0, 0.0, -1.0),
+        );
+        assert!(world.iter().all(|r| r.coords.iter().all(|c| c.is_finite())));
+    }
+
+    /// Both feet stand; the left leg's nodes creep forward by 1 deg over 2 s (what their errors
+    /// do): the left foot shown stays where it stood, and without the pin it slides.
+    #[test]
+    fn a_standing_foot_is_pinned_while_its_leg_creeps() {
+        let body = BodyModel::from_height(1.75);
+        let slide = |pin_max_m: f64| {
+            let cfg = LocomotionConfig {
+                pin_max_m,
+                ..LocomotionConfig::default()
+            };
+            let mut est = RootEstimator::with_config(&body, cfg);
+            let live = [true; SEGMENT_COUNT];
+            let mut start = None;
+            let mut worst = 0.0f64;
+            for k in 0..=300 {
+                let t = k as f64 * 0.01;
+                let creep = (t - 0.5).clamp(0.0, 2.0) * 0.5;
+                let mut world = [Rotation::identity(); SEGMENT_COUNT];
+                world[LeftUpperLeg.index()] = rx(creep);
+                world[LeftLowerLeg.index()] = rx(creep);
+                let out = est.update(t, &world, &live, &SpecificForce::NONE);
+                let toe = out.pose.tips[LeftFoot.index()];
+                let s = *start.get_or_insert(toe);
+                worst = worst.max((toe - s).xy().norm());
+            }
+            worst
+        };
+        let (pinned, free) = (slide(LocomotionConfig::default().pin_max_m), slide(0.0));
+        assert!(pinned < 0.002, "pinned: {pinned} m");
+        assert!(free > 0.005, "free: {free} m");
     }
 
     #[test]
