@@ -174,7 +174,9 @@ impl NodeSamples {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[type_name("flextrack.SegmentPose.v2")]
 pub struct SegmentPose {
-    /// `world_from_segment`, **w, x, y, z**, ENU.
+    /// `world_from_segment`, **w, x, y, z**, ENU: the node's orientation with its strapping,
+    /// smoothed and drift corrected by the service unless those are turned off; the thigh and
+    /// shank of a pinned foot turned to keep it where it stands.
     pub orientation_wxyz: [f32; 4],
     /// Segment origin (proximal joint), metres, ENU.
     pub position_m: [f32; 3],
