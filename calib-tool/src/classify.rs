@@ -3,9 +3,10 @@
 //! 1. Features of every node in every gesture (turn compensated).
 //! 2. Score of every node for every declared segment (the model's smallest signed distance).
 //! 3. One node per segment: the assignment that maximises the total score (Kuhn-Munkres).
-//! 4. A bound node whose score is below the model's threshold, or negative, is not trusted: the
-//!    gesture whose line limited it is asked for again. Nothing is written until every node is
-//!    bound with margin.
+//! 4. A bound node whose score is below the model's threshold, or negative, is not trusted, nor
+//!    an assignment that a swap of two nodes or a cycle of three comes within the model's
+//!    margin of: the gesture that tells them apart is asked for again. Nothing is written until
+//!    every node is bound with margin.
 //! 5. Strapping: `segment_from_sensor = Rz(-α) · Q_P`, with α the subject's heading in the
 //!    T-pose (the nodes share the ENU world), found by matching the horizontal part of every
 //!    measured transform's rotation vector to the nominal gesture's, pooled over all nodes.
@@ -128,8 +129,9 @@ pub fn classify_with_turns(
     });
     let (_, assignment) = kuhn_munkres(&weights);
     // 4. Trust. Each node must lie near its segment's class region (a gesture not done at
-    // all puts nodes far outside), and the assignment must beat every swap of two nodes by a
-    // margin: that is what decides between look-alike segments of one subject.
+    // all puts nodes far outside), and the assignment must beat every swap of two nodes, and
+    // every cycle of three, by a margin (per node moved): that is what decides between
+    // look-alike segments of one subject.
     let mut smallest = f64::INFINITY;
     let mut weakest: Option<(String, f64, Option<Gesture>)> = None;
     for (i, &j) in assignment.iter().enumerate() {
@@ -171,6 +173,40 @@ pub fn classify_with_turns(
                     gain,
                     g,
                 ));
+            }
+        }
+    }
+    // Three nodes passed round in a cycle: a rearrangement no swap of two is.
+    let s = |i: usize, j: usize| scores[i][j].0.min(SCORE_CLIP);
+    let n_bound = assignment.len();
+    for i in 0..n_bound {
+        for k in i + 1..n_bound {
+            for l in k + 1..n_bound {
+                let (a, b, c) = (assignment[i], assignment[k], assignment[l]);
+                let now = s(i, a) + s(k, b) + s(l, c);
+                for (x, y, z) in [(b, c, a), (c, a, b)] {
+                    let gain = (now - (s(i, x) + s(k, y) + s(l, z))) / 3.0;
+                    if gain < smallest {
+                        smallest = gain;
+                        let g = gestures.iter().copied().find(|g| {
+                            crate::model::class_of(*g, declared[a])
+                                != crate::model::class_of(*g, declared[x])
+                        });
+                        weakest = Some((
+                            format!(
+                                "nodes {}, {} and {} could be {}, {} and {} in another order (margin {gain:.3})",
+                                i + 1,
+                                k + 1,
+                                l + 1,
+                                declared[a],
+                                declared[b],
+                                declared[c]
+                            ),
+                            gain,
+                            g,
+                        ));
+                    }
+                }
             }
         }
     }
