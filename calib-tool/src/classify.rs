@@ -134,6 +134,13 @@ pub fn classify_with_turns(
     // look-alike segments of one subject.
     let mut smallest = f64::INFINITY;
     let mut weakest: Option<(String, f64, Option<Gesture>)> = None;
+    let s = |i: usize, j: usize| scores[i][j].0.min(SCORE_CLIP);
+    // The gesture that tells segments `a` and `b` (indices into `declared`) apart.
+    let apart = |a: usize, b: usize| {
+        gestures.iter().copied().find(|g| {
+            crate::model::class_of(*g, declared[a]) != crate::model::class_of(*g, declared[b])
+        })
+    };
     for (i, &j) in assignment.iter().enumerate() {
         let (m, g) = scores[i][j];
         let outside = m + model.outside_tolerance;
@@ -151,17 +158,10 @@ pub fn classify_with_turns(
             ));
         }
         for (k, &l) in assignment.iter().enumerate().skip(i + 1) {
-            let gain = 0.5
-                * (scores[i][j].0.min(SCORE_CLIP) + scores[k][l].0.min(SCORE_CLIP)
-                    - scores[i][l].0.min(SCORE_CLIP)
-                    - scores[k][j].0.min(SCORE_CLIP));
+            let gain = 0.5 * (s(i, j) + s(k, l) - s(i, l) - s(k, j));
             if gain < smallest {
                 smallest = gain;
-                // The gesture that tells the two segments apart.
-                let g = gestures.iter().copied().find(|g| {
-                    crate::model::class_of(*g, declared[j])
-                        != crate::model::class_of(*g, declared[l])
-                });
+                let g = apart(j, l);
                 weakest = Some((
                     format!(
                         "nodes {} and {} could be {} and {} either way round (margin {gain:.3})",
@@ -177,7 +177,6 @@ pub fn classify_with_turns(
         }
     }
     // Three nodes passed round in a cycle: a rearrangement no swap of two is.
-    let s = |i: usize, j: usize| scores[i][j].0.min(SCORE_CLIP);
     let n_bound = assignment.len();
     for i in 0..n_bound {
         for k in i + 1..n_bound {
@@ -188,10 +187,7 @@ pub fn classify_with_turns(
                     let gain = (now - (s(i, x) + s(k, y) + s(l, z))) / 3.0;
                     if gain < smallest {
                         smallest = gain;
-                        let g = gestures.iter().copied().find(|g| {
-                            crate::model::class_of(*g, declared[a])
-                                != crate::model::class_of(*g, declared[x])
-                        });
+                        let g = apart(a, x);
                         weakest = Some((
                             format!(
                                 "nodes {}, {} and {} could be {}, {} and {} in another order (margin {gain:.3})",

@@ -485,9 +485,8 @@ pub fn run_with(
     Ok(summary)
 }
 
-/// The shortest baseline over which an angular rate is measured from orientations (shorter
-/// ones measure the noise), as the live loop does, in the log's time.
-const RATE_BASELINE_NS: u64 = 100_000_000;
+/// The live loop's baseline for a rate from orientations, in the log's time (ns).
+const RATE_BASELINE_NS: u64 = crate::query::RATE_BASELINE.as_nanos() as u64;
 
 /// A node's latest sample as the skeleton needs it.
 #[derive(Debug, Clone, Copy)]
@@ -516,11 +515,8 @@ impl Latest {
             Some(b) if log_ns >= b.rate_from.1 => (b.rate_rad_s, b.rate_from),
             _ => (0.0, (q, log_ns)),
         };
-        if s.has(sample_flags::HAS_ANGULAR_VELOCITY) {
-            let g = s.gyro_dps.map(f64::from);
-            rate_rad_s = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-                .sqrt()
-                .to_radians();
+        if let Some(r) = s.gyro_rate_rad_s() {
+            rate_rad_s = r;
         }
         Latest {
             world_from_sensor: q,

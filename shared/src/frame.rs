@@ -118,6 +118,16 @@ impl NodeSample {
     pub fn has(&self, flag: u32) -> bool {
         self.flags & flag != 0
     }
+
+    /// The gyro's angular rate magnitude, rad/s, when the sample carries one.
+    pub fn gyro_rate_rad_s(&self) -> Option<f64> {
+        self.has(sample_flags::HAS_ANGULAR_VELOCITY).then(|| {
+            let g = self.gyro_dps.map(f64::from);
+            (g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+                .sqrt()
+                .to_radians()
+        })
+    }
 }
 
 /// The node samples of one loop iteration, at most one batch per query tick. Several samples of

@@ -89,7 +89,7 @@ struct Latest {
 }
 
 /// Orientations this far apart give a node's angular rate when it sends no gyro frame.
-const RATE_BASELINE: Duration = Duration::from_millis(100);
+pub(crate) const RATE_BASELINE: Duration = Duration::from_millis(100);
 
 struct LocalSlot {
     active: bool,

@@ -197,11 +197,8 @@ impl QueryLoop<'_> {
                     Some(l) => (l.rate_rad_s, l.rate_from),
                     None => (0.0, (world_from_sensor, now)),
                 };
-                if sample.has(sample_flags::HAS_ANGULAR_VELOCITY) {
-                    let g = sample.gyro_dps.map(f64::from);
-                    rate_rad_s = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-                        .sqrt()
-                        .to_radians();
+                if let Some(r) = sample.gyro_rate_rad_s() {
+                    rate_rad_s = r;
                 }
                 slot.latest = Some(Latest {
                     world_from_sensor,
