@@ -34,6 +34,14 @@
 //!    posture is zero after a calibration (its pose defines every heading) and is refined over
 //!    the first 30 s of rest and, apart, of slow motion (hands trail in a walk), while the
 //!    drift is still small.
+//! 5. **Zero sum.** The pulls of one frame are moved by their mean, so that the corrections
+//!    sum to zero: what the corrector sees is each node's drift relative to the others, and an
+//!    estimate of that which sums to zero leaves the body where the mean of all the nodes has
+//!    it. (A median-based consensus alone sits with the majority: with twelve nodes drifting
+//!    one way and five the other, the body turned with the twelve.) Only the part of a
+//!    correction a node could have drifted since the calibration (1 deg/min relative) counts;
+//!    beyond it is a step (a magnetic disturbance, a strap that slipped), pulled back without
+//!    moving the others.
 //!
 //! The output is one yaw per segment (radians, about the world vertical, ENU `z`), applied on
 //! the left: `corrected = yaw_rotation(c[i]) * world_from_segment[i]`. What the corrector can
@@ -73,6 +81,9 @@ pub struct DriftConfig {
     pub motion_rate_rad_s: f64,
     /// The pull in motion, seconds (0: none).
     pub motion_time_constant_s: f64,
+    /// Head, hands and feet are pulled this many times slower (they are turned on purpose
+    /// often; the slow pull averages that out).
+    pub extremity_slower: f64,
 }
 
 impl Default for DriftConfig {
@@ -87,6 +98,7 @@ impl Default for DriftConfig {
             max_gap_s: 0.5,
             motion_rate_rad_s: 4.0,
             motion_time_constant_s: 40.0,
+            extremity_slower: 1.5,
         }
     }
 }
@@ -102,7 +114,7 @@ const CORE: [Segment; 6] = [
 ];
 
 /// Segments pulled in slow motion too: the trunk and legs (the consensus), the arms, which
-/// swing about the body's side axis and so keep facing forward on average, and (three times
+/// swing about the body's side axis and so keep facing forward on average, and (more
 /// slower, against their learned rest posture) head, hands and feet, which face the way the
 /// body walks on average.
 const IN_MOTION: [Segment; SEGMENT_COUNT] = [
@@ -132,6 +144,10 @@ const MIN_CORE_VOTERS: usize = 3;
 const AGREE_RAD: f64 = 3.0 * PI / 180.0;
 /// A voter left out of the mean (further than `2 * AGREE_RAD`) rejoins within this, radians.
 const REJOIN_RAD: f64 = 0.5 * PI / 180.0;
+/// Fastest a node drifts relative to the others on average, rad/s (twice the JY901's 0.5
+/// deg/min: two nodes drifting opposite ways). What the corrections hold beyond it since the
+/// calibration is a step, not drift (see [`DriftCorrector::step_zero_sum`]).
+const RELATIVE_DRIFT_RAD_S: f64 = 1.0 * PI / 180.0 / 60.0;
 /// Horizontal part a segment's forward axis needs for its heading to count (0.5: at least
 /// 30 deg away from the vertical).
 const MIN_HORIZONTAL: f64 = 0.5;
@@ -207,6 +223,11 @@ pub struct DriftCorrector {
     /// segment's heading relative to the trunk and legs' consensus (a foot turned out, hands
     /// trailing in a walk, the head's mean direction).
     posture: [[Learned; SEGMENT_COUNT]; 2],
+    /// The part of each correction that is drift (the rest is steps), radians; these sum to
+    /// zero over the segments.
+    drift_part: [f64; SEGMENT_COUNT],
+    /// When the first frame since the calibration came, seconds.
+    since: Option<f64>,
 }
 
 /// Index of [`DriftCorrector::posture`] for the body at rest.
@@ -250,9 +271,6 @@ const POSTURE_PRIOR_S: f64 = 5.0;
 /// Seconds of rest (and, apart, of slow motion) over which each segment's posture is learned:
 /// long enough that looking around averages out, short against the drift.
 const POSTURE_LEARN_S: f64 = 30.0;
-/// Head, hands and feet are pulled this many times slower (they are turned on purpose often;
-/// the slow pull averages that out).
-const EXTREMITY_SLOWER: f64 = 3.0;
 
 impl Default for DriftCorrector {
     fn default() -> DriftCorrector {
@@ -270,6 +288,8 @@ impl DriftCorrector {
             correcting: false,
             outlier: [false; SEGMENT_COUNT],
             posture: [[Learned::PRIOR; SEGMENT_COUNT]; 2],
+            drift_part: [0.0; SEGMENT_COUNT],
+            since: None,
         }
     }
 
@@ -285,6 +305,8 @@ impl DriftCorrector {
         self.correcting = false;
         self.outlier = [false; SEGMENT_COUNT];
         self.posture = [[Learned::PRIOR; SEGMENT_COUNT]; 2];
+        self.drift_part = [0.0; SEGMENT_COUNT];
+        self.since = None;
     }
 
     /// One skeleton frame. `t_s`: monotonic seconds. Per segment (index [`Segment::index`]):
@@ -306,6 +328,7 @@ impl DriftCorrector {
         }
         let dt = self.last_t.map_or(0.0, |l| t_s - l);
         self.last_t = Some(t_s);
+        self.since.get_or_insert(t_s);
         if !(0.0..=self.cfg.max_gap_s).contains(&dt) {
             // Back in time, or a pause: nobody knows what happened in between.
             self.still_since = None;
@@ -367,6 +390,7 @@ impl DriftCorrector {
         let pull_to = self.all_voters(&heading, REST).unwrap_or(consensus);
         let alpha = 1.0 - (-dt / self.cfg.time_constant_s.max(1e-3)).exp();
         let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
+        let mut steps = [None; SEGMENT_COUNT];
         for s in Segment::ALL {
             let i = s.index();
             if !heading[i].is_finite() || !still[i] {
@@ -390,16 +414,18 @@ impl DriftCorrector {
             };
             let deviation = wrap(heading[i] - pull_to - posture);
             let a = if is_extremity(s) {
-                1.0 - (-dt / (EXTREMITY_SLOWER * self.cfg.time_constant_s).max(1e-3)).exp()
+                1.0 - (-dt
+                    / (self.cfg.extremity_slower.max(1.0) * self.cfg.time_constant_s).max(1e-3))
+                .exp()
             } else {
                 alpha
             };
             let step = (-weight(deviation, gate) * deviation * a).clamp(-max_step, max_step);
-            if step.is_finite() && step != 0.0 {
-                self.corrections[i] = wrap(self.corrections[i] + step);
-                self.correcting = true;
+            if step.is_finite() {
+                steps[i] = Some(step);
             }
         }
+        self.step_zero_sum(&steps);
         &self.corrections
     }
 
@@ -427,6 +453,7 @@ impl DriftCorrector {
         let consensus = self.all_voters(&heading, MOTION).unwrap_or(core);
         let a = 1.0 - (-dt / self.cfg.motion_time_constant_s).exp();
         let max_step = self.cfg.max_rate_rad_s.max(0.0) * dt;
+        let mut steps = [None; SEGMENT_COUNT];
         for s in IN_MOTION {
             let i = s.index();
             if !heading[i].is_finite() {
@@ -435,7 +462,9 @@ impl DriftCorrector {
             let (gate, a) = if is_extremity(s) {
                 (
                     self.cfg.extremity_gate_rad,
-                    1.0 - (-dt / (EXTREMITY_SLOWER * self.cfg.motion_time_constant_s)).exp(),
+                    1.0 - (-dt
+                        / (self.cfg.extremity_slower.max(1.0) * self.cfg.motion_time_constant_s))
+                        .exp(),
                 )
             } else {
                 (self.cfg.gate_rad, a)
@@ -453,8 +482,63 @@ impl DriftCorrector {
             };
             let deviation = wrap(heading[i] - consensus - posture);
             let step = (-weight(deviation, gate) * deviation * a).clamp(-max_step, max_step);
-            if step.is_finite() && step != 0.0 {
-                self.corrections[i] = wrap(self.corrections[i] + step);
+            if step.is_finite() {
+                steps[i] = Some(step);
+            }
+        }
+        self.step_zero_sum(&steps);
+    }
+
+    /// Moves the corrections of the segments that took part (`Some`) by their steps, less the
+    /// mean of the steps' drift parts, so that the drift parts of the corrections keep summing
+    /// to zero. The drift common to all nodes is invisible; what is visible is each node's
+    /// drift relative to the others', and an estimate of it that sums to zero leaves the
+    /// body's heading where the mean of the nodes has it. Without this, the pull drags a
+    /// minority of nodes drifting one way to the majority drifting the other (a median-based
+    /// consensus sits with the majority), and the whole body turns with the majority's drift
+    /// rather than the nodes' mean.
+    ///
+    /// A node's drift part is at most what it could have drifted relative to the others since
+    /// the calibration ([`RELATIVE_DRIFT_RAD_S`]); the rest of its correction is a step (a
+    /// magnetic disturbance, a strap that slipped), pulled back without moving the others. A
+    /// step back takes from that rest first.
+    fn step_zero_sum(&mut self, steps: &[Option<f64>; SEGMENT_COUNT]) {
+        let elapsed = match (self.since, self.last_t) {
+            (Some(s), Some(t)) => t - s,
+            _ => 0.0,
+        };
+        let budget = (RELATIVE_DRIFT_RAD_S * elapsed).max(0.0);
+        let mut drift = [0.0; SEGMENT_COUNT];
+        let (mut sum, mut n) = (0.0, 0usize);
+        for i in 0..SEGMENT_COUNT {
+            let Some(step) = steps[i] else { continue };
+            let d = self.drift_part[i];
+            let other = wrap(self.corrections[i] - d);
+            // Undo a step first.
+            let undo = if step * other < 0.0 {
+                step.clamp(-other.abs(), other.abs())
+            } else {
+                0.0
+            };
+            let rest = step - undo;
+            let within = if (d + rest).abs() <= budget.max(d.abs()) {
+                rest
+            } else {
+                // Up to the budget, and never back across zero for it.
+                let edge = budget.copysign(d + rest) - d;
+                if edge * rest > 0.0 { edge } else { 0.0 }
+            };
+            drift[i] = within;
+            sum += within;
+            n += 1;
+        }
+        let mean = if n > 0 { sum / n as f64 } else { 0.0 };
+        for i in 0..SEGMENT_COUNT {
+            let Some(step) = steps[i] else { continue };
+            let move_by = step - mean;
+            if move_by.is_finite() && move_by != 0.0 {
+                self.corrections[i] = wrap(self.corrections[i] + move_by);
+                self.drift_part[i] = wrap(self.drift_part[i] + drift[i] - mean);
                 self.correcting = true;
             }
         }
@@ -711,6 +795,14 @@ mod tests {
             let sign = if rng.next() < 0.5 { -1.0 } else { 1.0 };
             sign * 0.5f64.to_radians() / 60.0
         });
+        let (mean, last_rest, worst, _) = session(&drift, correct, disturbed);
+        (mean, last_rest, worst)
+    }
+
+    /// [`ten_minutes`] with the given drift per node (rad/s); also returns each node's signed
+    /// heading error at the end, degrees.
+    fn session(drift: &[f64; N], correct: bool, disturbed: bool) -> (f64, f64, f64, [f64; N]) {
+        let mut end = [0.0; N];
         let mut c = DriftCorrector::default();
         let live = [true; N];
         let rate = 100.0;
@@ -750,6 +842,7 @@ mod tests {
                 {
                     err += e.abs();
                     m += 1;
+                    end[i] = e;
                 }
             }
             let mean = err / m.max(1) as f64;
@@ -765,7 +858,44 @@ mod tests {
             sum / frames as f64,
             last_rest / last_frames.max(1) as f64,
             worst,
+            end,
         )
+    }
+
+    #[test]
+    fn a_majority_drifting_one_way_does_not_carry_the_body() {
+        // Twelve nodes drift +0.5 deg/min and five -0.5: their mean, 2.06 deg in ten minutes,
+        // is what no corrector can see. A consensus that follows the majority turns the body
+        // by the majority's 5 deg instead (3 deg, mean over the nodes, before the corrections
+        // were made to sum to zero).
+        let minority = [
+            Segment::Sternum,
+            Segment::Head,
+            Segment::LeftForearm,
+            Segment::RightForearm,
+            Segment::RightHand,
+        ];
+        let per_s = 0.5f64.to_radians() / 60.0;
+        let drift: [f64; N] = std::array::from_fn(|i| {
+            if minority.iter().any(|s| s.index() == i) {
+                -per_s
+            } else {
+                per_s
+            }
+        });
+        let common = drift.iter().sum::<f64>() / N as f64 * 600.0;
+        let (_, _, _, end) = session(&drift, true, false);
+        let mean_signed = end.iter().sum::<f64>() / N as f64;
+        let mean_abs = end.iter().map(|e| e.abs()).sum::<f64>() / N as f64;
+        eprintln!(
+            "common {:.2} deg; at the end, mean {mean_signed:.2}, mean |e| {mean_abs:.2}: {end:.1?}",
+            common.to_degrees()
+        );
+        assert!(
+            (mean_signed - common.to_degrees()).abs() < 0.3,
+            "{mean_signed}"
+        );
+        assert!(mean_abs < common.to_degrees() + 0.5, "{mean_abs}");
     }
 
     #[test]
