@@ -115,7 +115,7 @@ const CORE: [Segment; 6] = [
 
 /// Segments pulled in slow motion too: the trunk and legs (the consensus), the arms, which
 /// swing about the body's side axis and so keep facing forward on average, and (more
-/// slower, against their learned rest posture) head, hands and feet, which face the way the
+/// slowly, against their learned rest posture) head, hands and feet, which face the way the
 /// body walks on average.
 const IN_MOTION: [Segment; SEGMENT_COUNT] = [
     Segment::Pelvis,
