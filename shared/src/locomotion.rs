@@ -21,7 +21,11 @@
 //!   above the other foot (`weight_rel_scale_m` beyond `weight_flat_rel_m`) and with the speed
 //!   of the two feet relative to each other when it is the higher one (of two feet that move
 //!   apart, the higher one is the one that moves), or when the other has been carrying the body
-//!   (a swinging heel can dip below a planted sole by a centimetre in a short or turning step). Optionally (`old_weight` < 1; off by
+//!   (a swinging heel can dip below a planted sole by a centimetre in a short or turning step).
+//!   In double support, once one foot has kept still (its angular speed below
+//!   `FOOT_STILL_RAD_S`, what a flat foot does) for `HANDOVER_HOLD_S`, the other, turning foot
+//!   (rolling off its toes) loses its weight with `HANDOVER_TAU_S`: the height difference alone
+//!   comes too late at toe-off when the chains' errors are a centimetre. Optionally (`old_weight` < 1; off by
 //!   default) the foot that carried the body before the other became the lower one loses weight
 //!   over `transfer_s`, back to equal after `share_after_s` of double support. A new lock is
 //!   always taken where the foot is at that moment, and locks that disagree by more than
@@ -100,6 +104,15 @@ const PIN_SPEED_TAU_S: f64 = 0.15;
 /// A carrying foot this much higher than the other (fully at twice that) is leaving the floor:
 /// higher than a swinging heel dips below a planted sole, metres.
 const LIFT_ON_M: f64 = 0.01;
+
+/// A foot turning slower than this is still (filtered angular speed, rad/s): what a foot
+/// flat on the floor does, and a foot rolling onto its toes does not.
+const FOOT_STILL_RAD_S: f64 = 0.6;
+/// In double support, once one foot has been still this long (seconds) ...
+const HANDOVER_HOLD_S: f64 = 0.04;
+/// ... the other, turning one loses its weight with this time constant, seconds: a foot rolls
+/// off its toes at the end of its stance, and the flat one takes the body.
+const HANDOVER_TAU_S: f64 = 0.04;
 
 /// Pelvis positions kept for the take-off velocity (120 ms at 200 Hz).
 const HISTORY: usize = 24;
@@ -479,6 +492,8 @@ pub struct RootEstimator {
     prev_thigh_foot: [[Rotation; 2]; 2],
     hip_rate: [f64; 2],
     foot_rate: [f64; 2],
+    /// Per foot: since when it has turned slower than [`FOOT_STILL_RAD_S`].
+    foot_still_since: [Option<f64>; 2],
     /// With one degraded leg: whether the whole leg swings, and since when the cue disagrees.
     swinging: bool,
     swing_cue_since: Option<f64>,
@@ -553,6 +568,7 @@ impl RootEstimator {
             prev_thigh_foot: [[Rotation::identity(); 2]; 2],
             hip_rate: [0.0; 2],
             foot_rate: [0.0; 2],
+            foot_still_since: [None; 2],
             swinging: false,
             swing_cue_since: None,
             velocity: Vector3::zeros(),
@@ -668,6 +684,13 @@ impl RootEstimator {
         }
 
         self.leg_rates(&world, step);
+        for (since, rate) in self.foot_still_since.iter_mut().zip(self.foot_rate) {
+            if step > 0.0 && rate < FOOT_STILL_RAD_S {
+                since.get_or_insert(now);
+            } else {
+                *since = None;
+            }
+        }
         if let Some(start) = self.start.take() {
             self.begin(start, &sole, now);
         } else {
@@ -819,6 +842,7 @@ impl RootEstimator {
         self.rel_velocity = Vector3::zeros();
         self.hip_rate = [0.0; 2];
         self.foot_rate = [0.0; 2];
+        self.foot_still_since = [None; 2];
         self.velocity = Vector3::zeros();
         self.inertial = None;
         self.prev_pelvis = self.pelvis;
@@ -1036,8 +1060,20 @@ impl RootEstimator {
                 };
                 recency = 1.0 - (1.0 - cfg.old_weight.clamp(0.0, 1.0)) * drop;
             }
+            // Of two feet on the floor, a still one carries a turning one (rolling off its
+            // toes) over.
+            let mut handover = 1.0;
+            if both
+                && self.foot_still_since[i].is_none()
+                && let Some(since) = self.foot_still_since[1 - i]
+            {
+                let held = now - since - HANDOVER_HOLD_S;
+                if held > 0.0 {
+                    handover = (-held / HANDOVER_TAU_S).exp();
+                }
+            }
             planted[i] = height * slip_factor;
-            w[i] = planted[i] * recency;
+            w[i] = planted[i] * recency * handover;
         }
         let total = w[0] + w[1];
         if total.is_nan() || total <= 1e-9 {
@@ -2365,6 +2401,38 @@ mod tests {
         assert!(share([0.005, 0.0]) > 0.9, "{}", share([0.005, 0.0]));
         // The carrier 2.5 cm up: it is leaving, the other foot carries.
         assert!(share([0.025, 0.0]) < 0.1, "{}", share([0.025, 0.0]));
+    }
+
+    #[test]
+    fn a_still_foot_takes_the_body_from_one_rolling_off_its_toes() {
+        // Double support at the end of a step: the carrier (left) is still the lower foot by
+        // 8 mm, as the chains show it (a 1 deg error on each leg is about that much), but
+        // it rolls onto its toes while the right foot has landed flat and keeps still.
+        let body = BodyModel::from_height(1.75);
+        let mut est = RootEstimator::new(&body);
+        for f in &mut est.feet {
+            f.contact = true;
+        }
+        est.out.contact_weight = [1.0, 0.0];
+        est.leader = 0;
+        est.leader_since = -10.0;
+        let rel = [0.0, 0.008];
+        let share = |est: &RootEstimator, now: f64| {
+            let (w, _) = est.weights(&rel, now);
+            w[0] / (w[0] + w[1])
+        };
+        // Both turning (the right heel still coming down): the carrier carries.
+        est.foot_still_since = [None, None];
+        assert!(share(&est, 1.0) > 0.85, "{}", share(&est, 1.0));
+        // The right foot flat and still for a moment: not yet ...
+        est.foot_still_since = [None, Some(1.0)];
+        assert!(share(&est, 1.0 + 0.5 * HANDOVER_HOLD_S) > 0.85);
+        // ... and a few time constants later it carries.
+        let later = 1.0 + HANDOVER_HOLD_S + 6.0 * HANDOVER_TAU_S;
+        assert!(share(&est, later) < 0.1, "{}", share(&est, later));
+        // Both still (standing): height decides, as before.
+        est.foot_still_since = [Some(0.0), Some(1.0)];
+        assert!(share(&est, later) > 0.85, "{}", share(&est, later));
     }
 
     #[test]
