@@ -8,6 +8,7 @@ use flextrack_calib::classify::{Outcome, classify};
 use flextrack_calib::model::{Model, gestures_for};
 use flextrack_shared::body::{BodyModel, Segment};
 use serde::Serialize;
+use std::collections::BTreeMap;
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Tally {
@@ -30,6 +31,26 @@ pub struct Tally {
     pub worst_strapping_deg: f64,
     /// Mean strapping error, degrees.
     pub mean_strapping_deg: f64,
+    /// Why sessions were asked to repeat: the segments the trust check could not tell apart
+    /// (or the one a node lay outside of), and how often.
+    pub repeat_reasons: BTreeMap<String, usize>,
+}
+
+/// The segments a repeat's reason names, without node numbers or margins: "swap: A and B",
+/// "cycle: A, B and C", "outside: A".
+pub fn reason_kind(reason: &str) -> String {
+    if let Some((_, seg)) = reason.split_once("outside the region of ") {
+        return format!("outside: {seg}");
+    }
+    if let Some((_, rest)) = reason.split_once(" could be ") {
+        if let Some((segs, _)) = rest.split_once(" either way round") {
+            return format!("swap: {segs}");
+        }
+        if let Some((segs, _)) = rest.split_once(" in another order") {
+            return format!("cycle: {segs}");
+        }
+    }
+    reason.to_owned()
 }
 
 pub fn evaluate(
@@ -54,7 +75,10 @@ pub fn evaluate(
         let s = simulate(evaluation_seed(seed, k), segments, &gestures, cond)?;
         let body = BodyModel::from_height(s.body_height_m);
         match classify(model, segments, &s.tpose, &s.gestures, &gestures, &body)? {
-            Outcome::Repeat { .. } => t.asked_to_repeat += 1,
+            Outcome::Repeat { reason, .. } => {
+                t.asked_to_repeat += 1;
+                *t.repeat_reasons.entry(reason_kind(&reason)).or_default() += 1;
+            }
             Outcome::Bound {
                 nodes,
                 smallest_margin,
@@ -93,4 +117,30 @@ pub fn evaluate(
         0.0
     };
     Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reason_kind;
+
+    #[test]
+    fn repeat_reasons_name_the_segments_only() {
+        assert_eq!(
+            reason_kind(
+                "nodes 3 and 7 could be LeftUpperArm and LeftForearm either way round (margin 0.012)"
+            ),
+            "swap: LeftUpperArm and LeftForearm"
+        );
+        assert_eq!(
+            reason_kind(
+                "nodes 1, 2 and 9 could be Head, Pelvis and Sternum in another order (margin 0.020)"
+            ),
+            "cycle: Head, Pelvis and Sternum"
+        );
+        assert_eq!(
+            reason_kind("node 4 lies 0.210 outside the region of RightHand"),
+            "outside: RightHand"
+        );
+        assert_eq!(reason_kind("something else"), "something else");
+    }
 }

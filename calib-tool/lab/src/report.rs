@@ -263,6 +263,19 @@ pub fn evaluate_pose_table(
         );
         all.push(t);
     }
+    for t in &all {
+        if t.repeat_reasons.is_empty() {
+            continue;
+        }
+        let mut reasons: Vec<(&String, &usize)> = t.repeat_reasons.iter().collect();
+        reasons.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+        let top: Vec<String> = reasons
+            .iter()
+            .take(6)
+            .map(|(r, n)| format!("{r} ({n})"))
+            .collect();
+        println!("repeats, {}: {}", t.condition, top.join("; "));
+    }
     if let Some(p) = json {
         flextrack_app::write_atomic(p, serde_json::to_string_pretty(&all)?.as_bytes())
             .map_err(|e| anyhow::anyhow!("writing {}", p.display()).context(e))?;
