@@ -640,6 +640,7 @@ fn bvh_motion_file_is_reproduced() {
     let writer = SkeletonBvh::new(&body, Units::Centimetres, rec.frame_time);
     let face = flextrack_shared::math::yaw_rotation(-rig.emulator.truth.heading_deg.to_radians());
     let mut worst: f64 = 0.0;
+    let mut worst_at = (0usize, Segment::Pelvis);
     let mut sum = 0.0;
     let mut n = 0.0;
     for k in (0..rec.frames.len()).step_by(10) {
@@ -661,20 +662,28 @@ fn bvh_motion_file_is_reproduced() {
                     angle_between(&rot[seg.index()], &truth).to_degrees()
                 })
                 .fold(f64::INFINITY, f64::min);
-            worst = worst.max(e);
+            if e > worst {
+                worst = e;
+                worst_at = (k, seg);
+            }
             sum += e;
             n += 1.0;
         }
     }
     eprintln!(
-        "recorded BVH vs source motion: mean {:.2} deg, worst {worst:.2} deg",
-        sum / n
+        "recorded BVH vs source motion: mean {:.2} deg, worst {worst:.2} deg ({} in frame {} of {})",
+        sum / n,
+        worst_at.1,
+        worst_at.0,
+        rec.frames.len()
     );
     // With the true calibration only quantisation and timing remain.
     assert!(
         sum / n < 2.0 && worst < 8.0,
-        "mean {:.2} worst {worst:.2}",
-        sum / n
+        "mean {:.2} worst {worst:.2} ({} in frame {})",
+        sum / n,
+        worst_at.1,
+        worst_at.0
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
