@@ -42,11 +42,12 @@ pub fn correct_drift(
     }
 }
 
-/// Smooths the orientation of every segment with a node (`shared::smooth`), in place.
+/// Smooths the orientation of every segment with a node (`shared::smooth`), in place; a
+/// sample's time is the frame's less its age.
 pub fn smooth(smoother: &mut Smoother, inputs: &mut [SegmentInput; SEGMENT_COUNT], t_s: f64) {
     for (i, input) in inputs.iter_mut().enumerate() {
-        if let Some((r, _, _)) = input.as_mut() {
-            *r = smoother.filter(i, t_s, *r);
+        if let Some((r, _, age_us)) = input.as_mut() {
+            *r = smoother.filter_sample(i, t_s, t_s - f64::from(*age_us) * 1e-6, *r);
         }
     }
 }

@@ -521,6 +521,9 @@ pub struct RootEstimator {
     pin: [Vector3<f64>; 2],
     /// Per foot: the filtered speed of its pivot as the orientations show it, m/s.
     pin_speed: [f64; 2],
+    /// Per leg: which of the pelvis, thigh, shank and foot came from a node in the last frame
+    /// (bits 0-3); a change makes the chain jump, see [`RootEstimator::rejoin`].
+    leg_sources: [u8; 2],
     out: RootOutput,
 }
 
@@ -586,6 +589,7 @@ impl RootEstimator {
             crouching: false,
             pin: [Vector3::zeros(); 2],
             pin_speed: [0.0; 2],
+            leg_sources: [0; 2],
             out: RootOutput {
                 time_s: 0.0,
                 pelvis_position: standing,
@@ -656,8 +660,14 @@ impl RootEstimator {
         live: &[bool; SEGMENT_COUNT],
         force: &SpecificForce,
     ) -> &RootOutput {
-        let (world, whole) = self.sanitise(world_from_segment, live);
+        let (world, whole, sources) = self.sanitise(world_from_segment, live);
         let sole = [self.sole(&world, 0), self.sole(&world, 1)];
+        for leg in 0..2 {
+            if sources[leg] != self.leg_sources[leg] && self.start.is_none() {
+                self.rejoin(leg, &world, &sole[leg]);
+            }
+        }
+        self.leg_sources = sources;
 
         let mut dt = 0.0;
         let mut restarted = false;
@@ -724,12 +734,32 @@ impl RootEstimator {
         }
     }
 
-    /// Orientations with the fallbacks, and whether each leg's three segments are live.
+    /// A leg whose chain jumped because a node of it came or went (a node's first sample after
+    /// start-up, a node lost): what the frames before showed of that leg says nothing of where
+    /// its foot is now. Its foot is locked again where the chain puts it now (so the body does
+    /// not move), its pin and rates start again, and its pivot's motion is not taken as the
+    /// foot sliding.
+    fn rejoin(&mut self, leg: usize, world: &[Rotation; SEGMENT_COUNT], sole: &Sole) {
+        let [thigh, _, foot] = LEGS[leg];
+        self.prev_thigh_foot[leg] = [world[thigh.index()], world[foot.index()]];
+        self.hip_rate[leg] = 0.0;
+        self.foot_rate[leg] = 0.0;
+        self.foot_still_since[leg] = None;
+        let f = &mut self.feet[leg];
+        f.lock = self.pelvis + sole.point(f.pivot);
+        self.prev_sole[leg] = *sole;
+        self.pin[leg] = Vector3::zeros();
+        // Not pinned until its speed is known again.
+        self.pin_speed[leg] = 1.0;
+    }
+
+    /// Orientations with the fallbacks, whether each leg's three segments are live, and per
+    /// leg which of the pelvis, thigh, shank and foot are (bits 0-3).
     fn sanitise(
         &mut self,
         input: &[Rotation; SEGMENT_COUNT],
         live: &[bool; SEGMENT_COUNT],
-    ) -> ([Rotation; SEGMENT_COUNT], [bool; 2]) {
+    ) -> ([Rotation; SEGMENT_COUNT], [bool; 2], [u8; 2]) {
         let mut world = [Rotation::identity(); SEGMENT_COUNT];
         let mut good = [false; SEGMENT_COUNT];
         for seg in Segment::ALL {
@@ -758,7 +788,14 @@ impl RootEstimator {
             }
         }
         let whole = LEGS.map(|leg| leg.iter().all(|s| good[s.index()]));
-        (world, whole)
+        let sources = LEGS.map(|leg| {
+            let mut bits = u8::from(good[Segment::Pelvis.index()]);
+            for (k, s) in leg.iter().enumerate() {
+                bits |= u8::from(good[s.index()]) << (k + 1);
+            }
+            bits
+        });
+        (world, whole, sources)
     }
 
     /// The thighs' flexion rates and the feet's angular speeds, filtered.
@@ -1494,6 +1531,7 @@ fn finite_vector(v: Vector3<f64>) -> Vector3<f64> {
 mod tests {
     use super::*;
     use crate::body::Segment::*;
+    use crate::math::angle_between;
     use std::f64::consts::TAU;
 
     const LIVE: [bool; SEGMENT_COUNT] = [true; SEGMENT_COUNT];
@@ -2376,6 +2414,60 @@ mod tests {
         );
         assert!((end.xy() - truth.xy()).norm() < 0.25 * walked);
         assert!(worst < 0.05);
+    }
+
+    /// Nodes answer one by one after start-up: until a leg's first samples arrive its
+    /// segments follow their parents, and the foot the frames showed was not where it is. When
+    /// they arrive the leg is shown as the nodes say, not bent to hold the foot it had.
+    #[test]
+    fn a_leg_whose_nodes_arrive_late_is_not_bent_to_its_old_foot() {
+        let body = BodyModel::from_height(1.78);
+        let run = walk_run(&body, model_sole(&body), false, 6.0);
+        let mut worst = [0.0f64; 2];
+        for arrive in [1203, 1517, 1871, 2339] {
+            let mut est = RootEstimator::new(&body);
+            let mut prev: Option<Point3<f64>> = None;
+            let mut jump: f64 = 0.0;
+            for k in (0..arrive + 1000).step_by(5) {
+                let mut live = LIVE;
+                if k < arrive {
+                    live[RightLowerLeg.index()] = false;
+                    live[RightFoot.index()] = false;
+                }
+                let out = est.update(
+                    k as f64 / TRUTH_HZ,
+                    &run.world[k],
+                    &live,
+                    &SpecificForce::NONE,
+                );
+                let p = out.pelvis_position;
+                if let Some(q) = prev
+                    && k >= arrive
+                    && k < arrive + 5
+                {
+                    jump = (p - q).norm();
+                }
+                prev = Some(p);
+                if k >= arrive {
+                    for s in [RightUpperLeg, RightLowerLeg] {
+                        let e = angle_between(
+                            &out.world_from_segment[s.index()],
+                            &run.world[k][s.index()],
+                        );
+                        worst[0] = worst[0].max(e.to_degrees());
+                    }
+                }
+            }
+            worst[1] = worst[1].max(jump);
+        }
+        println!(
+            "right shank and foot answering late: legs shown up to {:.2} deg from the nodes, \
+             pelvis step at their arrival {:.1} mm",
+            worst[0],
+            1e3 * worst[1]
+        );
+        assert!(worst[0] < 3.0, "{worst:?}");
+        assert!(worst[1] < 0.02, "{worst:?}");
     }
 
     /// Of two feet in contact moving apart fast, the one that has carried the body keeps its

@@ -11,9 +11,17 @@
 //! new orientation by `alpha = 1 / (1 + 1 / (2π · cutoff · dt))`; the speed is the angle between
 //! the last output and the new orientation over `dt`, itself low-passed at `d_cutoff_hz`.
 //!
+//! The speed estimate starts from zero; it is divided by the weight the data has in it so far
+//! (the bias correction of an exponential average), so a segment already moving at its first
+//! sample is not taken as still for the first second.
+//!
 //! Real time: fixed-size arrays only; [`Smoother::filter`] does not allocate and never panics.
 //! A first sample, a gap longer than [`SmoothConfig::max_gap_s`], a time that goes backwards or
-//! a non-finite input starts the segment afresh (the output is the input).
+//! a non-finite input starts the segment afresh (the output is the input). The service calls
+//! it every frame with each node's latest sample, so with the samples' times
+//! ([`Smoother::filter_sample`]) a sample that comes after a silence of the node (several of
+//! its usual intervals) starts it afresh too: blended with the pose from before the silence it
+//! would show motion long past as current, with a fresh sample's age.
 
 use crate::body::SEGMENT_COUNT;
 use crate::math::{Rotation, angle_between};
@@ -28,8 +36,13 @@ pub struct SmoothConfig {
     pub beta_hz_per_rad_s: f64,
     /// Cutoff of the speed estimate, Hz.
     pub d_cutoff_hz: f64,
-    /// Longer between two samples of a segment starts it afresh, seconds.
+    /// Longer between two calls for a segment starts it afresh, seconds.
     pub max_gap_s: f64,
+    /// With sample times ([`Smoother::filter_sample`]): a new sample this many of the
+    /// segment's usual intervals after the last one, and at least `min_sample_gap_s`,
+    /// starts it afresh.
+    pub sample_gap_intervals: f64,
+    pub min_sample_gap_s: f64,
 }
 
 impl Default for SmoothConfig {
@@ -41,6 +54,8 @@ impl Default for SmoothConfig {
             beta_hz_per_rad_s: 10.0,
             d_cutoff_hz: 1.0,
             max_gap_s: 0.25,
+            sample_gap_intervals: 4.0,
+            min_sample_gap_s: 0.02,
         }
     }
 }
@@ -48,8 +63,15 @@ impl Default for SmoothConfig {
 #[derive(Debug, Clone, Copy)]
 struct State {
     out: Rotation,
+    /// The low-passed speed, started from zero, and how much of it is data rather than that
+    /// zero start (the filter's gain so far): `speed / weight` is the speed estimate.
     speed: f64,
+    weight: f64,
     t: f64,
+    /// The sample time of the last input and the segment's usual interval between samples
+    /// (low-passed; 0 until known), seconds; NaN without sample times.
+    sample_t: f64,
+    interval: f64,
 }
 
 /// One filter per segment (index [`crate::body::Segment::index`]).
@@ -64,6 +86,9 @@ impl Default for Smoother {
         Smoother::new(SmoothConfig::default())
     }
 }
+
+/// Sample times closer than this are the same sample (ages count in microseconds).
+const SAME_SAMPLE_S: f64 = 2e-4;
 
 fn alpha(cutoff_hz: f64, dt: f64) -> f64 {
     let a = 1.0 / (1.0 + 1.0 / (TAU * cutoff_hz.max(1e-6) * dt));
@@ -94,6 +119,16 @@ impl Smoother {
     /// The smoothed orientation of segment `i` given its orientation `r` at `t_s` (monotonic
     /// seconds). An index out of range, or a non-finite input, is returned unchanged.
     pub fn filter(&mut self, i: usize, t_s: f64, r: Rotation) -> Rotation {
+        self.filter_sample(i, t_s, f64::NAN, r)
+    }
+
+    /// [`Smoother::filter`] for an input that comes from a sample taken at `sample_t_s` (the
+    /// same clock; the same sample again, frame after frame, until the next). A sample that
+    /// comes long after the last one (the node went quiet, the loop stalled) starts the
+    /// segment afresh: smoothing it against the old pose would show motion long past as if it
+    /// were current.
+    pub fn filter_sample(&mut self, i: usize, t_s: f64, sample_t_s: f64, r: Rotation) -> Rotation {
+        let sample_t = sample_t_s;
         let Some(slot) = self.state.get_mut(i) else {
             return r;
         };
@@ -104,12 +139,38 @@ impl Smoother {
         let fresh = State {
             out: r,
             speed: 0.0,
+            weight: 0.0,
             t: t_s,
+            sample_t,
+            interval: 0.0,
         };
         let Some(s) = slot.as_mut() else {
             *slot = Some(fresh);
             return r;
         };
+        if sample_t.is_finite() && s.sample_t.is_finite() {
+            let gap = sample_t - s.sample_t;
+            // A new sample (the same one comes again each frame until the next).
+            if gap > SAME_SAMPLE_S {
+                let limit =
+                    (self.cfg.sample_gap_intervals * s.interval).max(self.cfg.min_sample_gap_s);
+                if s.interval > 0.0 && gap > limit {
+                    *slot = Some(State {
+                        interval: s.interval,
+                        ..fresh
+                    });
+                    return r;
+                }
+                s.interval = if s.interval > 0.0 {
+                    s.interval + (gap.min(limit) - s.interval) * 0.1
+                } else {
+                    gap.min(self.cfg.min_sample_gap_s)
+                };
+                s.sample_t = sample_t;
+            }
+        } else {
+            s.sample_t = sample_t;
+        }
         let dt = t_s - s.t;
         if dt == 0.0 {
             return s.out;
@@ -119,8 +180,17 @@ impl Smoother {
             return r;
         }
         let speed = angle_between(&s.out, &r) / dt;
-        s.speed += (speed - s.speed) * alpha(self.cfg.d_cutoff_hz, dt);
-        let cutoff = self.cfg.min_cutoff_hz + self.cfg.beta_hz_per_rad_s * s.speed;
+        let a = alpha(self.cfg.d_cutoff_hz, dt);
+        s.speed += (speed - s.speed) * a;
+        s.weight += (1.0 - s.weight) * a;
+        // Without the correction a segment already moving when its first sample comes would
+        // be taken as still for the first 1 / d_cutoff seconds and lag far behind.
+        let speed = if s.weight > 0.0 {
+            s.speed / s.weight
+        } else {
+            s.speed
+        };
+        let cutoff = self.cfg.min_cutoff_hz + self.cfg.beta_hz_per_rad_s * speed;
         let out = s.out.slerp(&r, alpha(cutoff, dt));
         s.t = t_s;
         s.out = if out.coords.iter().all(|c| c.is_finite()) {
@@ -170,6 +240,59 @@ mod tests {
         }
         assert!(lag < 5.0, "lag {lag} deg");
         assert!(end < 1.0, "{end} deg behind 50 ms after the swing");
+    }
+
+    /// A node's first sample can come in mid-swing (a node that answers late, or after a
+    /// gap): the output follows at once, rather than as if the segment had been still.
+    #[test]
+    fn a_segment_already_moving_at_its_first_sample_is_followed() {
+        let mut f = Smoother::default();
+        // 5 rad/s about x, at 1 kHz, from the first sample.
+        let mut worst = 0.0f64;
+        for k in 0..300 {
+            let t = 2.0 + k as f64 * 0.001;
+            let target = rot_x((5.0 * k as f64 * 0.001).to_degrees());
+            let out = f.filter(4, t, target);
+            if k >= 20 {
+                worst = worst.max(angle_between(&out, &target).to_degrees());
+            }
+        }
+        // Taken as still at first, it lags by 1.6 deg 20 ms in, and only gets under 0.4 deg
+        // after 300 ms.
+        assert!(worst < 0.5, "{worst} deg behind");
+    }
+
+    /// Frames at 1 kHz, samples at 200 Hz of a segment turning at 4 rad/s, and no sample for
+    /// 70 ms (the node went quiet): the first sample after it is shown as it is, not blended
+    /// with the pose of 70 ms ago. Without sample times the filter cannot tell.
+    #[test]
+    fn a_sample_after_a_silence_is_not_blended_with_the_old_pose() {
+        let run = |with_times: bool| {
+            let mut f = Smoother::default();
+            let mut behind = 0.0f64;
+            for k in 0..600 {
+                let t = k as f64 * 0.001;
+                // The latest sample: every 5 ms, none between 0.3 and 0.37 s.
+                let mut ks = k - k % 5;
+                if (300..370).contains(&ks) {
+                    ks = 295;
+                }
+                let ts = ks as f64 * 0.001;
+                let r = rot_x((4.0 * ts).to_degrees());
+                let out = if with_times {
+                    f.filter_sample(2, t, ts, r)
+                } else {
+                    f.filter(2, t, r)
+                };
+                if k == 370 {
+                    behind = angle_between(&out, &r).to_degrees();
+                }
+            }
+            behind
+        };
+        let (with, without) = (run(true), run(false));
+        assert!(with < 0.01, "{with} deg");
+        assert!(without > 5.0, "{without} deg");
     }
 
     #[test]

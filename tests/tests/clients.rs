@@ -643,10 +643,19 @@ fn bvh_motion_file_is_reproduced() {
     let mut worst_at = (0usize, Segment::Pelvis);
     let mut sum = 0.0;
     let mut n = 0.0;
+    let (mut held, mut last_held) = (0usize, 0usize);
     for k in (0..rec.frames.len()).step_by(10) {
         let (_, rot) = writer.pose_of(&rec, &rec.frames[k]);
         let t_ns: f64 = rows[k * SEGMENT_COUNT][0].parse().unwrap();
         for seg in Segment::ALL {
+            let row = &rows[k * SEGMENT_COUNT + seg.index()];
+            // Until a node's first sample arrives its segment is held at the T-pose and says
+            // so; the recording may start before every node has answered.
+            if row[10] != "1" {
+                held += 1;
+                last_held = k;
+                continue;
+            }
             let age: f64 = rows[k * SEGMENT_COUNT + seg.index()][12]
                 .parse::<f64>()
                 .unwrap()
@@ -671,10 +680,17 @@ fn bvh_motion_file_is_reproduced() {
         }
     }
     eprintln!(
-        "recorded BVH vs source motion: mean {:.2} deg, worst {worst:.2} deg ({} in frame {} of {})",
+        "recorded BVH vs source motion: mean {:.2} deg, worst {worst:.2} deg ({} in frame {} of {}); \
+         {held} segment poses held at the T-pose, the last in frame {last_held}",
         sum / n,
         worst_at.1,
         worst_at.0,
+        rec.frames.len()
+    );
+    // Every node answers within the first half second of the recording.
+    assert!(
+        last_held * 4 < rec.frames.len(),
+        "segments held at the T-pose until frame {last_held} of {}",
         rec.frames.len()
     );
     // With the true calibration only quantisation and timing remain.
