@@ -50,6 +50,10 @@ make -s -C firmware/host test
 make -s -C firmware/host sketch-check
 python3 firmware/host/smoke_test.py --addr 127.0.254.200 --port 9399
 
+# A clean build (CI starts from a clean clone) gains nothing from incremental compilation and
+# pays for its bookkeeping; set CARGO_INCREMENTAL=1 to keep it.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+
 # The end-to-end tests start the binaries as processes: build them first (cargo test only
 # builds the binaries of packages that have integration tests of their own).
 cargo build --workspace --bins --locked
