@@ -34,6 +34,9 @@ pub struct Tally {
     /// Why sessions were asked to repeat: the segments the trust check could not tell apart
     /// (or the one a node lay outside of), and how often.
     pub repeat_reasons: BTreeMap<String, usize>,
+    /// The wrong bindings written: which segments' nodes went where ("LeftHand on
+    /// RightHand, ..."), with the session's smallest margin.
+    pub wrong: Vec<String>,
 }
 
 /// The segments a repeat's reason names, without node numbers or margins: "swap: A and B",
@@ -86,6 +89,7 @@ pub fn evaluate(
             } => {
                 t.smallest_margin = t.smallest_margin.min(smallest_margin);
                 let mut all = true;
+                let mut misplaced = Vec::new();
                 for r in &nodes {
                     let (truth, strap) = s.truth[r.node];
                     t.nodes_bound += 1;
@@ -97,6 +101,10 @@ pub fn evaluate(
                         strap_n += 1;
                     } else {
                         all = false;
+                        misplaced.push(format!(
+                            "{truth} on {} (margin {:.3})",
+                            r.segment, r.margin
+                        ));
                         if r.segment == truth.mirror() {
                             t.left_right_swaps += 1;
                         }
@@ -106,6 +114,10 @@ pub fn evaluate(
                     t.fully_correct += 1;
                 } else {
                     t.wrong_bindings_written += 1;
+                    t.wrong.push(format!(
+                        "session {k}: {}; smallest margin {smallest_margin:.3}",
+                        misplaced.join(", ")
+                    ));
                 }
             }
         }

@@ -276,6 +276,11 @@ pub fn evaluate_pose_table(
             .collect();
         println!("repeats, {}: {}", t.condition, top.join("; "));
     }
+    for t in &all {
+        for w in &t.wrong {
+            println!("WRONG, {}: {w}", t.condition);
+        }
+    }
     if let Some(p) = json {
         flextrack_app::write_atomic(p, serde_json::to_string_pretty(&all)?.as_bytes())
             .map_err(|e| anyhow::anyhow!("writing {}", p.display()).context(e))?;

@@ -290,10 +290,15 @@ struct BvhOut {
     last_line: Vec<f64>,
     /// Frame slots filled by holding the last pose (gaps in the skeleton stream).
     held: u64,
-    /// Without a rate: intervals between frames, µs buckets, for a robust frame time.
-    intervals: Vec<u32>,
+    /// Without a rate: the sum and count of the intervals between frames, gaps left out.
+    interval_sum_ns: u64,
+    intervals: u64,
     last_ns: u64,
 }
+
+/// Without a fixed rate, a pause between frames longer than this is a gap in the stream (the
+/// recorder reports it), not a frame interval.
+const GAP_NS: u64 = 250_000_000;
 
 /// Width of the rewritable numbers in the BVH header.
 const FIELD: usize = 14;
@@ -431,7 +436,8 @@ impl Writer {
                     next_ns: 0,
                     last_line: Vec::new(),
                     held: 0,
-                    intervals: vec![0; 20_001],
+                    interval_sum_ns: 0,
+                    intervals: 0,
                     last_ns: 0,
                 })
             }
@@ -520,10 +526,13 @@ impl BvhOut {
         let pose = f.facing_north();
         let line = w.frame_values(&pose.origins[0], &pose.world_from_segment);
         let Some(period) = self.period_ns else {
-            // Every frame; the frame time from the median interval.
+            // Every frame; the frame time from the mean interval.
             if self.last_ns != 0 && f.time_ns > self.last_ns {
-                let us = ((f.time_ns - self.last_ns) / 1000).min(20_000) as usize;
-                self.intervals[us] += 1;
+                let dt = f.time_ns - self.last_ns;
+                if dt <= GAP_NS {
+                    self.interval_sum_ns += dt;
+                    self.intervals += 1;
+                }
             }
             self.last_ns = f.time_ns;
             self.write_line(&line)?;
@@ -591,20 +600,18 @@ impl BvhOut {
         Ok(())
     }
 
-    /// The frame time written in the header: the period, or the median interval.
+    /// The frame time written in the header: the period, or the mean interval between frames
+    /// (gaps of over [`GAP_NS`] left out). The mean, not the median: a loop that comes late
+    /// catches up with frames in quick succession, and a median of those makes the file play
+    /// faster than the take (a 3 s take in 2.45 s was seen on a loaded machine).
     fn frame_time(&self) -> f64 {
         if let Some(p) = self.period_ns {
             return p as f64 / 1e9;
         }
-        let total: u32 = self.intervals.iter().sum();
-        let mut seen = 0;
-        for (us, n) in self.intervals.iter().enumerate() {
-            seen += n;
-            if total > 0 && seen * 2 >= total {
-                return (us.max(1) as f64) / 1e6;
-            }
+        if self.intervals == 0 {
+            return 0.001;
         }
-        0.001
+        (self.interval_sum_ns as f64 / self.intervals as f64 / 1e9).max(1e-6)
     }
 
     /// Flushes and rewrites the header's frame count and frame time: the `.part` is a valid
