@@ -101,10 +101,8 @@ pub fn evaluate(
                         strap_n += 1;
                     } else {
                         all = false;
-                        misplaced.push(format!(
-                            "{truth} on {} (margin {:.3})",
-                            r.segment, r.margin
-                        ));
+                        misplaced
+                            .push(format!("{truth} on {} (margin {:.3})", r.segment, r.margin));
                         if r.segment == truth.mirror() {
                             t.left_right_swaps += 1;
                         }
