@@ -3,13 +3,20 @@
 //! 1. Features of every node in every gesture (turn compensated).
 //! 2. Score of every node for every declared segment (the model's smallest signed distance).
 //! 3. One node per segment: the assignment that maximises the total score (Kuhn-Munkres).
-//! 4. A bound node whose score is below the model's threshold, or negative, is not trusted, nor
-//!    an assignment that a swap of two nodes or a cycle of three comes within the model's
-//!    margin of: the gesture that tells them apart is asked for again. Nothing is written until
-//!    every node is bound with margin.
-//! 5. Strapping: `segment_from_sensor = Rz(-α) · Q_P`, with α the subject's heading in the
-//!    T-pose (the nodes share the ENU world), found by matching the horizontal part of every
-//!    measured transform's rotation vector to the nominal gesture's, pooled over all nodes.
+//! 4. The SVM's margin: how far inside its class region each node lies, and how far a swap of
+//!    two nodes or a cycle of three falls short of the assignment.
+//! 5. The subject's heading α in the T-pose (the nodes share the ENU world), found by matching
+//!    the horizontal part of every measured transform's rotation vector to the nominal
+//!    gesture's, pooled over all nodes.
+//! 6. The 3-D check, a second judge: with α known, every node's whole transform in every
+//!    gesture, in the body frame (the axis of the rotation too, which the two features leave
+//!    out), against each segment's nominal gesture; its own best binding (Kuhn-Munkres on the
+//!    misfits) and how far any swap or cycle falls short of it. A binding both judges reach is
+//!    trusted when the 3-D check beats every rearrangement by the model's margin; where they
+//!    differ, the 3-D check's binding only when the SVM was unsure of its own and the 3-D
+//!    check sure of its own. Anything else asks for the gesture that tells the disputed nodes
+//!    apart again: nothing is written until every node is bound.
+//! 7. Strapping: `segment_from_sensor = Rz(-α) · Q_P`.
 
 use crate::features::{Capture, compensated_transforms, compensated_with, horizontal};
 use crate::model::Model;
@@ -42,12 +49,18 @@ pub enum Outcome {
         heading: f64,
         smallest_margin: f64,
         turns: Vec<(Gesture, f64)>,
+        /// The 3-D check (of the SVM's binding).
+        shape_check: ShapeCheck,
+        /// The nodes the 3-D check bound otherwise than the SVM (none: the judges agreed).
+        overruled: Vec<usize>,
     },
     /// A gesture must be done again.
     Repeat {
         gesture: Gesture,
         reason: String,
         smallest_margin: f64,
+        /// The 3-D check of that binding.
+        shape_check: ShapeCheck,
     },
 }
 
@@ -128,13 +141,10 @@ pub fn classify_with_turns(
         (scores[i][j].0.clamp(-SCORE_CLIP, SCORE_CLIP) * 1e6).round() as i64
     });
     let (_, assignment) = kuhn_munkres(&weights);
-    // 4. Trust. Each node must lie near its segment's class region (a gesture not done at
-    // all puts nodes far outside), and the assignment must beat every swap of two nodes, and
-    // every cycle of three, by a margin (per node moved): that is what decides between
-    // look-alike segments of one subject.
+    // 4. The SVM's own margin: how far inside its segment's class region each node lies (a
+    // gesture not done at all puts nodes far outside), and by how much the assignment beats
+    // every swap of two nodes and every cycle of three (per node moved).
     let mut smallest = f64::INFINITY;
-    let mut weakest: Option<(String, f64, Option<Gesture>)> = None;
-    let s = |i: usize, j: usize| scores[i][j].0.min(SCORE_CLIP);
     // The gesture that tells segments `a` and `b` (indices into `declared`) apart.
     let apart = |a: usize, b: usize| {
         gestures.iter().copied().find(|g| {
@@ -142,102 +152,78 @@ pub fn classify_with_turns(
         })
     };
     for (i, &j) in assignment.iter().enumerate() {
-        let (m, g) = scores[i][j];
-        let outside = m + model.outside_tolerance;
-        if outside < smallest {
-            smallest = outside;
-            weakest = Some((
-                format!(
-                    "node {} lies {:.3} outside the region of {}",
-                    i + 1,
-                    -m,
-                    declared[j]
-                ),
-                outside,
-                g,
-            ));
-        }
-        for (k, &l) in assignment.iter().enumerate().skip(i + 1) {
-            let gain = 0.5 * (s(i, j) + s(k, l) - s(i, l) - s(k, j));
-            if gain < smallest {
-                smallest = gain;
-                let g = apart(j, l);
-                weakest = Some((
-                    format!(
-                        "nodes {} and {} could be {} and {} either way round (margin {gain:.3})",
-                        i + 1,
-                        k + 1,
-                        declared[j],
-                        declared[l]
-                    ),
-                    gain,
-                    g,
-                ));
-            }
-        }
+        smallest = smallest.min(scores[i][j].0 + model.outside_tolerance);
     }
-    // Three nodes passed round in a cycle: a rearrangement no swap of two is.
-    let n_bound = assignment.len();
-    for i in 0..n_bound {
-        for k in i + 1..n_bound {
-            for l in k + 1..n_bound {
-                let (a, b, c) = (assignment[i], assignment[k], assignment[l]);
-                let now = s(i, a) + s(k, b) + s(l, c);
-                for (x, y, z) in [(b, c, a), (c, a, b)] {
-                    let gain = (now - (s(i, x) + s(k, y) + s(l, z))) / 3.0;
-                    if gain < smallest {
-                        smallest = gain;
-                        let g = apart(a, x);
-                        weakest = Some((
-                            format!(
-                                "nodes {}, {} and {} could be {}, {} and {} in another order (margin {gain:.3})",
-                                i + 1,
-                                k + 1,
-                                l + 1,
-                                declared[a],
-                                declared[b],
-                                declared[c]
-                            ),
-                            gain,
-                            g,
-                        ));
-                    }
-                }
-            }
-        }
-    }
-    if let Some((reason, m, g)) = weakest
-        && m < model.margin_threshold
+    if let Some((gain, _)) =
+        weakest_rearrangement(&assignment, |i, j| scores[i][j].0.min(SCORE_CLIP))
     {
-        return Ok(Outcome::Repeat {
-            gesture: g
-                .or_else(|| gestures.first().copied())
-                .unwrap_or(Gesture::UpperLimbs),
-            reason,
-            smallest_margin: m,
-        });
+        smallest = smallest.min(gain);
     }
-    // 5. Strapping.
+    // 5. The heading (for the strapping and the 3-D check).
     let shape = GestureShape::default();
     let nominal: Vec<(Gesture, flextrack_shared::pose::BodyPose)> = gestures
         .iter()
         .map(|g| (*g, gesture_pose(*g, &shape, body)))
         .collect();
-    // One yaw for all nodes: they share the ENU world (9-axis mode, the JY901's default), so
-    // every node's alpha is the subject's heading; pooling all nodes and gestures weights the
-    // large, well-defined rotations (thighs, arms in the bow) over the small ones (pelvis).
-    let (mut cross, mut dot) = (0.0, 0.0);
-    for (i, &j) in assignment.iter().enumerate() {
-        let seg = declared[j];
-        for ((_, q_t, _), (_, pose)) in per_gesture.iter().zip(&nominal) {
-            let u = horizontal(&pose.get(seg));
-            let v = horizontal(&q_t[i]);
-            cross += u[0] * v[1] - u[1] * v[0];
-            dot += u[0] * v[0] + u[1] * v[1];
+    let heading = pooled_heading(&assignment, declared, &per_gesture, &nominal);
+    let check = shape_check(
+        |i, j| scores[i][j].0.min(SCORE_CLIP),
+        &assignment,
+        declared,
+        &per_gesture,
+        &nominal,
+        heading,
+    );
+    // 6. Trust: the SVM and the 3-D check are two judges of the same holds, wrong in different
+    // ways (the SVM sees two features per gesture; the 3-D check sees the whole rotation but
+    // against the nominal gestures, which a subject's build and execution stray from). A
+    // binding both arrive at is trusted when the 3-D check is sure of it; where they differ,
+    // the 3-D check's binding only when the SVM was unsure of its own and the 3-D check is
+    // sure of its own. Anything else: the gesture that tells the disputed nodes apart again.
+    let rule = &model.shape;
+    let repeat = |gesture: Option<Gesture>, reason: String, check: ShapeCheck| {
+        Ok(Outcome::Repeat {
+            gesture: gesture
+                .or_else(|| gestures.first().copied())
+                .unwrap_or(Gesture::UpperLimbs),
+            reason,
+            smallest_margin: smallest,
+            shape_check: check,
+        })
+    };
+    let overruled: Vec<usize> = (0..n).filter(|&i| assignment[i] != check.best[i]).collect();
+    let (chosen, heading) = if overruled.is_empty() {
+        if check.margin < rule.margin {
+            let Some(r) = check.weakest else {
+                return repeat(None, "nothing to tell the nodes apart".into(), check);
+            };
+            let (a, b) = r.first_two();
+            let reason = format!("{} in 3-D", r.describe(&assignment, declared, check.margin));
+            return repeat(apart(assignment[a], assignment[b]), reason, check);
         }
-    }
-    let heading = cross.atan2(dot);
-    let nodes: Vec<NodeResult> = assignment
+        (assignment.clone(), heading)
+    } else {
+        let i = overruled[0];
+        if check.svm_prefers_by > rule.overrule_svm_below
+            || check.shape_prefers_by < rule.overrule_shape_above
+            || check.best_margin < rule.overrule_margin
+        {
+            let reason = format!(
+                "node {} could be {} or {} (the features say {}, by {:.3}; the 3-D shapes {}, by {:.3})",
+                i + 1,
+                declared[assignment[i]],
+                declared[check.best[i]],
+                declared[assignment[i]],
+                check.svm_prefers_by,
+                declared[check.best[i]],
+                check.shape_prefers_by
+            );
+            return repeat(apart(assignment[i], check.best[i]), reason, check);
+        }
+        let heading = pooled_heading(&check.best, declared, &per_gesture, &nominal);
+        (check.best.clone(), heading)
+    };
+    let nodes: Vec<NodeResult> = chosen
         .iter()
         .enumerate()
         .map(|(i, &j)| NodeResult {
@@ -254,5 +240,191 @@ pub fn classify_with_turns(
         heading,
         smallest_margin: smallest,
         turns: per_gesture.iter().map(|(g, _, t)| (*g, *t)).collect(),
+        shape_check: check,
+        overruled,
     })
+}
+
+/// The subject's heading in the T-pose for a binding: one yaw for all nodes, since they share
+/// the ENU world (9-axis mode, the JY901's default), so every node's alpha is the subject's
+/// heading; pooling all nodes and gestures weights the large, well-defined rotations (thighs,
+/// arms in the bow) over the small ones (pelvis).
+fn pooled_heading(
+    assignment: &[usize],
+    declared: &[Segment],
+    per_gesture: &[(Gesture, Vec<Rotation>, f64)],
+    nominal: &[(Gesture, flextrack_shared::pose::BodyPose)],
+) -> f64 {
+    let (mut cross, mut dot) = (0.0, 0.0);
+    for (i, &j) in assignment.iter().enumerate() {
+        let seg = declared[j];
+        for ((_, q_t, _), (_, pose)) in per_gesture.iter().zip(nominal) {
+            let u = horizontal(&pose.get(seg));
+            let v = horizontal(&q_t[i]);
+            cross += u[0] * v[1] - u[1] * v[0];
+            dot += u[0] * v[0] + u[1] * v[1];
+        }
+    }
+    cross.atan2(dot)
+}
+
+/// A rearrangement of bound nodes that a binding must beat (node indices).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Rearrangement {
+    /// Two nodes exchange their segments.
+    Swap(usize, usize),
+    /// Three nodes pass their segments round: the first takes the second's, the second the
+    /// third's, the third the first's.
+    Cycle(usize, usize, usize),
+}
+
+impl Rearrangement {
+    fn first_two(&self) -> (usize, usize) {
+        match *self {
+            Rearrangement::Swap(a, b) | Rearrangement::Cycle(a, b, _) => (a, b),
+        }
+    }
+
+    /// What the user is told (nodes numbered from 1).
+    fn describe(&self, assignment: &[usize], declared: &[Segment], gain: f64) -> String {
+        match *self {
+            Rearrangement::Swap(a, b) => format!(
+                "nodes {} and {} could be {} and {} either way round (margin {gain:.3})",
+                a + 1,
+                b + 1,
+                declared[assignment[a]],
+                declared[assignment[b]]
+            ),
+            Rearrangement::Cycle(a, b, c) => format!(
+                "nodes {}, {} and {} could be {}, {} and {} in another order (margin {gain:.3})",
+                a + 1,
+                b + 1,
+                c + 1,
+                declared[assignment[a]],
+                declared[assignment[b]],
+                declared[assignment[c]]
+            ),
+        }
+    }
+}
+
+/// The swap of two nodes or cycle of three that comes closest to `assignment` (node `i` on
+/// segment `assignment[i]`) under `fit(node, segment)` (higher is better), and how much the
+/// assignment beats it per node moved. `None` for fewer than two nodes.
+pub fn weakest_rearrangement(
+    assignment: &[usize],
+    fit: impl Fn(usize, usize) -> f64,
+) -> Option<(f64, Rearrangement)> {
+    let mut best: Option<(f64, Rearrangement)> = None;
+    let mut consider = |gain: f64, r: Rearrangement| {
+        if best.is_none_or(|(g, _)| gain < g) {
+            best = Some((gain, r));
+        }
+    };
+    let n = assignment.len();
+    for i in 0..n {
+        for k in i + 1..n {
+            let (a, b) = (assignment[i], assignment[k]);
+            let gain = 0.5 * (fit(i, a) + fit(k, b) - fit(i, b) - fit(k, a));
+            consider(gain, Rearrangement::Swap(i, k));
+            for (l, &c) in assignment.iter().enumerate().skip(k + 1) {
+                let now = fit(i, a) + fit(k, b) + fit(l, c);
+                let forward = (now - (fit(i, b) + fit(k, c) + fit(l, a))) / 3.0;
+                consider(forward, Rearrangement::Cycle(i, k, l));
+                let backward = (now - (fit(i, c) + fit(k, a) + fit(l, b))) / 3.0;
+                consider(backward, Rearrangement::Cycle(i, l, k));
+            }
+        }
+    }
+    best
+}
+
+/// The 3-D check of a binding: every node's whole transform in every gesture, turned into the
+/// subject's body frame (the heading known, so the axis of each rotation counts, which the two
+/// SVM features leave out), against the nominal gesture of every declared segment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShapeCheck {
+    /// How much better (radians² of misfit per node moved) the binding fits than the closest
+    /// swap or cycle of its nodes; negative: that rearrangement fits better.
+    pub margin: f64,
+    pub weakest: Option<Rearrangement>,
+    /// The binding that fits best in 3-D (segment index per node) and its margin.
+    pub best: Vec<usize>,
+    pub best_margin: f64,
+    /// The SVM's binding that was checked (segment index per node).
+    pub svm: Vec<usize>,
+    /// Where the two differ: how much the SVM prefers its binding (score per node moved) and
+    /// how much the 3-D check prefers its own (radians² per node moved).
+    pub svm_prefers_by: f64,
+    pub shape_prefers_by: f64,
+}
+
+/// Misfit (radians², summed over the gestures) of every node against every declared segment's
+/// nominal gestures, for a subject facing `heading`.
+fn misfits(
+    n: usize,
+    declared: &[Segment],
+    per_gesture: &[(Gesture, Vec<Rotation>, f64)],
+    nominal: &[(Gesture, flextrack_shared::pose::BodyPose)],
+    heading: f64,
+) -> Vec<Vec<f64>> {
+    let (to_body, from_body) = (yaw_rotation(-heading), yaw_rotation(heading));
+    (0..n)
+        .map(|i| {
+            declared
+                .iter()
+                .map(|seg| {
+                    per_gesture
+                        .iter()
+                        .zip(nominal)
+                        .map(|((_, q_t, _), (_, pose))| {
+                            (to_body * q_t[i] * from_body)
+                                .angle_to(&pose.get(*seg))
+                                .powi(2)
+                        })
+                        .sum()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn shape_check(
+    svm_fit: impl Fn(usize, usize) -> f64,
+    assignment: &[usize],
+    declared: &[Segment],
+    per_gesture: &[(Gesture, Vec<Rotation>, f64)],
+    nominal: &[(Gesture, flextrack_shared::pose::BodyPose)],
+    heading: f64,
+) -> ShapeCheck {
+    let n = assignment.len();
+    let misfit = misfits(n, declared, per_gesture, nominal, heading);
+    let (margin, weakest) = weakest_rearrangement(assignment, |i, j| -misfit[i][j])
+        .map_or((f64::INFINITY, None), |(g, r)| (g, Some(r)));
+    let weights = Matrix::from_fn(n, declared.len(), |(i, j)| {
+        (-misfit[i][j].min(SCORE_CLIP) * 1e6).round() as i64
+    });
+    let (_, best) = kuhn_munkres(&weights);
+    let best_margin =
+        weakest_rearrangement(&best, |i, j| -misfit[i][j]).map_or(f64::INFINITY, |g| g.0);
+    let moved = assignment
+        .iter()
+        .zip(&best)
+        .filter(|(a, b)| a != b)
+        .count()
+        .max(1) as f64;
+    let (mut svm_prefers_by, mut shape_prefers_by) = (0.0, 0.0);
+    for (i, (&a, &b)) in assignment.iter().zip(&best).enumerate() {
+        svm_prefers_by += (svm_fit(i, a) - svm_fit(i, b)) / moved;
+        shape_prefers_by += (misfit[i][a] - misfit[i][b]) / moved;
+    }
+    ShapeCheck {
+        margin,
+        weakest,
+        best,
+        best_margin,
+        svm: assignment.to_vec(),
+        svm_prefers_by,
+        shape_prefers_by,
+    }
 }

@@ -400,13 +400,26 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
             Outcome::Bound {
                 nodes,
                 heading,
-                smallest_margin,
+                shape_check,
+                overruled,
                 ..
             } => {
                 let _ = writeln!(
                     err,
-                    "\nflextrack-calib: every node bound (smallest margin {smallest_margin:.3})"
+                    "\nflextrack-calib: every node bound (3-D check margin {:.3})",
+                    if overruled.is_empty() {
+                        shape_check.margin
+                    } else {
+                        shape_check.best_margin
+                    }
                 );
+                if !overruled.is_empty() {
+                    let _ = writeln!(
+                        err,
+                        "flextrack-calib: {} bound by the 3-D check (the SVM's features alone were unsure)",
+                        named(&stream.nodes, &overruled)
+                    );
+                }
                 break (nodes, heading);
             }
             Outcome::Repeat {

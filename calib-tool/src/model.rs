@@ -143,13 +143,43 @@ pub struct Model {
     pub kernel: String,
     pub seed: u64,
     pub sessions: usize,
-    /// The assignment must beat every swap of two nodes by this much (feature units), or the
-    /// gesture that tells them apart is asked for again.
+    /// The SVM is sure of a binding that beats every swap of two nodes by this much (feature
+    /// units). Reported beside the 3-D check, which decides (see [`ShapeRule`]).
     pub margin_threshold: f64,
-    /// How far outside its segment's class region a node may lie (feature units) before the
-    /// gesture is asked for again.
+    /// How far outside its segment's class region a node may lie (feature units) and still
+    /// count towards the SVM's margin as inside by that much less.
     pub outside_tolerance: f64,
     pub lines: Vec<Line>,
+    /// When a binding is trusted (see [`crate::classify`]): the 3-D check beside the SVM.
+    #[serde(default)]
+    pub shape: ShapeRule,
+}
+
+/// Thresholds of the 3-D check (chosen on held-out lab seeds 11, 19 and 23 under doubled
+/// execution variation; `flextrack-calib-lab evaluate` prints the figures they come from).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShapeRule {
+    /// A binding both judges arrive at must beat every swap of two nodes and cycle of three
+    /// by this much in 3-D (radians² of misfit per node moved).
+    pub margin: f64,
+    /// Where the judges differ, the 3-D check's binding is taken only if the SVM preferred its
+    /// own by at most this (score per node moved)...
+    pub overrule_svm_below: f64,
+    /// ...the 3-D check preferred its own by at least this (radians² per node moved)...
+    pub overrule_shape_above: f64,
+    /// ...and the 3-D check's binding beats its own rearrangements by this.
+    pub overrule_margin: f64,
+}
+
+impl Default for ShapeRule {
+    fn default() -> ShapeRule {
+        ShapeRule {
+            margin: 0.03,
+            overrule_svm_below: 0.10,
+            overrule_shape_above: 0.15,
+            overrule_margin: 0.10,
+        }
+    }
 }
 
 pub const MODEL_FORMAT: &str = "flextrack-calib-model/1";

@@ -37,6 +37,36 @@ pub struct Tally {
     /// The wrong bindings written: which segments' nodes went where ("LeftHand on
     /// RightHand, ..."), with the session's smallest margin.
     pub wrong: Vec<String>,
+    /// Sessions bound with the 3-D check's binding over the SVM's.
+    pub overruled: usize,
+    /// The 3-D check of every session.
+    #[serde(skip)]
+    pub checks: Vec<CheckRecord>,
+}
+
+/// What the 3-D check said about one session, and the truth.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckRecord {
+    pub svm_right: bool,
+    pub margin: f64,
+    pub best_same: bool,
+    pub best_right: bool,
+}
+
+fn record(
+    c: &flextrack_calib::classify::ShapeCheck,
+    segments: &[Segment],
+    truth: &[(Segment, flextrack_shared::math::Rotation)],
+) -> CheckRecord {
+    let right = |p: &[Segment]| p.iter().zip(truth).all(|(p, t)| *p == t.0);
+    let best: Vec<Segment> = c.best.iter().map(|&j| segments[j]).collect();
+    let proposed: Vec<Segment> = c.svm.iter().map(|&j| segments[j]).collect();
+    CheckRecord {
+        svm_right: right(&proposed),
+        margin: c.margin,
+        best_same: best == proposed,
+        best_right: right(&best),
+    }
 }
 
 /// The segments a repeat's reason names, without node numbers or margins: "swap: A and B",
@@ -51,6 +81,9 @@ pub fn reason_kind(reason: &str) -> String {
         }
         if let Some((segs, _)) = rest.split_once(" in another order") {
             return format!("cycle: {segs}");
+        }
+        if let Some((segs, _)) = rest.split_once(" (the features say") {
+            return format!("judges differ: {segs}");
         }
     }
     reason.to_owned()
@@ -78,15 +111,23 @@ pub fn evaluate(
         let s = simulate(evaluation_seed(seed, k), segments, &gestures, cond)?;
         let body = BodyModel::from_height(s.body_height_m);
         match classify(model, segments, &s.tpose, &s.gestures, &gestures, &body)? {
-            Outcome::Repeat { reason, .. } => {
+            Outcome::Repeat {
+                reason,
+                shape_check,
+                ..
+            } => {
+                t.checks.push(record(&shape_check, segments, &s.truth));
                 t.asked_to_repeat += 1;
                 *t.repeat_reasons.entry(reason_kind(&reason)).or_default() += 1;
             }
             Outcome::Bound {
                 nodes,
                 smallest_margin,
+                shape_check,
+                overruled,
                 ..
             } => {
+                t.overruled += usize::from(!overruled.is_empty());
                 t.smallest_margin = t.smallest_margin.min(smallest_margin);
                 let mut all = true;
                 let mut misplaced = Vec::new();
@@ -108,13 +149,15 @@ pub fn evaluate(
                         }
                     }
                 }
+                t.checks.push(record(&shape_check, segments, &s.truth));
                 if all {
                     t.fully_correct += 1;
                 } else {
                     t.wrong_bindings_written += 1;
                     t.wrong.push(format!(
-                        "session {k}: {}; smallest margin {smallest_margin:.3}",
-                        misplaced.join(", ")
+                        "session {k}: {}; smallest margin {smallest_margin:.3}; 3-D check {:.4}",
+                        misplaced.join(", "),
+                        shape_check.margin
                     ));
                 }
             }
@@ -127,6 +170,39 @@ pub fn evaluate(
         0.0
     };
     Ok(t)
+}
+
+/// The 3-D check's figures of a condition: how the thresholds of
+/// [`flextrack_calib::model::ShapeRule`] were chosen, and whether they still hold.
+pub fn print_check_analysis(t: &Tally) {
+    let q = |mut v: Vec<f64>| -> String {
+        if v.is_empty() {
+            return "-".into();
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        format!(
+            "min {:.3} p1 {:.3} p50 {:.3} (n {})",
+            at(0.0),
+            at(0.01),
+            at(0.5),
+            v.len()
+        )
+    };
+    let c = &t.checks;
+    let differ = c.iter().filter(|r| !r.best_same).count();
+    println!(
+        "3-D check, {}: SVM binding right: 3-D margin {}; wrong: {}; the judges differed in {differ} sessions (3-D right in {}, SVM right in {}), the 3-D binding taken in {}",
+        t.condition,
+        q(c.iter().filter(|r| r.svm_right).map(|r| r.margin).collect()),
+        q(c.iter()
+            .filter(|r| !r.svm_right)
+            .map(|r| r.margin)
+            .collect()),
+        c.iter().filter(|r| !r.best_same && r.best_right).count(),
+        c.iter().filter(|r| !r.best_same && r.svm_right).count(),
+        t.overruled,
+    );
 }
 
 #[cfg(test)]
@@ -150,6 +226,12 @@ mod tests {
         assert_eq!(
             reason_kind("node 4 lies 0.210 outside the region of RightHand"),
             "outside: RightHand"
+        );
+        assert_eq!(
+            reason_kind(
+                "node 5 could be LeftShoulder or Pelvis (the features say LeftShoulder, by 0.002; the 3-D shapes Pelvis, by 0.185)"
+            ),
+            "judges differ: LeftShoulder or Pelvis"
         );
         assert_eq!(reason_kind("something else"), "something else");
     }

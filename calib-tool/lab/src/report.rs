@@ -231,7 +231,7 @@ pub fn evaluate_pose_table(
         "swaps",
         "repeat",
         "wrong",
-        "min marg",
+        "SVM marg",
         "strap deg"
     );
     let mut all = Vec::new();
@@ -280,6 +280,7 @@ pub fn evaluate_pose_table(
         for w in &t.wrong {
             println!("WRONG, {}: {w}", t.condition);
         }
+        crate::evaluate::print_check_analysis(t);
     }
     if let Some(p) = json {
         flextrack_app::write_atomic(p, serde_json::to_string_pretty(&all)?.as_bytes())

@@ -83,6 +83,7 @@ pub fn train(
         margin_threshold: 0.05,
         outside_tolerance: 0.25,
         lines,
+        shape: flextrack_calib::model::ShapeRule::default(),
     })
 }
 

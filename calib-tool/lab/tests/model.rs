@@ -3,6 +3,7 @@
 //! - `training_with_the_same_seed_reproduces_the_shipped_model`
 //! - `held_out_subjects_are_bound_correctly`: 100 subjects, default conditions and turns.
 //! - `a_gesture_not_performed_is_asked_for_again`: never a silent wrong binding.
+//! - `with_doubled_variation_the_second_judge_settles_what_the_svm_gets_wrong`: the 3-D check.
 //! - `subsets_of_segments_work`: upper body, lower body, a short list.
 //! - `the_node_count_must_match_the_segments`
 
@@ -48,6 +49,20 @@ fn held_out_subjects_are_bound_correctly() {
         assert_eq!(t.fully_correct + t.asked_to_repeat, 100, "{t:?}");
         assert!(t.asked_to_repeat <= 1, "{t:?}");
     }
+}
+
+#[test]
+fn with_doubled_variation_the_second_judge_settles_what_the_svm_gets_wrong() {
+    let model = Model::default_model().unwrap();
+    let mut cond = Conditions::default();
+    cond.execution.shape_sd_deg *= 2.0;
+    cond.execution.joint_sd_deg *= 2.0;
+    let t = evaluate(&model, "doubled", &cond, 300, 11, &Segment::ALL, |_| {}).unwrap();
+    assert_eq!(t.wrong_bindings_written, 0, "{t:?}");
+    // The SVM alone binds some of these subjects wrongly: the 3-D check's binding is taken.
+    let svm_wrong = t.checks.iter().filter(|c| !c.svm_right).count();
+    assert!(svm_wrong >= 1 && t.overruled >= 1, "{t:?}");
+    assert!(t.asked_to_repeat <= 3, "{t:?}");
 }
 
 #[test]
