@@ -25,7 +25,11 @@
 //!   In double support, once one foot has kept still (its angular speed below
 //!   `FOOT_STILL_RAD_S`, what a flat foot does) for `HANDOVER_HOLD_S`, the other, turning foot
 //!   (rolling off its toes) loses its weight with `HANDOVER_TAU_S`: the height difference alone
-//!   comes too late at toe-off when the chains' errors are a centimetre. Optionally (`old_weight` < 1; off by
+//!   comes too late at toe-off when the chains' errors are a centimetre. Once both feet have
+//!   kept still for `BOTH_STILL_S` (standing, crouching), the height difference counts less and
+//!   less over as long again, and they share the body evenly: in a deep crouch the chains
+//!   disagree by centimetres, and the foot that looked higher would otherwise show all of it.
+//!   Optionally (`old_weight` < 1; off by
 //!   default) the foot that carried the body before the other became the lower one loses weight
 //!   over `transfer_s`, back to equal after `share_after_s` of double support. A new lock is
 //!   always taken where the foot is at that moment, and locks that disagree by more than
@@ -113,6 +117,8 @@ const HANDOVER_HOLD_S: f64 = 0.04;
 /// ... the other, turning one loses its weight with this time constant, seconds: a foot rolls
 /// off its toes at the end of its stance, and the flat one takes the body.
 const HANDOVER_TAU_S: f64 = 0.04;
+/// Both feet still this long, then as long again, and they share the body evenly.
+const BOTH_STILL_S: f64 = 0.25;
 
 /// Pelvis positions kept for the take-off velocity (120 ms at 200 Hz).
 const HISTORY: usize = 24;
@@ -218,6 +224,10 @@ pub struct LocomotionConfig {
     pub pin_speed: f64,
     /// ... and lets go with this time constant otherwise.
     pub pin_release_tau_s: f64,
+    /// The cap while both feet stand still together (they share the body evenly then): a
+    /// crouch bends both legs far, and their chains' errors grow with it. A foot keeps its pin
+    /// when the other lifts, until it lifts itself.
+    pub pin_max_double_m: f64,
 }
 
 impl Default for LocomotionConfig {
@@ -266,6 +276,7 @@ impl Default for LocomotionConfig {
             pin_max_m: 0.02,
             pin_speed: 0.3,
             pin_release_tau_s: 0.08,
+            pin_max_double_m: 0.03,
         }
     }
 }
@@ -1063,6 +1074,15 @@ impl RootEstimator {
         let slip = self.rel_velocity.norm() / cfg.slip_speed.max(1e-6);
         let slip_keep = (-slip * slip).exp();
         let both = self.feet[0].contact && self.feet[1].contact;
+        // Two feet that have both stood still for a while both stand, whichever looks higher
+        // (in a deep crouch the legs' chains disagree by centimetres): they share the body
+        // evenly, so that neither shows all of the disagreement.
+        let standing_together = match self.foot_still_since {
+            [Some(a), Some(b)] if both => {
+                smoothstep((now - a.max(b) - BOTH_STILL_S) / BOTH_STILL_S)
+            }
+            _ => 0.0,
+        };
         let mut w = [0.0; 2];
         let mut planted = [0.0; 2];
         for i in 0..2 {
@@ -1071,6 +1091,7 @@ impl RootEstimator {
             }
             let above = (rel[i] - cfg.weight_flat_rel_m).max(0.0);
             let height = (-above / cfg.weight_rel_scale_m.max(1e-6)).exp();
+            let height = height + (1.0 - height) * standing_together;
             // Of two feet that move relative to each other, the one that moves is the higher
             // one, unless it has been carrying the body and the other not (its heel can dip
             // below a planted foot's sole in a short or turning step): then the other.
@@ -1419,13 +1440,26 @@ impl RootEstimator {
                     self.pin_speed[i] = 1.0;
                 }
             }
-            let contact = !in_flight && self.feet[i].contact && self.pin_speed[i] < cfg.pin_speed;
+        }
+        let standing =
+            |i: usize| !in_flight && self.feet[i].contact && self.pin_speed[i] < cfg.pin_speed;
+        let contact = [standing(0), standing(1)];
+        let together = matches!(self.foot_still_since, [Some(_), Some(_)]);
+        let cap = if contact[0] && contact[1] && together {
+            cfg.pin_max_double_m.max(cfg.pin_max_m)
+        } else {
+            cfg.pin_max_m
+        };
+        for (i, moved) in moved.iter().enumerate() {
             let pin = &mut self.pin[i];
-            if contact && step > 0.0 && cfg.pin_max_m > 0.0 {
+            if contact[i] && step > 0.0 && cfg.pin_max_m > 0.0 {
+                // A foot that stands keeps what it was pinned by when the cap comes down (the
+                // other foot lifting): only its growth is capped.
+                let limit = cap.max(pin.norm());
                 *pin -= Vector3::new(moved.x, moved.y, 0.0);
                 let n = pin.norm();
-                if n > cfg.pin_max_m {
-                    *pin *= cfg.pin_max_m / n;
+                if n > limit {
+                    *pin *= limit / n;
                 }
             } else if step > 0.0 {
                 *pin *= (-step / cfg.pin_release_tau_s.max(1e-6)).exp();
@@ -2176,6 +2210,47 @@ mod tests {
         assert!(outs.iter().all(|o| o.contact == [true, true]));
         assert!(outs.iter().any(|o| o.phase == Phase::Crouch));
         assert_eq!(outs.last().map(|o| o.phase), Some(Phase::Standing));
+    }
+
+    /// A squat whose two legs' nodes are off by a few degrees (one thigh turned forward, the
+    /// other shank back: the chains then disagree by centimetres at the bottom). Both feet
+    /// stand still together, so they share the body evenly and neither is shown sliding.
+    /// Without orientation noise: the service smooths the orientations before they get here,
+    /// and white noise on a still foot reads as turning.
+    #[test]
+    fn a_squat_on_disagreeing_legs_keeps_both_feet_planted() {
+        let body = BodyModel::from_height(1.75);
+        let mut run = record(&body, model_sole(&body), 9.0, |t| (squat(t), false));
+        for w in &mut run.world {
+            w[LeftUpperLeg.index()] = w[LeftUpperLeg.index()] * rx(4.0) * rz(6.0);
+            w[LeftLowerLeg.index()] = w[LeftLowerLeg.index()] * ry(5.0);
+            w[RightLowerLeg.index()] = w[RightLowerLeg.index()] * rx(-3.0);
+        }
+        let (f, outs) = evaluate(&body, &run, 100.0, 0.0, |_| SpecificForce::NONE);
+        report("squat on disagreeing legs", &f);
+        assert!(outs.iter().all(|o| o.contact == [true, true]));
+        // What the skeleton shows: each toe where it stood.
+        let slide = |foot: Segment| {
+            let start = outs[0].pose.tips[foot.index()];
+            outs.iter()
+                .map(|o| (o.pose.tips[foot.index()] - start).xy().norm())
+                .fold(0.0, f64::max)
+        };
+        let (left, right) = (slide(LeftFoot), slide(RightFoot));
+        println!(
+            "toes shown slide {:.1} and {:.1} mm",
+            left * 1e3,
+            right * 1e3
+        );
+        // Deep in the squat the weights are even, whichever foot the chains put higher.
+        let bottom = &outs[outs.len() / 2];
+        assert!(
+            (bottom.contact_weight[0] - 0.5).abs() < 0.05,
+            "{:?}",
+            bottom.contact_weight
+        );
+        assert!(left < 0.01 && right < 0.01, "{left} {right}");
+        assert!(f.max_penetration < 0.01, "{f:?}");
     }
 
     /// A jump: crouch 35 cm, push off for 0.25 s (the pelvis accelerating up by
