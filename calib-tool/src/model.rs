@@ -206,17 +206,7 @@ impl Model {
 
     /// The model in `path`, or the shipped one.
     pub fn load(path: Option<&std::path::Path>) -> Result<Model, ModelError> {
-        let Some(p) = path else {
-            return Model::default_model().map_err(|source| ModelError::Parse {
-                path: "(built-in model)".into(),
-                source,
-            });
-        };
-        let text = flextrack_app::read_input_to_string(p, flextrack_app::limits::MODEL)?;
-        serde_json::from_str(&text).map_err(|source| ModelError::Parse {
-            path: p.to_owned(),
-            source,
-        })
+        load_json(path, DEFAULT_MODEL_JSON, "(built-in model)")
     }
 
     /// The line of `g` between classes `c` and `d`, if trained.
@@ -257,18 +247,30 @@ impl Model {
 impl crate::motion::MotionModel {
     /// The motion model in `path`, or the shipped one.
     pub fn load(path: Option<&std::path::Path>) -> Result<crate::motion::MotionModel, ModelError> {
-        let Some(p) = path else {
-            return crate::motion::MotionModel::default_model().map_err(|source| {
-                ModelError::Parse {
-                    path: "(built-in motion model)".into(),
-                    source,
-                }
-            });
-        };
-        let text = flextrack_app::read_input_to_string(p, flextrack_app::limits::MODEL)?;
-        serde_json::from_str(&text).map_err(|source| ModelError::Parse {
-            path: p.to_owned(),
-            source,
-        })
+        load_json(
+            path,
+            crate::motion::DEFAULT_MOTION_MODEL_JSON,
+            "(built-in motion model)",
+        )
     }
+}
+
+/// A model file read from `path` (size-limited, refused with its path when it does not
+/// parse), or `builtin` (named `builtin_name` in errors) when there is no path.
+fn load_json<T: serde::de::DeserializeOwned>(
+    path: Option<&std::path::Path>,
+    builtin: &str,
+    builtin_name: &str,
+) -> Result<T, ModelError> {
+    let Some(p) = path else {
+        return serde_json::from_str(builtin).map_err(|source| ModelError::Parse {
+            path: builtin_name.into(),
+            source,
+        });
+    };
+    let text = flextrack_app::read_input_to_string(p, flextrack_app::limits::MODEL)?;
+    serde_json::from_str(&text).map_err(|source| ModelError::Parse {
+        path: p.to_owned(),
+        source,
+    })
 }
