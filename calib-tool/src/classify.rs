@@ -137,10 +137,8 @@ pub fn classify_with_turns(
         }
     }
     // 3. Assignment maximising the total (clipped) score.
-    let weights = Matrix::from_fn(n, declared.len(), |(i, j)| {
-        (scores[i][j].0.clamp(-SCORE_CLIP, SCORE_CLIP) * 1e6).round() as i64
-    });
-    let (_, assignment) = kuhn_munkres(&weights);
+    let svm_fit = |i: usize, j: usize| scores[i][j].0.min(SCORE_CLIP);
+    let assignment = maximising_assignment(n, declared.len(), |i, j| scores[i][j].0);
     // 4. The SVM's own margin: how far inside its segment's class region each node lies (a
     // gesture not done at all puts nodes far outside), and by how much the assignment beats
     // every swap of two nodes and every cycle of three (per node moved).
@@ -154,9 +152,7 @@ pub fn classify_with_turns(
     for (i, &j) in assignment.iter().enumerate() {
         smallest = smallest.min(scores[i][j].0 + model.outside_tolerance);
     }
-    if let Some((gain, _)) =
-        weakest_rearrangement(&assignment, |i, j| scores[i][j].0.min(SCORE_CLIP))
-    {
+    if let Some((gain, _)) = weakest_rearrangement(&assignment, svm_fit) {
         smallest = smallest.min(gain);
     }
     // 5. The heading (for the strapping and the 3-D check).
@@ -167,7 +163,7 @@ pub fn classify_with_turns(
         .collect();
     let heading = pooled_heading(&assignment, declared, &per_gesture, &nominal);
     let check = shape_check(
-        |i, j| scores[i][j].0.min(SCORE_CLIP),
+        svm_fit,
         &assignment,
         declared,
         &per_gesture,
@@ -193,10 +189,9 @@ pub fn classify_with_turns(
     };
     let overruled: Vec<usize> = (0..n).filter(|&i| assignment[i] != check.best[i]).collect();
     let (chosen, heading) = if overruled.is_empty() {
-        if check.margin < rule.margin {
-            let Some(r) = check.weakest else {
-                return repeat(None, "nothing to tell the nodes apart".into(), check);
-            };
+        if let Some(r) = check.weakest
+            && check.margin < rule.margin
+        {
             let (a, b) = r.first_two();
             let reason = format!("{} in 3-D", r.describe(&assignment, declared, check.margin));
             return repeat(apart(assignment[a], assignment[b]), reason, check);
@@ -371,22 +366,36 @@ fn misfits(
     let (to_body, from_body) = (yaw_rotation(-heading), yaw_rotation(heading));
     (0..n)
         .map(|i| {
+            let in_body: Vec<Rotation> = per_gesture
+                .iter()
+                .map(|(_, q_t, _)| to_body * q_t[i] * from_body)
+                .collect();
             declared
                 .iter()
                 .map(|seg| {
-                    per_gesture
+                    in_body
                         .iter()
                         .zip(nominal)
-                        .map(|((_, q_t, _), (_, pose))| {
-                            (to_body * q_t[i] * from_body)
-                                .angle_to(&pose.get(*seg))
-                                .powi(2)
-                        })
+                        .map(|(q, (_, pose))| q.angle_to(&pose.get(*seg)).powi(2))
                         .sum()
                 })
                 .collect()
         })
         .collect()
+}
+
+/// The one-to-one assignment of `rows` nodes to `cols` segments with the largest total
+/// `fit(node, segment)` (Kuhn-Munkres; fits clipped to ±[`SCORE_CLIP`] to keep the integer
+/// weights finite), as the segment index of each node.
+fn maximising_assignment(
+    rows: usize,
+    cols: usize,
+    fit: impl Fn(usize, usize) -> f64,
+) -> Vec<usize> {
+    let weights = Matrix::from_fn(rows, cols, |(i, j)| {
+        (fit(i, j).clamp(-SCORE_CLIP, SCORE_CLIP) * 1e6).round() as i64
+    });
+    kuhn_munkres(&weights).1
 }
 
 fn shape_check(
@@ -401,10 +410,7 @@ fn shape_check(
     let misfit = misfits(n, declared, per_gesture, nominal, heading);
     let (margin, weakest) = weakest_rearrangement(assignment, |i, j| -misfit[i][j])
         .map_or((f64::INFINITY, None), |(g, r)| (g, Some(r)));
-    let weights = Matrix::from_fn(n, declared.len(), |(i, j)| {
-        (-misfit[i][j].min(SCORE_CLIP) * 1e6).round() as i64
-    });
-    let (_, best) = kuhn_munkres(&weights);
+    let best = maximising_assignment(n, declared.len(), |i, j| -misfit[i][j]);
     let best_margin =
         weakest_rearrangement(&best, |i, j| -misfit[i][j]).map_or(f64::INFINITY, |g| g.0);
     let moved = assignment

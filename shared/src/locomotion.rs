@@ -1077,12 +1077,9 @@ impl RootEstimator {
         // Two feet that have both stood still for a while both stand, whichever looks higher
         // (in a deep crouch the legs' chains disagree by centimetres): they share the body
         // evenly, so that neither shows all of the disagreement.
-        let standing_together = match self.foot_still_since {
-            [Some(a), Some(b)] if both => {
-                smoothstep((now - a.max(b) - BOTH_STILL_S) / BOTH_STILL_S)
-            }
-            _ => 0.0,
-        };
+        let standing_together = self
+            .still_together_for(now)
+            .map_or(0.0, |held| smoothstep((held - BOTH_STILL_S) / BOTH_STILL_S));
         let mut w = [0.0; 2];
         let mut planted = [0.0; 2];
         for i in 0..2 {
@@ -1146,6 +1143,16 @@ impl RootEstimator {
             planted[pick] = planted[pick].max(1e-3);
         }
         (w, planted)
+    }
+
+    /// How long both feet have been in contact and still together, seconds.
+    fn still_together_for(&self, now: f64) -> Option<f64> {
+        match self.foot_still_since {
+            [Some(a), Some(b)] if self.feet[0].contact && self.feet[1].contact => {
+                Some(now - a.max(b))
+            }
+            _ => None,
+        }
     }
 
     /// The pelvis from the locked pivots.
@@ -1413,6 +1420,7 @@ impl RootEstimator {
         } else {
             Phase::Standing
         };
+        let together = self.still_together_for(now).is_some();
 
         let out = &mut self.out;
         out.time_s = now;
@@ -1444,7 +1452,6 @@ impl RootEstimator {
         let standing =
             |i: usize| !in_flight && self.feet[i].contact && self.pin_speed[i] < cfg.pin_speed;
         let contact = [standing(0), standing(1)];
-        let together = matches!(self.foot_still_since, [Some(_), Some(_)]);
         let cap = if contact[0] && contact[1] && together {
             cfg.pin_max_double_m.max(cfg.pin_max_m)
         } else {

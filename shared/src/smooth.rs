@@ -128,7 +128,6 @@ impl Smoother {
     /// segment afresh: smoothing it against the old pose would show motion long past as if it
     /// were current.
     pub fn filter_sample(&mut self, i: usize, t_s: f64, sample_t_s: f64, r: Rotation) -> Rotation {
-        let sample_t = sample_t_s;
         let Some(slot) = self.state.get_mut(i) else {
             return r;
         };
@@ -141,15 +140,15 @@ impl Smoother {
             speed: 0.0,
             weight: 0.0,
             t: t_s,
-            sample_t,
+            sample_t: sample_t_s,
             interval: 0.0,
         };
         let Some(s) = slot.as_mut() else {
             *slot = Some(fresh);
             return r;
         };
-        if sample_t.is_finite() && s.sample_t.is_finite() {
-            let gap = sample_t - s.sample_t;
+        if sample_t_s.is_finite() && s.sample_t.is_finite() {
+            let gap = sample_t_s - s.sample_t;
             // A new sample (the same one comes again each frame until the next).
             if gap > SAME_SAMPLE_S {
                 let limit =
@@ -166,10 +165,10 @@ impl Smoother {
                 } else {
                     gap.min(self.cfg.min_sample_gap_s)
                 };
-                s.sample_t = sample_t;
+                s.sample_t = sample_t_s;
             }
         } else {
-            s.sample_t = sample_t;
+            s.sample_t = sample_t_s;
         }
         let dt = t_s - s.t;
         if dt == 0.0 {

@@ -58,14 +58,12 @@ fn record(
     segments: &[Segment],
     truth: &[(Segment, flextrack_shared::math::Rotation)],
 ) -> CheckRecord {
-    let right = |p: &[Segment]| p.iter().zip(truth).all(|(p, t)| *p == t.0);
-    let best: Vec<Segment> = c.best.iter().map(|&j| segments[j]).collect();
-    let proposed: Vec<Segment> = c.svm.iter().map(|&j| segments[j]).collect();
+    let right = |b: &[usize]| b.iter().zip(truth).all(|(&j, t)| segments[j] == t.0);
     CheckRecord {
-        svm_right: right(&proposed),
+        svm_right: right(&c.svm),
         margin: c.margin,
-        best_same: best == proposed,
-        best_right: right(&best),
+        best_same: c.best == c.svm,
+        best_right: right(&c.best),
     }
 }
 
