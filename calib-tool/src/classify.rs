@@ -202,6 +202,7 @@ pub fn classify_with_turns(
         if check.svm_prefers_by > rule.overrule_svm_below
             || check.shape_prefers_by < rule.overrule_shape_above
             || check.best_margin < rule.overrule_margin
+            || check.best_worst_svm < rule.overrule_worst_svm
         {
             let reason = format!(
                 "node {} could be {} or {} (the features say {}, by {:.3}; the 3-D shapes {}, by {:.3})",
@@ -352,6 +353,9 @@ pub struct ShapeCheck {
     /// how much the 3-D check prefers its own (radians² per node moved).
     pub svm_prefers_by: f64,
     pub shape_prefers_by: f64,
+    /// The SVM's view of the 3-D check's binding: its node furthest outside the class region of
+    /// the segment it is given there (negative: outside).
+    pub best_worst_svm: f64,
 }
 
 /// Misfit (radians², summed over the gestures) of every node against every declared segment's
@@ -424,6 +428,11 @@ fn shape_check(
         svm_prefers_by += (svm_fit(i, a) - svm_fit(i, b)) / moved;
         shape_prefers_by += (misfit[i][a] - misfit[i][b]) / moved;
     }
+    let best_worst_svm = best
+        .iter()
+        .enumerate()
+        .map(|(i, &j)| svm_fit(i, j))
+        .fold(f64::INFINITY, f64::min);
     ShapeCheck {
         margin,
         weakest,
@@ -432,5 +441,6 @@ fn shape_check(
         svm: assignment.to_vec(),
         svm_prefers_by,
         shape_prefers_by,
+        best_worst_svm,
     }
 }

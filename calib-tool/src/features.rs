@@ -55,14 +55,40 @@ fn wrap(a: f64) -> f64 {
     (a + PI).rem_euclid(TAU) - PI
 }
 
+/// Tilts (radial feature) up to which nodes are taken as pure yaws when too few agree at
+/// [`PURE_YAW_RADIAL`]: a subject's still trunk and standing leg may lean 15-25 degrees between
+/// the T-pose and a gesture (joint errors add up from the pelvis), and then the only pure yaws
+/// left can be limbs whose gesture is a yaw (the upper arms), which would give a false turn.
+const WIDER_PURE_YAW_RADIAL: [f64; 3] = [0.12, 0.25, 0.5];
+/// A turn from fewer agreeing nodes than this is only taken when no wider tilt gives more.
+const TURN_QUORUM: usize = 3;
+
 /// The subject's turn ψ (radians) between the T-pose and a gesture, from the nodes' transform
-/// quaternions: the densest window of pure-yaw nodes, its median. Zero when no node is a pure
-/// yaw.
+/// quaternions: the densest window of pure-yaw nodes, its median. When fewer than
+/// [`TURN_QUORUM`] nodes agree, nodes of a little more tilt count too, step by step, until
+/// enough agree. Zero when no node is a pure yaw.
 pub fn estimate_turn(q_t: &[Rotation]) -> f64 {
-    let yaws: Vec<f64> = q_t
+    let features: Vec<Feature> = q_t.iter().map(Feature::of_transform).collect();
+    let first = densest_yaw_window(&features, PURE_YAW_RADIAL);
+    if first.is_some_and(|(n, _)| n >= TURN_QUORUM) {
+        return first.map_or(0.0, |b| b.1);
+    }
+    for radial in WIDER_PURE_YAW_RADIAL {
+        if let Some((n, turn)) = densest_yaw_window(&features, radial)
+            && n >= TURN_QUORUM
+        {
+            return turn;
+        }
+    }
+    first.map_or(0.0, |b| b.1)
+}
+
+/// Among the nodes tilted less than `max_radial`: the densest window of their yaws, as (nodes
+/// in it, its median).
+fn densest_yaw_window(features: &[Feature], max_radial: f64) -> Option<(usize, f64)> {
+    let yaws: Vec<f64> = features
         .iter()
-        .map(Feature::of_transform)
-        .filter(|f| f.radial_sq < PURE_YAW_RADIAL)
+        .filter(|f| f.radial_sq < max_radial)
         .map(|f| f.rz)
         .collect();
     let mut best: Option<(usize, f64, f64)> = None;
@@ -89,7 +115,7 @@ pub fn estimate_turn(q_t: &[Rotation]) -> f64 {
             best = Some((group.len(), spread, median));
         }
     }
-    best.map_or(0.0, |b| b.2)
+    best.map(|(n, _, median)| (n, median))
 }
 
 /// The transform quaternions of one gesture with the turn taken out, and the turn.
@@ -147,6 +173,28 @@ mod tests {
             0.0,
             "nothing pure-yaw: no turn"
         );
+    }
+
+    #[test]
+    fn a_leaning_trunk_outvotes_a_lone_upper_arm() {
+        // The merged gesture under large joint errors: the five still nodes (trunk and standing
+        // leg) lean 16-22 deg, so none is a pure yaw at the first threshold; the one upper arm
+        // that is would give a turn of 1.65 rad.
+        let turn = -0.2;
+        let mut q_t: Vec<Rotation> = [16.0, 18.0, 19.0, 20.0, 22.0]
+            .iter()
+            .enumerate()
+            .map(|(k, deg)| yaw_rotation(turn + 0.02 * k as f64) * rot_x(*deg))
+            .collect();
+        q_t.push(yaw_rotation(turn + 1.65));
+        q_t.push(yaw_rotation(turn - 1.6) * rot_x(20.0));
+        q_t.push(yaw_rotation(turn) * rot_x(-60.0));
+        // (A tilted node's yaw feature is only close to its yaw.)
+        let found = estimate_turn(&q_t);
+        assert!((found - turn).abs() < 0.1, "{found}");
+        // Two pure yaws that agree are not a quorum, but nothing tilted agrees more: kept.
+        let pair = [yaw_rotation(0.3), yaw_rotation(0.31), rot_x(70.0)];
+        assert!((estimate_turn(&pair) - 0.31).abs() < 1e-9);
     }
 
     #[test]

@@ -110,6 +110,12 @@ pub fn drawing(g: Gesture) -> &'static str {
             "      O\n  ----|----\n   __/|     (right thigh up, turned out,\n   \\  |      calf in, foot flat)\n"
         }
         Gesture::Bow => "   __O\n     \\__   (bow ~50 deg, arms hanging)\n     |  |\n    / \\\n",
+        Gesture::LeftLegReach => {
+            "      o   (head down)\n    \\_|_/ (hands together in front)\n      |\\__  (left thigh up, turned out,\n      |  /   calf in, foot flat)\n"
+        }
+        Gesture::RightLegBow => {
+            "   __O\n     \\__   (bow ~50 deg towards the knee, arms hanging)\n   __/|     (right thigh up,\n   \\  |      calf in, foot in)\n"
+        }
         Gesture::ArmsDown => "      O\n     /|\\\n     / \\\n",
     }
 }
@@ -551,8 +557,9 @@ fn capture_pose(
             {
                 let _ = writeln!(
                     err,
-                    "\r  hold {} captured ({:.1} deg max deviation)",
+                    "\r  hold {} captured {:.1} s after the prompt ({:.1} deg max deviation)",
                     bar(1.0),
+                    t0.elapsed().as_secs_f64(),
                     dev
                 );
                 prompter.send(g, prompt_state::CAPTURED, step, attempt, 1.0, false);

@@ -6,7 +6,11 @@
 //! - upper limbs: Head, each arm segment, each shoulder, and "Still" (trunk and legs);
 //! - left leg: the three left-leg segments and "Still" (everything else); right leg likewise;
 //! - bow (this project's extra gesture): Pelvis and Sternum, which every other gesture leaves
-//!   still; other segments are not judged in it.
+//!   still; other segments are not judged in it;
+//! - left-leg-reach (this project's merged gesture, the upper-limb and left-leg gestures at
+//!   once): the classes of both, with "Still" for the trunk and the right leg;
+//! - right-leg-bow (the right leg and the bow at once): the three right-leg segments, Sternum,
+//!   and "Low" for the pelvis and the standing left leg; head, shoulders and arms not judged.
 //!
 //! A node belongs to a segment when, in every gesture that judges that segment, it lies on the
 //! segment's class side of each of that class's lines: the class regions are convex and cannot
@@ -20,12 +24,20 @@ use serde::{Deserialize, Serialize};
 
 use Segment::*;
 
-/// The gestures of the calibration, after the T-pose, in the order they are asked for.
-pub const GESTURES: [Gesture; 4] = [
+/// The gestures of the full-body calibration, after the T-pose, in the order they are asked
+/// for: the upper-limb and left-leg gestures done at once, then the right leg and the bow at
+/// once.
+pub const GESTURES: [Gesture; 2] = [Gesture::LeftLegReach, Gesture::RightLegBow];
+
+/// Every gesture the model has lines for: the paper's four, the bow, and the merged
+/// upper-limb and left-leg gesture. Fewer segments worn need fewer of them ([`gestures_for`]).
+pub const TRAINED: [Gesture; 6] = [
     Gesture::UpperLimbs,
     Gesture::LeftLeg,
     Gesture::RightLeg,
     Gesture::Bow,
+    Gesture::LeftLegReach,
+    Gesture::RightLegBow,
 ];
 
 /// The class of `s` in `g`'s plane, or `None` when `g` does not judge `s`.
@@ -48,6 +60,18 @@ pub fn class_of(g: Gesture, s: Segment) -> Option<&'static str> {
             Pelvis | Sternum => Some(s.name()),
             _ => None,
         },
+        Gesture::LeftLegReach => Some(match s {
+            Pelvis | Sternum | RightUpperLeg | RightLowerLeg | RightFoot => "Still",
+            other => other.name(),
+        }),
+        // The pelvis tips a little and the standing leg not at all: one class, which the
+        // merged left-leg gesture splits. Head, shoulders and arms follow the chest or hang,
+        // as in the bow: not judged.
+        Gesture::RightLegBow => match s {
+            RightUpperLeg | RightLowerLeg | RightFoot | Sternum => Some(s.name()),
+            Pelvis | LeftUpperLeg | LeftLowerLeg | LeftFoot => Some("Low"),
+            _ => None,
+        },
         Gesture::TPose | Gesture::ArmsDown => None,
     }
 }
@@ -65,13 +89,26 @@ pub fn classes(g: Gesture, declared: &[Segment]) -> Vec<&'static str> {
     out
 }
 
-/// The gestures a set of segments needs: those in which two declared segments fall in different
-/// classes.
+/// The gestures a set of segments needs, in the order they are asked for: of the paper's four
+/// and the bow, those in which two declared segments fall in different classes; the upper-limb
+/// and left-leg gestures, when both are needed, as the one merged gesture, and so the right leg
+/// and the bow.
 pub fn gestures_for(declared: &[Segment]) -> Vec<Gesture> {
-    GESTURES
-        .into_iter()
-        .filter(|g| classes(*g, declared).len() >= 2)
-        .collect()
+    let needed = |g: Gesture| classes(g, declared).len() >= 2;
+    let mut out = Vec::new();
+    let pairs = [
+        (Gesture::UpperLimbs, Gesture::LeftLeg, Gesture::LeftLegReach),
+        (Gesture::RightLeg, Gesture::Bow, Gesture::RightLegBow),
+    ];
+    for (a, b, both) in pairs {
+        match (needed(a), needed(b)) {
+            (true, true) => out.push(both),
+            (true, false) => out.push(a),
+            (false, true) => out.push(b),
+            (false, false) => {}
+        }
+    }
+    out
 }
 
 /// One dividing line: `w · x - rho > 0` on the side of class `a`, `< 0` on the side of `b`,
@@ -167,17 +204,27 @@ pub struct ShapeRule {
     pub overrule_svm_below: f64,
     /// ...the 3-D check preferred its own by at least this (radians² per node moved)...
     pub overrule_shape_above: f64,
-    /// ...and the 3-D check's binding beats its own rearrangements by this.
+    /// ...the 3-D check's binding beats its own rearrangements by this...
     pub overrule_margin: f64,
+    /// ...and no node of it lies further outside its segment's SVM class region than this
+    /// (a negative score: a 3-D binding that puts a node far from where the features put it
+    /// is a subject far from the nominal gestures, not a better binding).
+    #[serde(default = "default_overrule_worst_svm")]
+    pub overrule_worst_svm: f64,
+}
+
+fn default_overrule_worst_svm() -> f64 {
+    -1.0
 }
 
 impl Default for ShapeRule {
     fn default() -> ShapeRule {
         ShapeRule {
             margin: 0.03,
-            overrule_svm_below: 0.10,
+            overrule_svm_below: 0.45,
             overrule_shape_above: 0.15,
             overrule_margin: 0.10,
+            overrule_worst_svm: default_overrule_worst_svm(),
         }
     }
 }

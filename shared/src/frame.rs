@@ -665,7 +665,8 @@ pub struct CalibrationPrompt {
     /// Number of poses in the procedure.
     pub steps: u16,
     /// Pose id ([`crate::pose::Gesture::id`]: 0 T-pose, 1 upper limbs, 2 left leg,
-    /// 3 right leg, 4 arms down, 5 bow; [`WALK_PROMPT_POSE`] (64): walk about).
+    /// 3 right leg, 4 arms down, 5 bow, 6 left-leg-reach, 7 right-leg-bow;
+    /// [`WALK_PROMPT_POSE`] (64): walk about).
     pub pose: u8,
     /// [`prompt_state`].
     pub state: u8,

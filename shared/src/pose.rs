@@ -149,16 +149,30 @@ pub enum Gesture {
     /// that separates the pelvis node from the sternum node (in the paper's four gestures both
     /// stay still).
     Bow,
+    /// [`Gesture::UpperLimbs`] and a left-leg gesture at once: standing on the right leg, head
+    /// lowered and hands together in front as in the upper-limb gesture, the left knee lifted
+    /// almost straight ahead (not turned out as in [`Gesture::LeftLeg`]), calf across and foot
+    /// turned in. The leg is held so that its segments' features fall where no upper-limb
+    /// segment's do; one hold does the work of two (the full-body procedure has four holds
+    /// instead of five).
+    LeftLegReach,
+    /// [`Gesture::RightLeg`] and [`Gesture::Bow`] at once, a standing crunch: standing on the
+    /// left leg, the right knee lifted as in [`Gesture::LeftLegReach`] (mirrored), the chest
+    /// bowed down towards it, back rounded, arms hanging. With the merged left-leg gesture the
+    /// full-body procedure is the T-pose and two holds.
+    RightLegBow,
 }
 
 impl Gesture {
-    pub const ALL: [Gesture; 6] = [
+    pub const ALL: [Gesture; 8] = [
         Gesture::TPose,
         Gesture::UpperLimbs,
         Gesture::LeftLeg,
         Gesture::RightLeg,
         Gesture::ArmsDown,
         Gesture::Bow,
+        Gesture::LeftLegReach,
+        Gesture::RightLegBow,
     ];
 
     /// Stable id, used in shared memory (calibration prompts).
@@ -170,6 +184,8 @@ impl Gesture {
             Gesture::RightLeg => 3,
             Gesture::ArmsDown => 4,
             Gesture::Bow => 5,
+            Gesture::LeftLegReach => 6,
+            Gesture::RightLegBow => 7,
         }
     }
 
@@ -185,6 +201,8 @@ impl Gesture {
             Gesture::RightLeg => "right-leg",
             Gesture::ArmsDown => "arms-down",
             Gesture::Bow => "bow",
+            Gesture::LeftLegReach => "left-leg-reach",
+            Gesture::RightLegBow => "right-leg-bow",
         }
     }
 
@@ -210,6 +228,19 @@ impl Gesture {
             Gesture::ArmsDown => "Stand relaxed, arms hanging.",
             Gesture::Bow => {
                 "Bow forward from the waist, about 50 degrees, back rounded, arms hanging loose."
+            }
+            Gesture::LeftLegReach => {
+                "Stand on your right leg and lift your left knee in front of you: thigh \
+                 horizontal, pointing almost straight ahead, calf hanging inward across your \
+                 right leg, foot turned in. At the same time lower your head and bring your \
+                 hands together in front of you, palms pressed together, fingers forward, arms \
+                 horizontal, elbows slightly bent."
+            }
+            Gesture::RightLegBow => {
+                "Stand on your left leg and lift your right knee in front of you: thigh \
+                 horizontal, pointing almost straight ahead, calf hanging inward across your \
+                 left leg, foot turned in. At the same time bow your chest down towards the \
+                 knee, about 50 degrees, back rounded, arms hanging loose."
             }
         }
     }
@@ -276,6 +307,8 @@ pub fn gesture_pose(gesture: Gesture, shape: &GestureShape, body: &BodyModel) ->
         Gesture::RightLeg => left_leg(shape, body).mirrored(),
         Gesture::ArmsDown => arms_down(shape.arms_down_deg),
         Gesture::Bow => bow(shape),
+        Gesture::LeftLegReach => left_leg_reach(shape, body),
+        Gesture::RightLegBow => right_leg_bow(shape, body),
     }
 }
 
@@ -373,8 +406,46 @@ fn set_left_arm(p: &mut BodyPose, body: &BodyModel, beta_deg: f64, bend_deg: f64
 }
 
 fn left_leg(shape: &GestureShape, body: &BodyModel) -> BodyPose {
+    left_leg_with(shape, body, &LegShape::LEFT_LEG)
+}
+
+/// How the lifted leg is held, beyond the subject's [`GestureShape`].
+struct LegShape {
+    /// Added to [`GestureShape::thigh_out_deg`].
+    thigh_out_offset_deg: f64,
+    /// How far the foot turns inward about the vertical, degrees.
+    foot_in_deg: f64,
+    /// Direction the calf hangs in (body frame: x right, y forward, z up).
+    calf: [f64; 3],
+    /// Where the shin faces.
+    shin_front: [f64; 3],
+}
+
+impl LegShape {
+    /// The paper's leg gesture (Figure 5c).
+    const LEFT_LEG: LegShape = LegShape {
+        thigh_out_offset_deg: 0.0,
+        foot_in_deg: 75.0,
+        calf: [0.7, 0.15, -0.7],
+        shin_front: [-0.3, 1.0, 0.0],
+    };
+    /// The leg of [`Gesture::LeftLegReach`]. With the upper-limb gesture in the same hold, the
+    /// paper's leg would put the thigh where the right hand is in feature space (both turned
+    /// about 1 rad), the calf where the head is and the foot where the left upper arm is. So
+    /// the thigh points almost straight ahead (about 5 deg out), the calf hangs further across
+    /// with the shin turned out, and the foot turns in less. Chosen with
+    /// `flextrack-calib-lab`'s `feature_stats` example and `evaluate` on lab seeds 11, 19, 23.
+    const REACH: LegShape = LegShape {
+        thigh_out_offset_deg: -40.0,
+        foot_in_deg: 55.0,
+        calf: [0.78, 0.15, -0.62],
+        shin_front: [-1.2, 1.0, 0.0],
+    };
+}
+
+fn left_leg_with(shape: &GestureShape, body: &BodyModel, leg: &LegShape) -> BodyPose {
     let mut p = BodyPose::tpose();
-    let out = shape.thigh_out_deg.to_radians();
+    let out = (shape.thigh_out_deg + leg.thigh_out_offset_deg).to_radians();
     let up = (shape.hip_flexion_deg - 90.0).to_radians();
     // Thigh forward and out to the left, horizontal at 90 deg of flexion.
     let thigh = Vector3::new(-out.sin() * up.cos(), out.cos() * up.cos(), up.sin());
@@ -386,28 +457,60 @@ fn left_leg(shape: &GestureShape, body: &BodyModel) -> BodyPose {
         aim(rest_leg, Vector3::y(), thigh, thigh_front),
     );
     // Calf hangs down and inward, across the standing leg.
-    let calf = Vector3::new(0.7, 0.15, -0.7);
-    let shin_front = Vector3::new(-0.3, 1.0, 0.0);
+    let calf = Vector3::from(leg.calf);
+    let shin_front = Vector3::from(leg.shin_front);
     p.set(
         LeftLowerLeg,
         aim(rest_dir(body, LeftLowerLeg), Vector3::y(), calf, shin_front),
     );
     // Foot roughly horizontal, pointing inward, the ankle relaxed (toes drop, sole turns in).
-    p.set(LeftFoot, rot_z(-75.0) * rot_x(-20.0) * rot_y(20.0));
+    p.set(
+        LeftFoot,
+        rot_z(-leg.foot_in_deg) * rot_x(-20.0) * rot_y(20.0),
+    );
     // Arms stay out; the trunk leans slightly to keep balance.
-    p.set(Sternum, rot_y(-3.0));
-    p.set(Head, rot_y(-3.0));
-    for s in [
-        LeftShoulder,
-        LeftUpperArm,
-        LeftForearm,
-        LeftHand,
-        RightShoulder,
-        RightUpperArm,
-        RightForearm,
-        RightHand,
-    ] {
+    for s in ABOVE_THE_HIPS {
         p.set(s, rot_y(-3.0));
+    }
+    p
+}
+
+/// The trunk above the pelvis and everything it carries.
+const ABOVE_THE_HIPS: [Segment; 10] = [
+    Sternum,
+    Head,
+    LeftShoulder,
+    LeftUpperArm,
+    LeftForearm,
+    LeftHand,
+    RightShoulder,
+    RightUpperArm,
+    RightForearm,
+    RightHand,
+];
+
+/// The upper-limb gesture above the hips, the left-leg gesture below, and the left-leg
+/// gesture's balancing lean carried by the trunk and everything above it.
+fn left_leg_reach(shape: &GestureShape, body: &BodyModel) -> BodyPose {
+    let mut p = upper_limbs(shape, body);
+    let leg = left_leg_with(shape, body, &LegShape::REACH);
+    for s in [LeftUpperLeg, LeftLowerLeg, LeftFoot] {
+        p.set(s, leg.get(s));
+    }
+    let lean = leg.get(Sternum);
+    for s in ABOVE_THE_HIPS {
+        p.set(s, lean * p.get(s));
+    }
+    p
+}
+
+/// The bow above the hips and on the standing leg, the right knee lifted as in
+/// [`Gesture::LeftLegReach`], mirrored.
+fn right_leg_bow(shape: &GestureShape, body: &BodyModel) -> BodyPose {
+    let mut p = bow(shape);
+    let leg = left_leg_with(shape, body, &LegShape::REACH).mirrored();
+    for s in [RightUpperLeg, RightLowerLeg, RightFoot] {
+        p.set(s, leg.get(s));
     }
     p
 }
@@ -451,6 +554,78 @@ mod tests {
                 &l.get(LeftUpperLeg),
                 &mirror_rotation(&r.get(RightUpperLeg))
             ) < 1e-9
+        );
+    }
+
+    #[test]
+    fn the_merged_gesture_reaches_like_the_upper_limb_gesture_and_lifts_the_left_knee() {
+        let body = BodyModel::from_height(1.75);
+        let shape = GestureShape::default();
+        let p = gesture_pose(Gesture::LeftLegReach, &shape, &body);
+        let fk = body.forward_kinematics(&Point3::origin(), &p.0);
+        // Hands together in front, as in the upper-limb gesture.
+        let (lw, rw) = (fk.origins[LeftHand.index()], fk.origins[RightHand.index()]);
+        assert!((lw - rw).norm() < 0.06, "wrists {lw} {rw}");
+        assert!(lw.y > 0.3, "in front: {lw}");
+        // The upper body is the upper-limb gesture leaning as the leg gesture does.
+        let u = gesture_pose(Gesture::UpperLimbs, &shape, &body);
+        let lean = gesture_pose(Gesture::LeftLeg, &shape, &body).get(Sternum);
+        for s in [Sternum, Head, LeftUpperArm, RightForearm, RightHand] {
+            assert!(angle_between(&p.get(s), &(lean * u.get(s))) < 1e-9, "{s}");
+        }
+        // The left thigh horizontal and almost straight ahead; the right leg stands.
+        let (hip, knee) = (
+            fk.origins[LeftUpperLeg.index()],
+            fk.origins[LeftLowerLeg.index()],
+        );
+        assert!((knee.z - hip.z).abs() < 1e-9, "thigh horizontal");
+        let out_deg = (hip.x - knee.x).atan2(knee.y - hip.y).to_degrees();
+        assert!((0.0..15.0).contains(&out_deg), "thigh {out_deg:.1} deg out");
+        for s in [Pelvis, RightUpperLeg, RightLowerLeg, RightFoot] {
+            assert!(
+                angle_between(&p.get(s), &Rotation::identity()) < 1e-9,
+                "{s}"
+            );
+        }
+        // The foot crosses in front of the standing leg.
+        let (foot, right_knee) = (
+            fk.origins[LeftFoot.index()],
+            fk.origins[RightLowerLeg.index()],
+        );
+        assert!(foot.x > hip.x && foot.y > right_knee.y, "foot {foot}");
+    }
+
+    #[test]
+    fn the_standing_crunch_bows_and_lifts_the_right_knee() {
+        let body = BodyModel::from_height(1.75);
+        let shape = GestureShape::default();
+        let p = gesture_pose(Gesture::RightLegBow, &shape, &body);
+        let b = gesture_pose(Gesture::Bow, &shape, &body);
+        let reach = gesture_pose(Gesture::LeftLegReach, &shape, &body);
+        // Above the hips and on the standing leg: the bow.
+        for s in [
+            Pelvis,
+            Sternum,
+            Head,
+            LeftUpperArm,
+            RightHand,
+            LeftUpperLeg,
+            LeftFoot,
+        ] {
+            assert!(angle_between(&p.get(s), &b.get(s)) < 1e-9, "{s}");
+        }
+        // The right leg: the merged left-leg gesture's leg, mirrored.
+        for (r, l) in [(RightUpperLeg, LeftUpperLeg), (RightFoot, LeftFoot)] {
+            assert!(angle_between(&p.get(r), &mirror_rotation(&reach.get(l))) < 1e-9);
+        }
+        let fk = body.forward_kinematics(&Point3::origin(), &p.0);
+        let (hip, knee) = (
+            fk.origins[RightUpperLeg.index()],
+            fk.origins[RightLowerLeg.index()],
+        );
+        assert!(
+            (knee.z - hip.z).abs() < 1e-9 && knee.y > hip.y,
+            "thigh forward, horizontal"
         );
     }
 

@@ -178,8 +178,9 @@ impl std::str::FromStr for Motion {
 
     fn from_str(s: &str) -> Result<Motion, String> {
         const NAMES: &str = "idle, walk, wave, calibrate, tpose, upper-limbs, left-leg, right-leg, \
-            bow, arms-down, walk-path[:M], crouch[:M], jump[:M], sit[:S], turn[:DEG], stand[:S], \
-            session[:MIN], a comma-separated list of the grounded ones, or a .bvh file";
+            bow, left-leg-reach, right-leg-bow, arms-down, walk-path[:M], crouch[:M], jump[:M], \
+            sit[:S], turn[:DEG], stand[:S], session[:MIN], a comma-separated list of the grounded \
+            ones, or a .bvh file";
         let t = s.trim();
         if let Some(rest) = t.strip_prefix("session") {
             let minutes = match rest.strip_prefix(':') {
@@ -698,13 +699,9 @@ impl Drop for Emulator {
     }
 }
 
-/// The calibration gestures the scripted calibration goes through.
-const CALIBRATION_GESTURES: [Gesture; 4] = [
-    Gesture::UpperLimbs,
-    Gesture::LeftLeg,
-    Gesture::RightLeg,
-    Gesture::Bow,
-];
+/// The calibration gestures the scripted calibration goes through (those of the full-body
+/// procedure, `flextrack_calib::model::GESTURES`).
+const CALIBRATION_GESTURES: [Gesture; 2] = [Gesture::LeftLegReach, Gesture::RightLegBow];
 
 /// A motion with its file read and checked: ready to go on a timeline (now or after a
 /// calibration).

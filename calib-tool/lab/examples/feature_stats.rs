@@ -1,6 +1,6 @@
 //! Prints mean and spread of every class's feature in every gesture (for tuning gestures).
 use flextrack_calib::features::features;
-use flextrack_calib::model::GESTURES;
+use flextrack_calib::model::TRAINED as GESTURES;
 use flextrack_calib_lab::session::simulate;
 use flextrack_calib_lab::train::{training_conditions, training_seed};
 use flextrack_shared::body::Segment;

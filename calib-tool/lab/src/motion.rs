@@ -184,7 +184,7 @@ pub fn simulate_walk(
     performer.push(t_tpose, performer.hold(Gesture::TPose), 1.0, 0.0);
     let mut windows = vec![(Gesture::TPose, t_tpose + 1.5)];
     let mut t = t_tpose + 2.4;
-    for g in flextrack_calib::model::GESTURES {
+    for g in flextrack_calib::model::TRAINED {
         performer.push(t, performer.hold(g), 1.0, 0.0);
         windows.push((g, t + 1.5));
         t += 3.0;

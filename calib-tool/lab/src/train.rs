@@ -9,7 +9,7 @@
 use crate::LabError;
 use crate::session::{Conditions, simulate};
 use flextrack_calib::features::features;
-use flextrack_calib::model::{GESTURES, Line, MODEL_FORMAT, Model, class_of, classes};
+use flextrack_calib::model::{Line, MODEL_FORMAT, Model, TRAINED, class_of, classes};
 use flextrack_shared::body::Segment;
 use linfa::prelude::*;
 use linfa_svm::Svm;
@@ -49,11 +49,11 @@ pub fn train(
     // (gesture index, class) -> points
     let mut points: BTreeMap<(usize, &'static str), Vec<[f64; 2]>> = BTreeMap::new();
     for k in 0..sessions {
-        let s = simulate(training_seed(seed, k), &segments, &GESTURES, &cond)?;
+        let s = simulate(training_seed(seed, k), &segments, &TRAINED, &cond)?;
         for (gi, capture) in s.gestures.iter().enumerate() {
             let (f, _) = features(&s.tpose, capture);
             for (node, (seg, _)) in s.truth.iter().enumerate() {
-                if let Some(c) = class_of(GESTURES[gi], *seg) {
+                if let Some(c) = class_of(TRAINED[gi], *seg) {
                     points.entry((gi, c)).or_default().push(f[node].as_array());
                 }
             }
@@ -61,7 +61,7 @@ pub fn train(
         progress(k + 1);
     }
     let mut lines = Vec::new();
-    for (gi, g) in GESTURES.iter().enumerate() {
+    for (gi, g) in TRAINED.iter().enumerate() {
         let cls = classes(*g, &segments);
         for (x, a) in cls.iter().enumerate() {
             for b in &cls[x + 1..] {

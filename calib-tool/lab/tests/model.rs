@@ -71,19 +71,19 @@ fn a_gesture_not_performed_is_asked_for_again() {
     let s = simulate(1 << 62, &Segment::ALL, &GESTURES, &Conditions::default()).unwrap();
     let body = BodyModel::from_height(s.body_height_m);
     let mut captures = s.gestures.clone();
-    // The subject stayed in the T-pose instead of bowing.
+    // The subject stayed in the T-pose instead of the standing crunch.
     let bow = captures
         .iter_mut()
-        .find(|c| c.pose == Gesture::Bow)
+        .find(|c| c.pose == Gesture::RightLegBow)
         .unwrap();
     bow.world_from_sensor = s.tpose.world_from_sensor.clone();
     match classify(&model, &Segment::ALL, &s.tpose, &captures, &GESTURES, &body).unwrap() {
         Outcome::Repeat {
             gesture, reason, ..
         } => {
-            assert_eq!(gesture, Gesture::Bow, "{reason}");
+            assert_eq!(gesture, Gesture::RightLegBow, "{reason}");
         }
-        Outcome::Bound { .. } => panic!("bound without the bow"),
+        Outcome::Bound { .. } => panic!("bound without the standing crunch"),
     }
 }
 
@@ -114,6 +114,19 @@ fn subsets_of_segments_work() {
     assert_eq!(
         gestures_for(&Segment::LOWER),
         vec![Gesture::LeftLeg, Gesture::RightLeg]
+    );
+    // The full body: the upper-limb and left-leg gestures in one hold, the right leg and the
+    // bow in another.
+    assert_eq!(
+        gestures_for(&Segment::ALL),
+        vec![Gesture::LeftLegReach, Gesture::RightLegBow]
+    );
+    // The lower body and the trunk: both legs, the right one with the bow.
+    let mut legs_and_trunk = Segment::LOWER.to_vec();
+    legs_and_trunk.push(Segment::Sternum);
+    assert_eq!(
+        gestures_for(&legs_and_trunk),
+        vec![Gesture::LeftLeg, Gesture::RightLegBow]
     );
     assert_eq!(
         gestures_for(&[Segment::LeftHand, Segment::RightHand]),
