@@ -174,8 +174,9 @@ pub fn classify_with_turns(
     // ways (the SVM sees two features per gesture; the 3-D check sees the whole rotation but
     // against the nominal gestures, which a subject's build and execution stray from). A
     // binding both arrive at is trusted when the 3-D check is sure of it; where they differ,
-    // the 3-D check's binding only when the SVM was unsure of its own and the 3-D check is
-    // sure of its own. Anything else: the gesture that tells the disputed nodes apart again.
+    // the 3-D check's binding only when the SVM was not sure of its own, the 3-D check is sure
+    // of its own, and the SVM does not put any node of it far outside its segment's region.
+    // Anything else: the gesture that tells the disputed nodes apart again.
     let rule = &model.shape;
     let repeat = |gesture: Option<Gesture>, reason: String, check: ShapeCheck| {
         Ok(Outcome::Repeat {

@@ -111,7 +111,7 @@ pub fn drawing(g: Gesture) -> &'static str {
         }
         Gesture::Bow => "   __O\n     \\__   (bow ~50 deg, arms hanging)\n     |  |\n    / \\\n",
         Gesture::LeftLegReach => {
-            "      o   (head down)\n    \\_|_/ (hands together in front)\n      |\\__  (left thigh up, turned out,\n      |  /   calf in, foot flat)\n"
+            "      o   (head down)\n    \\_|_/ (hands together in front)\n      |\\__  (left knee up in front,\n      |  /   calf across, foot in)\n"
         }
         Gesture::RightLegBow => {
             "   __O\n     \\__   (bow ~50 deg towards the knee, arms hanging)\n   __/|     (right thigh up,\n   \\  |      calf in, foot in)\n"

@@ -29,8 +29,8 @@ use Segment::*;
 /// once.
 pub const GESTURES: [Gesture; 2] = [Gesture::LeftLegReach, Gesture::RightLegBow];
 
-/// Every gesture the model has lines for: the paper's four, the bow, and the merged
-/// upper-limb and left-leg gesture. Fewer segments worn need fewer of them ([`gestures_for`]).
+/// Every gesture the model has lines for: the paper's four, the bow, and the two merged
+/// gestures. Fewer segments worn need fewer of them ([`gestures_for`]).
 pub const TRAINED: [Gesture; 6] = [
     Gesture::UpperLimbs,
     Gesture::LeftLeg,

@@ -223,8 +223,9 @@ pub struct DriftCorrector {
     /// segment's heading relative to the trunk and legs' consensus (a foot turned out, hands
     /// trailing in a walk, the head's mean direction).
     posture: [[Learned; SEGMENT_COUNT]; 2],
-    /// The part of each correction that is drift (the rest is steps), radians; these sum to
-    /// zero over the segments.
+    /// The part of each correction that is drift (the rest is steps), radians. Each round of
+    /// [`Self::step_zero_sum`] changes it by shares that sum to zero over the segments that
+    /// took part, as the corrections themselves do.
     drift_part: [f64; SEGMENT_COUNT],
     /// When the first frame since the calibration came, seconds.
     since: Option<f64>,

@@ -2556,17 +2556,23 @@ mod tests {
     /// weight while the other's heel dips below it (a short or turning step), but not once it
     /// is itself clearly up: at toe-off the planted foot takes the body (else it slides along
     /// with the lifting one).
-    #[test]
-    fn a_carrier_that_lifts_clear_hands_the_body_over() {
+    /// Both feet on the floor, the left one carrying the body (long since).
+    fn double_support_carried_by_the_left() -> RootEstimator {
         let body = BodyModel::from_height(1.75);
         let mut est = RootEstimator::new(&body);
         for f in &mut est.feet {
             f.contact = true;
         }
         est.out.contact_weight = [1.0, 0.0];
-        est.rel_velocity = Vector3::new(0.0, 1.5, 0.0);
         est.leader = 0;
         est.leader_since = -10.0;
+        est
+    }
+
+    #[test]
+    fn a_carrier_that_lifts_clear_hands_the_body_over() {
+        let mut est = double_support_carried_by_the_left();
+        est.rel_velocity = Vector3::new(0.0, 1.5, 0.0);
         let share = |rel: [f64; 2]| {
             let (w, _) = est.weights(&rel, 0.0);
             w[0] / (w[0] + w[1])
@@ -2582,14 +2588,7 @@ mod tests {
         // Double support at the end of a step: the carrier (left) is still the lower foot by
         // 8 mm, as the chains show it (a 1 deg error on each leg is about that much), but
         // it rolls onto its toes while the right foot has landed flat and keeps still.
-        let body = BodyModel::from_height(1.75);
-        let mut est = RootEstimator::new(&body);
-        for f in &mut est.feet {
-            f.contact = true;
-        }
-        est.out.contact_weight = [1.0, 0.0];
-        est.leader = 0;
-        est.leader_since = -10.0;
+        let mut est = double_support_carried_by_the_left();
         let rel = [0.0, 0.008];
         let share = |est: &RootEstimator, now: f64| {
             let (w, _) = est.weights(&rel, now);
