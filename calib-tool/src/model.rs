@@ -208,13 +208,14 @@ pub struct ShapeRule {
     pub overrule_margin: f64,
     /// ...and no node of it lies further outside its segment's SVM class region than this
     /// (a negative score: a 3-D binding that puts a node far from where the features put it
-    /// is a subject far from the nominal gestures, not a better binding).
+    /// is a subject far from the nominal gestures, not a better binding; with the upper body
+    /// alone such bindings were wrong at -0.6 to -0.9).
     #[serde(default = "default_overrule_worst_svm")]
     pub overrule_worst_svm: f64,
 }
 
 fn default_overrule_worst_svm() -> f64 {
-    -1.0
+    -0.5
 }
 
 impl Default for ShapeRule {
