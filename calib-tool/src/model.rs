@@ -26,8 +26,8 @@ use Segment::*;
 
 /// The gestures of the full-body calibration, after the T-pose, in the order they are asked
 /// for: the upper-limb and left-leg gestures done at once, then the right leg and the bow at
-/// once.
-pub const GESTURES: [Gesture; 2] = [Gesture::LeftLegReach, Gesture::RightLegBow];
+/// once ([`Gesture::FULL_BODY`]).
+pub const GESTURES: [Gesture; 2] = Gesture::FULL_BODY;
 
 /// Every gesture the model has lines for: the paper's four, the bow, and the two merged
 /// gestures. Fewer segments worn need fewer of them ([`gestures_for`]).

@@ -153,13 +153,11 @@ pub enum Gesture {
     /// lowered and hands together in front as in the upper-limb gesture, the left knee lifted
     /// almost straight ahead (not turned out as in [`Gesture::LeftLeg`]), calf across and foot
     /// turned in. The leg is held so that its segments' features fall where no upper-limb
-    /// segment's do; one hold does the work of two (the full-body procedure has four holds
-    /// instead of five).
+    /// segment's do; one hold does the work of two.
     LeftLegReach,
     /// [`Gesture::RightLeg`] and [`Gesture::Bow`] at once, a standing crunch: standing on the
     /// left leg, the right knee lifted as in [`Gesture::LeftLegReach`] (mirrored), the chest
-    /// bowed down towards it, back rounded, arms hanging. With the merged left-leg gesture the
-    /// full-body procedure is the T-pose and two holds.
+    /// bowed down towards it, back rounded, arms hanging.
     RightLegBow,
 }
 
@@ -174,6 +172,10 @@ impl Gesture {
         Gesture::LeftLegReach,
         Gesture::RightLegBow,
     ];
+
+    /// The gestures of the full-body calibration, after the T-pose, in the order they are
+    /// asked for (the calibration tool's procedure and the emulator's scripted calibration).
+    pub const FULL_BODY: [Gesture; 2] = [Gesture::LeftLegReach, Gesture::RightLegBow];
 
     /// Stable id, used in shared memory (calibration prompts).
     pub fn id(self) -> u8 {
@@ -469,25 +471,16 @@ fn left_leg_with(shape: &GestureShape, body: &BodyModel, leg: &LegShape) -> Body
         rot_z(-leg.foot_in_deg) * rot_x(-20.0) * rot_y(20.0),
     );
     // Arms stay out; the trunk leans slightly to keep balance.
-    for s in ABOVE_THE_HIPS {
+    for s in above_the_hips() {
         p.set(s, rot_y(-3.0));
     }
     p
 }
 
-/// The trunk above the pelvis and everything it carries.
-const ABOVE_THE_HIPS: [Segment; 10] = [
-    Sternum,
-    Head,
-    LeftShoulder,
-    LeftUpperArm,
-    LeftForearm,
-    LeftHand,
-    RightShoulder,
-    RightUpperArm,
-    RightForearm,
-    RightHand,
-];
+/// The trunk above the pelvis and everything it carries: the upper body but the pelvis.
+fn above_the_hips() -> impl Iterator<Item = Segment> {
+    Segment::UPPER.into_iter().filter(|s| *s != Pelvis)
+}
 
 /// The upper-limb gesture above the hips, the left-leg gesture below, and the left-leg
 /// gesture's balancing lean carried by the trunk and everything above it.
@@ -498,7 +491,7 @@ fn left_leg_reach(shape: &GestureShape, body: &BodyModel) -> BodyPose {
         p.set(s, leg.get(s));
     }
     let lean = leg.get(Sternum);
-    for s in ABOVE_THE_HIPS {
+    for s in above_the_hips() {
         p.set(s, lean * p.get(s));
     }
     p

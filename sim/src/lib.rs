@@ -699,10 +699,6 @@ impl Drop for Emulator {
     }
 }
 
-/// The calibration gestures the scripted calibration goes through (those of the full-body
-/// procedure, `flextrack_calib::model::GESTURES`).
-const CALIBRATION_GESTURES: [Gesture; 2] = [Gesture::LeftLegReach, Gesture::RightLegBow];
-
 /// A motion with its file read and checked: ready to go on a timeline (now or after a
 /// calibration).
 #[derive(Debug, Clone)]
@@ -781,7 +777,7 @@ fn script_motion(p: &Performer, plan: &Plan) {
     match plan {
         Plan::Motion(Motion::Idle) => {}
         Plan::Motion(Motion::Calibrate) => {
-            script_calibration(p, &CALIBRATION_GESTURES, 1.0);
+            script_calibration(p, &Gesture::FULL_BODY, 1.0);
         }
         Plan::Motion(Motion::Hold(_) | Motion::Walk | Motion::Wave) => {
             if let Some(a) = plan.activity(p) {
@@ -800,7 +796,7 @@ fn script_motion(p: &Performer, plan: &Plan) {
 fn schedule_after(p: &Performer, plan: &Plan, at: f64) {
     match plan {
         Plan::Motion(Motion::Calibrate) => {
-            script_calibration(p, &CALIBRATION_GESTURES, at);
+            script_calibration(p, &Gesture::FULL_BODY, at);
         }
         _ => {
             if let Some(a) = plan.activity(p) {

@@ -57,7 +57,8 @@ struct SimArgs {
     #[arg(long, default_value = "quat")]
     frames: List<FrameType>,
     /// Motion: idle, walk, wave, calibrate, tpose, upper-limbs, left-leg, right-leg, bow,
-    /// left-leg-reach, right-leg-bow, arms-down, a BVH file to play back; or grounded moves with planted feet, looping:
+    /// left-leg-reach, right-leg-bow, arms-down, a BVH file to play back; or grounded moves
+    /// with planted feet, looping:
     /// walk-path[:METRES] (a path with turns from the seed, default 100), crouch[:DEPTH_M],
     /// jump[:FORWARD_M], sit[:SECONDS], turn[:DEGREES], stand[:SECONDS], or a comma-separated
     /// list of them (e.g. walk-path:30,crouch,turn:90,jump,sit); or session[:MINUTES], the
