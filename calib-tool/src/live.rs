@@ -784,7 +784,7 @@ fn run_motion(
                 .unwrap_or_default(),
             b.side_test
                 .map(|(d, se)| format!(
-                    "; side from the accelerations in turns: {:.0} cm from its mirror, +-{:.1}",
+                    "; side from the accelerations: {:.0} cm from its mirror, +-{:.1}",
                     100.0 * d,
                     100.0 * se
                 ))

@@ -77,18 +77,39 @@ pub fn body_rates(rec: &Recording) -> Vec<Vec<Vector3<f64>>> {
     rates
 }
 
-/// Centred moving average over `2 half + 1` samples (shorter at the ends).
-pub fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
+/// `0, x0, x0 + x1, ...`: the sum of any run is a difference of two.
+fn prefix_sums(x: &[f64]) -> Vec<f64> {
     let mut prefix = Vec::with_capacity(x.len() + 1);
     prefix.push(0.0);
     for v in x {
         prefix.push(prefix.last().copied().unwrap_or(0.0) + v);
     }
+    prefix
+}
+
+/// Centred moving average over `2 half + 1` samples (shorter at the ends).
+pub fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
+    let prefix = prefix_sums(x);
     (0..x.len())
         .map(|i| {
             let a = i.saturating_sub(half);
             let b = (i + half + 1).min(x.len());
             (prefix[b] - prefix[a]) / (b - a) as f64
+        })
+        .collect()
+}
+
+/// Mean over `i - half ..= i + half` by the trapezoid rule (the ends weigh half): what a
+/// difference over that span gives of a rate's derivative. Shorter at the ends.
+fn trapezoid_average(x: &[f64], half: usize) -> Vec<f64> {
+    let prefix = prefix_sums(x);
+    (0..x.len())
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(half), (i + half).min(x.len() - 1));
+            if a == b {
+                return x[i];
+            }
+            (prefix[b + 1] - prefix[a] - 0.5 * (x[a] + x[b])) / (b - a) as f64
         })
         .collect()
 }
@@ -154,7 +175,7 @@ pub const GRAVITY: f64 = 9.80665;
 /// Per-node features (see [`Analysis`]).
 pub const UNARY: usize = 7;
 /// Per-pair features (see [`Analysis`]).
-pub const PAIR: usize = 3;
+pub const PAIR: usize = 5;
 
 /// What the binding reads from a walk.
 ///
@@ -170,11 +191,17 @@ pub const PAIR: usize = 3;
 ///    frequency (arms swing through their fastest twice per stride, legs once);
 /// 6. ln of the node's sagittal RMS over the largest of all nodes.
 ///
-/// Per pair (`pair[i][j]`, symmetric):
+/// Per pair (`pair[i][j]`, from node `i` to node `j`):
 /// 0. ln RMS relative rotation (degrees, from its mean): neighbours move little against
 ///    each other;
 /// 1. cosine of the phase difference of their sagittal swings at the stride frequency;
-/// 2. correlation of their speeds.
+/// 2. correlation of their speeds;
+/// 3. how far `j` sits above `i` (metres, mean), from the lever arm between them
+///    ([`lever_arms`]): `pair[j][i][3] = -pair[i][j][3]`, the one feature with a direction;
+/// 4. their horizontal distance (metres, mean), from the same lever arm.
+///
+/// Features 3 and 4 need accelerations: without them they are NaN, and the model leaves them
+/// out ([`Dist::log_likelihood`] skips what is not finite).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Analysis {
     pub stride_hz: f64,
@@ -197,6 +224,9 @@ pub struct Analysis {
     /// Acceleration of every node in the world (m/s², gravity removed: strapping-free) at every
     /// rate tick; empty without acceleration in the recording.
     pub acc_world: Vec<Vec<Vector3<f64>>>,
+    /// Where every node sits from every other ([`lever_arms`]); all `None` without
+    /// accelerations.
+    pub lever: Vec<Vec<Option<LeverArm>>>,
     /// Ticks of the recording the rates span (`rate tick k` is between ticks `k` and `k + 2h`).
     pub half_baseline: usize,
 }
@@ -251,6 +281,179 @@ fn high_pass(x: &[f64], half: usize) -> Vec<f64> {
     x.iter().zip(m).map(|(a, b)| a - b).collect()
 }
 
+fn skew(v: &Vector3<f64>) -> nalgebra::Matrix3<f64> {
+    nalgebra::Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Where node `j` sits from node `i` (metres, means over the walk), from [`lever_arms`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LeverArm {
+    /// Above (vertical, up positive).
+    pub up: f64,
+    /// Apart horizontally.
+    pub apart: f64,
+    /// Along [`Analysis::lateral`] (as that axis points: [`lateral_sign`] tells to which side).
+    pub across: f64,
+    /// Standard error of the lever arm, per axis (metres).
+    pub se: f64,
+}
+
+/// Where every node sits relative to every other, from their accelerations: for two points of
+/// one rigid body, turning at ω and ω̇, `a_j - a_i = (ω̇× + ω×ω×) r` with `r` from `i` to `j`
+/// fixed in `i`'s frame. The least-squares `r` (in `i`'s frame, ω of node `i`), carried into
+/// the world at every tick, gives how far `j` sits above `i`, how far apart they are
+/// horizontally and along the lateral axis: `out[i][j]`. None of it depends on the strapping
+/// or the heading. Segments that are not rigidly joined give a blur of their offsets, which is
+/// still what that pair of segments looks like in a walk. `None` without accelerations.
+/// `world_rates` are the nodes' rates (rad/s, world, turn included) at the rate ticks of
+/// [`rates_with_baseline`] with half baseline `h`; `acc_world` and `lateral` as in
+/// [`Analysis`].
+pub fn lever_arms(
+    rec: &Recording,
+    world_rates: &[Vec<Vector3<f64>>],
+    acc_world: &[Vec<Vector3<f64>>],
+    h: usize,
+    lateral: &[Vector3<f64>],
+) -> Vec<Vec<Option<LeverArm>>> {
+    use nalgebra::Matrix3;
+    let nodes = world_rates.len();
+    let mut out = vec![vec![None; nodes]; nodes];
+    let m = world_rates.first().map_or(0, Vec::len);
+    if acc_world.len() != nodes || acc_world.iter().any(|a| a.len() < m) || lateral.len() < m {
+        return out;
+    }
+    let rate = rec.rate_hz;
+    // ω̇ over ±0.05 s, then everything low-passed alike (0.1 s): noise in the regressor would
+    // bias the fit towards zero.
+    let d = ((0.05 * rate).round() as usize).max(1);
+    let half = ((0.05 * rate).round() as usize).max(1);
+    if m <= 2 * (d + half) + 50 || rec.ticks() < m + h {
+        return out;
+    }
+    // The difference that gives ω̇ is the mean of ω̇ over its ±d (trapezoid rule, on the
+    // ticks): everything else is averaged over the same span first, or the fit would read the
+    // difference's damping of fast sway as a longer arm. Then all alike over ±half.
+    let smooth = |x: &[f64]| moving_average(&trapezoid_average(x, d), half);
+    let smooth3 = |v: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+        let c: Vec<Vec<f64>> = (0..3)
+            .map(|a| smooth(&v.iter().map(|x| x[a]).collect::<Vec<_>>()))
+            .collect();
+        (0..v.len())
+            .map(|k| Vector3::new(c[0][k], c[1][k], c[2][k]))
+            .collect()
+    };
+    let q = |i: usize, k: usize| rec.world_from_sensor[i][k + h];
+    // Per node: the regressor at every tick (its own frame), low-passed, and its normal matrix.
+    let mut regressors: Vec<Vec<Matrix3<f64>>> = Vec::with_capacity(nodes);
+    let mut normal: Vec<Option<Matrix3<f64>>> = Vec::with_capacity(nodes);
+    for (i, rates) in world_rates.iter().enumerate() {
+        let w: Vec<Vector3<f64>> = rates
+            .iter()
+            .enumerate()
+            .map(|(k, r)| q(i, k).inverse() * r)
+            .collect();
+        let mut reg: Vec<Matrix3<f64>> = w
+            .iter()
+            .map(|w| {
+                let sw = skew(w);
+                sw * sw
+            })
+            .collect();
+        for r in 0..3 {
+            for c in 0..3 {
+                let col: Vec<f64> = reg.iter().map(|x| x[(r, c)]).collect();
+                for (x, v) in reg.iter_mut().zip(trapezoid_average(&col, d)) {
+                    x[(r, c)] = v;
+                }
+            }
+        }
+        for (k, x) in reg.iter_mut().enumerate() {
+            let (lo, hi) = (k.saturating_sub(d), (k + d).min(m - 1));
+            let alpha = (w[hi] - w[lo]) * rate / (hi - lo).max(1) as f64;
+            *x += skew(&alpha);
+        }
+        for r in 0..3 {
+            for c in 0..3 {
+                let col: Vec<f64> = reg.iter().map(|x| x[(r, c)]).collect();
+                for (x, v) in reg.iter_mut().zip(moving_average(&col, half)) {
+                    x[(r, c)] = v;
+                }
+            }
+        }
+        // Centred: an accelerometer's bias (fixed in its frame, so fixed in `i`'s for a rigid
+        // pair) is what the mean of the difference holds, not the lever arm.
+        let span = d + half;
+        let mean: Matrix3<f64> =
+            reg[span..m - span].iter().sum::<Matrix3<f64>>() / (m - 2 * span) as f64;
+        for x in &mut reg {
+            *x -= mean;
+        }
+        let a: Matrix3<f64> = reg[span..m - span].iter().map(|x| x.transpose() * x).sum();
+        normal.push(a.try_inverse());
+        regressors.push(reg);
+    }
+    let span = d + half;
+    for i in 0..nodes {
+        let Some(inv) = normal[i] else { continue };
+        for j in 0..nodes {
+            if i == j {
+                continue;
+            }
+            let diff: Vec<Vector3<f64>> = (0..m)
+                .map(|k| q(i, k).inverse() * (acc_world[j][k] - acc_world[i][k]))
+                .collect();
+            let diff = smooth3(&diff);
+            let n = (m - 2 * span) as f64;
+            let mean: Vector3<f64> = diff[span..m - span].iter().sum::<Vector3<f64>>() / n;
+            let (mut b, mut ss) = (Vector3::zeros(), 0.0);
+            for k in span..m - span {
+                b += regressors[i][k].transpose() * diff[k];
+                ss += (diff[k] - mean).norm_squared();
+            }
+            let r = inv * b;
+            // What the fit leaves, per axis; residuals are correlated over a step or so: one
+            // independent sample per 0.25 s.
+            let var = ((ss - b.dot(&r)) / (3.0 * n)).max(0.0);
+            let eff = (n / (0.25 * rate)).max(2.0);
+            let se = (var * inv.trace() / 3.0 * n / eff).sqrt();
+            let (mut up, mut apart, mut across) = (0.0, 0.0, 0.0);
+            for (k, l) in lateral.iter().take(m).enumerate() {
+                let v = q(i, k) * r;
+                up += v.z;
+                apart += v.xy().norm();
+                across += v.dot(l);
+            }
+            let m = m as f64;
+            out[i][j] = Some(LeverArm {
+                up: up / m,
+                apart: apart / m,
+                across: across / m,
+                se,
+            });
+        }
+    }
+    out
+}
+
+/// Every node's acceleration in the world (m/s², gravity removed) at the `m` rate ticks of
+/// half baseline `h`; empty unless every node has them.
+fn world_accelerations(rec: &Recording, m: usize, h: usize) -> Vec<Vec<Vector3<f64>>> {
+    let nodes = rec.nodes();
+    if rec.acc_sensor_g.len() != nodes || rec.acc_sensor_g.iter().any(|a| a.len() < m + h) {
+        return Vec::new();
+    }
+    (0..nodes)
+        .map(|i| {
+            (0..m)
+                .map(|k| {
+                    rec.world_from_sensor[i][k + h] * rec.acc_sensor_g[i][k + h] * GRAVITY
+                        - Vector3::new(0.0, 0.0, GRAVITY)
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// Reads the features of a walk.
 pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
     let rate = rec.rate_hz;
@@ -265,21 +468,7 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         .iter()
         .map(|r| r.iter().map(|w| w.z).collect())
         .collect();
-    let acc_world: Vec<Vec<Vector3<f64>>> =
-        if rec.acc_sensor_g.len() == nodes && rec.acc_sensor_g.iter().all(|a| a.len() >= m + h) {
-            (0..nodes)
-                .map(|i| {
-                    (0..m)
-                        .map(|k| {
-                            rec.world_from_sensor[i][k + h] * rec.acc_sensor_g[i][k + h] * GRAVITY
-                                - Vector3::new(0.0, 0.0, GRAVITY)
-                        })
-                        .collect()
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
+    let acc_world = world_accelerations(rec, m, h);
     // The shared turn (median yaw rate, smoothed) out.
     let turn: Vec<f64> = (0..m)
         .map(|t| {
@@ -289,6 +478,7 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         })
         .collect();
     let turn = moving_average(&turn, ((0.3 * rate) as usize).max(1));
+    let world_rates = rates.clone();
     for r in &mut rates {
         for (w, c) in r.iter_mut().zip(&turn) {
             w.z -= c;
@@ -334,6 +524,8 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         prev = Some(v);
         lateral.push(v);
     }
+    let lever = lever_arms(rec, &world_rates, &acc_world, h, &lateral);
+    drop(world_rates);
     // Swing, roll and yaw of every node.
     let dt = 1.0 / rate;
     let hp = ((1.0 * rate) as usize).max(1);
@@ -410,13 +602,20 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
             } else {
                 0.0
             };
+            let (up, apart) = match (lever[i][j], lever[j][i]) {
+                (Some(a), Some(b)) => (0.5 * (a.up - b.up), 0.5 * (a.apart + b.apart)),
+                _ => (f64::NAN, f64::NAN),
+            };
             let e = [
                 (rel.to_degrees() + 0.2).ln(),
                 cos,
                 correlation(&speed[i], &speed[j]),
+                up,
+                apart,
             ];
             pair[i][j] = e;
             pair[j][i] = e;
+            pair[j][i][3] = -up;
         }
     }
     Ok(Analysis {
@@ -430,6 +629,7 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         rate_hz: rate,
         yaw_rate,
         acc_world,
+        lever,
         half_baseline: h,
     })
 }
@@ -445,30 +645,34 @@ pub struct Dist {
 const NU: f64 = 4.0;
 
 impl Dist {
+    /// Mean and spread of every feature over the samples where it is finite (a feature that is
+    /// never finite gets mean 0 and its floor).
     pub fn fit(samples: &[Vec<f64>], floor: &[f64]) -> Dist {
         let k = floor.len();
-        let n = samples.len().max(1) as f64;
         let mut mean = vec![0.0; k];
-        for s in samples {
-            for d in 0..k {
-                mean[d] += s[d] / n;
-            }
-        }
         let mut sd = vec![0.0; k];
-        for s in samples {
-            for d in 0..k {
-                sd[d] += (s[d] - mean[d]).powi(2) / n;
-            }
-        }
         for d in 0..k {
-            sd[d] = sd[d].sqrt().max(floor[d]);
+            let v: Vec<f64> = samples
+                .iter()
+                .filter_map(|s| s.get(d).copied().filter(|x| x.is_finite()))
+                .collect();
+            let n = v.len().max(1) as f64;
+            mean[d] = v.iter().sum::<f64>() / n;
+            sd[d] = (v.iter().map(|x| (x - mean[d]).powi(2)).sum::<f64>() / n)
+                .sqrt()
+                .max(floor[d]);
         }
         Dist { mean, sd }
     }
 
+    /// Student-t log-likelihood of the finite features of `x` (a missing one, NaN, counts
+    /// nothing).
     pub fn log_likelihood(&self, x: &[f64]) -> f64 {
         let mut l = 0.0;
         for ((v, m), s) in x.iter().zip(&self.mean).zip(&self.sd) {
+            if !v.is_finite() {
+                continue;
+            }
             let z = (v - m) / s;
             l += -0.5 * (NU + 1.0) * (1.0 + z * z / NU).ln() - s.ln();
         }
@@ -511,7 +715,7 @@ pub const MOTION_MODEL_FORMAT: &str = "flextrack-calib-motion-model/1";
 pub const DEFAULT_MOTION_MODEL_JSON: &str = include_str!("../models/motion.json");
 
 const UNARY_FLOOR: [f64; UNARY] = [0.08, 0.08, 0.08, 0.08, 0.08, 0.25, 0.08];
-const PAIR_FLOOR: [f64; PAIR] = [0.08, 0.1, 0.06];
+const PAIR_FLOOR: [f64; PAIR] = [0.08, 0.1, 0.06, 0.02, 0.02];
 
 impl MotionModel {
     pub fn default_model() -> Result<MotionModel, serde_json::Error> {
@@ -573,6 +777,7 @@ impl MotionModel {
             for (i, s) in segs.iter().enumerate() {
                 u[s.index()].push(a.unary[i].to_vec());
                 for (j, t) in segs.iter().enumerate() {
+                    // Oriented from the lower segment id to the higher.
                     if s.index() < t.index() {
                         p[s.index() * SEGMENT_COUNT + t.index()].push(a.pair[i][j].to_vec());
                     }
@@ -628,7 +833,13 @@ impl MotionModel {
             s += self.unary[seg.index()].log_likelihood(&a.unary[i]);
             for (j, t) in segs.iter().enumerate().skip(i + 1) {
                 if let Some(d) = self.pair_dist(*seg, *t) {
-                    s += d.log_likelihood(&a.pair[i][j]);
+                    // The pair's features from the lower segment id to the higher.
+                    let e = if seg.index() < t.index() {
+                        &a.pair[i][j]
+                    } else {
+                        &a.pair[j][i]
+                    };
+                    s += d.log_likelihood(e);
                 }
             }
         }
@@ -645,6 +856,9 @@ pub struct MotionBinding {
     pub margin: f64,
     /// The segment that other binding would give it.
     pub rival: Option<Segment>,
+    /// What the closest call leaves over the margin it needs ([`MotionModel::required`]):
+    /// negative, the walk alone cannot bind this node.
+    pub spare: f64,
     pub sure: bool,
     /// When its side came from the accelerations ([`lateral_offset`]): the distance between
     /// the pair found (metres) and its standard error.
@@ -763,81 +977,47 @@ fn mirrored(segs: &[Segment], group: &[Segment]) -> Vec<Segment> {
         .collect()
 }
 
-/// How far node `j` sits to the right of node `i` (metres) and the standard error, from what
-/// turning does to their accelerations: turning at ω about the vertical pulls a point `x` to the
-/// right of the axis by `-ω² x` along the right axis and, while ω changes at α, pushes it by
-/// `α x` forward. The two nodes' difference cancels everything they share (the body's own
-/// acceleration, gravity). `sign` is [`lateral_sign`]. `None` without accelerations or turns.
+/// How far node `j` sits to the right of node `i` (metres) and the standard error, from their
+/// lever arms ([`lever_arms`], both ways round). `sign` is [`lateral_sign`]. `None` without
+/// accelerations.
 pub fn lateral_offset(a: &Analysis, i: usize, j: usize, sign: f64) -> Option<(f64, f64)> {
-    let (ai, aj) = (a.acc_world.get(i)?, a.acc_world.get(j)?);
-    let m = ai.len().min(aj.len()).min(a.lateral.len());
-    if m < 10 {
-        return None;
-    }
-    // Everything low-passed alike (0.1 s), so that noise in the rate does not bias the fit.
-    let half = ((0.05 * a.rate_hz) as usize).max(1);
-    let w: Vec<f64> = (0..m)
-        .map(|k| 0.5 * (a.yaw_rate[i][k] + a.yaw_rate[j][k]))
-        .collect();
-    let w = moving_average(&w, half);
-    let mut y1: Vec<f64> = Vec::with_capacity(m);
-    let mut y2: Vec<f64> = Vec::with_capacity(m);
-    for k in 0..m {
-        let right = a.lateral[k] * sign;
-        let fwd = Vector3::z().cross(&right);
-        let d = aj[k] - ai[k];
-        y1.push(d.dot(&right));
-        y2.push(d.dot(&fwd));
-    }
-    let (y1, y2) = (moving_average(&y1, half), moving_average(&y2, half));
-    let (mut num, mut den) = (0.0, 0.0);
-    let mut rows = Vec::with_capacity(2 * m);
-    let span = 2 * half;
-    for k in span..m.saturating_sub(span) {
-        let alpha = (w[k + half] - w[k - half]) * a.rate_hz / (2 * half) as f64;
-        let c = -w[k] * w[k];
-        num += c * y1[k] + alpha * y2[k];
-        den += c * c + alpha * alpha;
-        rows.push((c, y1[k]));
-        rows.push((alpha, y2[k]));
-    }
-    if den < 1e-6 {
-        return None;
-    }
-    let dx = num / den;
-    let ss: f64 = rows.iter().map(|(c, y)| (y - c * dx).powi(2)).sum();
-    // Residuals are correlated over a step or so: count one independent sample per 0.25 s.
-    let eff = (rows.len() as f64 / (0.25 * a.rate_hz)).max(2.0);
-    let var = ss / rows.len() as f64;
-    let se = (var / den * rows.len() as f64 / eff).sqrt();
-    Some((dx, se))
+    let ij = (*a.lever.get(i)?.get(j)?)?;
+    let ji = (*a.lever.get(j)?.get(i)?)?;
+    Some((sign * 0.5 * (ij.across - ji.across), ij.se.max(ji.se)))
 }
 
 /// The two shoulder nodes, which the walk leaves as either-way-round mirror images (the
 /// girdle turns as one), are settled by [`lateral_offset`] when the accelerations tell the
-/// sides apart clearly: at least 3 cm, and 5 standard errors; and only when the pair is sure
-/// of everything but the side (every other rival of each is `sure_margin` worse).
+/// sides apart clearly: at least 3 cm, and 4 standard errors (over 2,000 held-out walks the
+/// true offset came out negative once, at -0.5 standard errors); and only when the pair is sure
+/// of everything but the side (every rival of each but its mirror image falls short by what
+/// it needs).
 fn settle_sides(a: &Analysis, out: &mut [MotionBinding], sure_but_side: &[bool]) {
     let segs: Vec<Segment> = out.iter().map(|b| b.segment).collect();
     let Some(sign) = lateral_sign(a, &segs) else {
         return;
     };
+    // The knees' word on which way is right, against the upper arms' (when both are sure):
+    // should the right arm sit clearly to the left, the sides are left to the gestures.
+    let node = |s: Segment| out.iter().position(|b| b.segment == s && b.sure);
+    if let (Some(l), Some(r)) = (node(Segment::LeftUpperArm), node(Segment::RightUpperArm))
+        && let Some((dx, se)) = lateral_offset(a, l, r, sign)
+        && dx < -3.0 * se
+    {
+        return;
+    }
     for i in 0..out.len() {
         for j in 0..out.len() {
             let (si, sj) = (out[i].segment, out[j].segment);
-            // Only the shoulders: nodes on the trunk turn with it, so the turn's pull tells
-            // where they sit; a limb's own swing drowns that out (a thigh pair reads the
-            // wrong way round).
+            // Only the shoulders: they turn with the trunk, as one rigid body, which the lever
+            // arm takes them for; a limb's own swing blurs that.
             if i == j
                 || si != Segment::LeftShoulder
+                || sj != Segment::RightShoulder
                 || !sure_but_side[i]
                 || !sure_but_side[j]
                 || out[i].sure
                 || out[j].sure
-                || sj != si.mirror()
-                || si.side() >= 0
-                || out[i].rival != Some(sj)
-                || out[j].rival != Some(si)
             {
                 continue;
             }
@@ -845,7 +1025,7 @@ fn settle_sides(a: &Analysis, out: &mut [MotionBinding], sure_but_side: &[bool])
             let Some((dx, se)) = lateral_offset(a, i, j, sign) else {
                 continue;
             };
-            if dx.abs() < 0.03 || dx.abs() < 5.0 * se {
+            if dx.abs() < 0.03 || dx.abs() < 4.0 * se {
                 continue;
             }
             if dx < 0.0 {
@@ -978,6 +1158,7 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
             segment: segs[i],
             margin: margin[i].0,
             rival: margin[i].1,
+            spare: spare[i],
             sure: familiar && spare[i] >= 0.0,
             side_test: None,
         })
@@ -1291,4 +1472,121 @@ pub fn settle(
         heading,
         from_motion: bindings.iter().map(|b| b.sure).collect(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+
+    /// A rigid trunk swaying about all three axes while it travels, with node 1 `offset` from
+    /// node 0 (body frame: x right, y forward, z up); the nodes strapped on at odd angles, node
+    /// 1's accelerometer biased by `bias` (g, its own frame).
+    fn rigid_pair(offset: Vector3<f64>, bias: Vector3<f64>) -> (Recording, Vec<Vec<Vector3<f64>>>) {
+        let rate = 100.0;
+        let body = |t: f64| {
+            Rotation::from_euler_angles(
+                0.08 * (std::f64::consts::TAU * 1.8 * t).sin(),
+                0.05 * (std::f64::consts::TAU * 0.9 * t + 0.4).sin(),
+                0.6 * t + 0.2 * (std::f64::consts::TAU * 0.9 * t).sin(),
+            )
+        };
+        let root = |t: f64| Vector3::new(0.8 * t, 0.1 * t.sin(), 0.03 * (11.3 * t).sin());
+        let straps = [
+            Rotation::from_euler_angles(0.3, -1.2, 2.0),
+            Rotation::from_euler_angles(-2.2, 0.5, 0.9),
+        ];
+        let offsets = [Vector3::zeros(), offset];
+        let n = 1200;
+        let mut q = vec![Vec::new(), Vec::new()];
+        let mut acc = vec![Vec::new(), Vec::new()];
+        for k in 0..n {
+            let t = k as f64 / rate;
+            for i in 0..2 {
+                let pos = |t: f64| root(t) + body(t) * offsets[i];
+                let dt = 1e-3;
+                let a = (pos(t + dt) - 2.0 * pos(t) + pos(t - dt)) / (dt * dt);
+                let r = body(t) * straps[i];
+                q[i].push(r);
+                let b = if i == 1 { bias } else { Vector3::zeros() };
+                acc[i].push(r.inverse() * (a + Vector3::new(0.0, 0.0, GRAVITY)) / GRAVITY + b);
+            }
+        }
+        let rec = Recording {
+            rate_hz: rate,
+            world_from_sensor: q,
+            acc_sensor_g: acc,
+        };
+        let h = 2;
+        let m = rates_with_baseline(&rec, h)[0].len();
+        let acc_world = world_accelerations(&rec, m, h);
+        (rec, acc_world)
+    }
+
+    #[test]
+    fn lever_arms_find_where_a_node_sits_whatever_the_strapping_and_bias() {
+        for (offset, bias) in [
+            (Vector3::new(0.0, 0.05, 0.32), Vector3::zeros()),
+            (
+                Vector3::new(0.15, -0.04, 0.12),
+                Vector3::new(0.03, -0.02, 0.04),
+            ),
+        ] {
+            let (rec, acc_world) = rigid_pair(offset, bias);
+            let h = 2;
+            let rates = rates_with_baseline(&rec, h);
+            let m = rates[0].len();
+            // The lateral axis: the body's x, as it turns.
+            let lateral: Vec<Vector3<f64>> = (0..m)
+                .map(|k| {
+                    let mut x = rec.world_from_sensor[0][k + h]
+                        * Rotation::from_euler_angles(0.3, -1.2, 2.0).inverse()
+                        * Vector3::x();
+                    x.z = 0.0;
+                    x.normalize()
+                })
+                .collect();
+            let arms = lever_arms(&rec, &rates, &acc_world, h, &lateral);
+            let (ij, ji) = (arms[0][1].unwrap(), arms[1][0].unwrap());
+            assert!((ij.up - offset.z).abs() < 0.01, "{ij:?} for {offset}");
+            assert!((ji.up + offset.z).abs() < 0.01, "{ji:?} for {offset}");
+            assert!(
+                (ij.apart - offset.xy().norm()).abs() < 0.015,
+                "{ij:?} for {offset}"
+            );
+            assert!((ij.across - offset.x).abs() < 0.015, "{ij:?} for {offset}");
+            assert!(ij.se < 0.01, "{ij:?}");
+        }
+    }
+
+    #[test]
+    fn without_accelerations_there_are_no_lever_arms() {
+        let (rec, _) = rigid_pair(Vector3::new(0.0, 0.0, 0.3), Vector3::zeros());
+        let rates = rates_with_baseline(&rec, 2);
+        let lateral = vec![Vector3::x(); rates[0].len()];
+        let arms = lever_arms(&rec, &rates, &[], 2, &lateral);
+        assert!(arms.iter().flatten().all(Option::is_none));
+    }
+
+    #[test]
+    fn a_missing_feature_counts_nothing() {
+        let d = Dist::fit(
+            &[vec![1.0, f64::NAN], vec![3.0, f64::NAN], vec![2.0, 5.0]],
+            &[0.1, 0.1],
+        );
+        assert_eq!(d.mean, vec![2.0, 5.0]);
+        let with = d.log_likelihood(&[2.0, 5.0]);
+        let without = d.log_likelihood(&[2.0, f64::NAN]);
+        assert!(with.is_finite() && without.is_finite());
+        assert!(
+            (without
+                - Dist {
+                    mean: vec![2.0],
+                    sd: vec![d.sd[0]]
+                }
+                .log_likelihood(&[2.0]))
+            .abs()
+                < 1e-12
+        );
+    }
 }

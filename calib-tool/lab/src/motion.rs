@@ -27,6 +27,16 @@ pub struct WalkConditions {
     pub drift_deg_per_min: f64,
     /// Accelerometer noise (g, per axis); infinite: no accelerations recorded.
     pub acc_noise_g: f64,
+    /// Accelerometer bias (g, standard deviation per axis), fixed per node.
+    pub acc_bias_g: f64,
+    /// Where a node sits on its segment: up to this fraction of the segment's length from its
+    /// middle along it (uniform), and off its axis by a normal offset of this standard
+    /// deviation (metres) across it (the node is on the skin, not on the bone).
+    pub placement_along: f64,
+    pub placement_across_m: f64,
+    /// Every node's samples are up to this old (seconds, uniform, fixed per node) against the
+    /// recording's clock: when the sensor took them vs when the service stamped them.
+    pub clock_offset_s: f64,
     /// Play this BVH file (looping) instead of the performer's own walk.
     pub clip: Option<(String, Arc<Bvh>)>,
 }
@@ -38,6 +48,10 @@ impl Default for WalkConditions {
             noise_deg: 0.2,
             drift_deg_per_min: 0.5,
             acc_noise_g: 0.01,
+            acc_bias_g: 0.02,
+            placement_along: 0.25,
+            placement_across_m: 0.04,
+            clock_offset_s: 0.01,
             clip: None,
         }
     }
@@ -121,35 +135,59 @@ pub fn simulate_walk(
         }
     };
     let sd = cond.noise_deg.to_radians();
-    let sensor = |rng: &mut ChaCha8Rng, pose: &flextrack_sim::performer::WorldPose, t: f64| {
+    let clean = |pose: &flextrack_sim::performer::WorldPose, t: f64| {
         specs
             .iter()
             .map(|spec| {
                 let m = &spec.model;
-                let v = crate::session::gaussian3(rng, sd);
                 yaw_rotation(m.drift_rad_per_s * t)
                     * pose.world_from_segment[m.segment.index()]
                     * m.segment_from_sensor
-                    * Rotation::from_scaled_axis(v)
             })
             .collect::<Vec<Rotation>>()
     };
+    let sensor = |rng: &mut ChaCha8Rng, pose: &flextrack_sim::performer::WorldPose, t: f64| {
+        clean(pose, t)
+            .into_iter()
+            .map(|q| q * Rotation::from_scaled_axis(crate::session::gaussian3(rng, sd)))
+            .collect::<Vec<Rotation>>()
+    };
+    // Every node's place on its segment, its accelerometer's bias and its clock's lag.
+    let nodes: Vec<(f64, Vector3<f64>, Vector3<f64>, f64)> = specs
+        .iter()
+        .map(|_| {
+            let along = if cond.placement_along > 0.0 {
+                rng.random_range(-cond.placement_along..=cond.placement_along)
+            } else {
+                0.0
+            };
+            let across = crate::session::gaussian3(&mut rng, cond.placement_across_m);
+            let bias = crate::session::gaussian3(&mut rng, cond.acc_bias_g);
+            let lag = if cond.clock_offset_s > 0.0 {
+                rng.random_range(0.0..cond.clock_offset_s)
+            } else {
+                0.0
+            };
+            (along, across, bias, lag)
+        })
+        .collect();
     // As the live tool records: from the first tick at which some node has turned more than
     // 10 degrees from where it was at the prompt, for `walk_s`.
     let walk_ticks = (cond.walk_s * RATE_HZ) as usize;
     let limit = ((walk_end + 5.0) * RATE_HZ) as usize;
-    let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(walk_ticks); specs.len()];
-    // Where each node is (the middle of its segment, as the emulator's accelerometer has it) and
-    // how its segment is turned, for the specific force.
+    // Noise-free orientation of every node (drift included), and where the node is (on its
+    // segment, as placed) and how its segment is turned, for the specific force.
+    let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(walk_ticks + 3); specs.len()];
     let mut at: Vec<Vec<(Vector3<f64>, Rotation)>> =
-        vec![Vec::with_capacity(walk_ticks); specs.len()];
+        vec![Vec::with_capacity(walk_ticks + 3); specs.len()];
     let mut first: Option<Vec<Rotation>> = None;
     let mut started: Option<usize> = None;
     let mut k = 0usize;
-    while series[0].len() < walk_ticks + 2 && k < limit {
+    // One tick more than recorded: the lagging nodes are read between it and the one before.
+    while series[0].len() < walk_ticks + 3 && k < limit {
         let t = k as f64 / RATE_HZ;
         let pose = performer.sample(t);
-        let qs = sensor(&mut rng, &pose, t);
+        let qs = clean(&pose, t);
         if started.is_none() {
             let f = first.get_or_insert_with(|| qs.clone());
             if qs
@@ -169,14 +207,33 @@ pub fn simulate_walk(
         for (i, q) in qs.into_iter().enumerate() {
             series[i].push(q);
             let seg = specs[i].model.segment.index();
+            let (o, tip) = (fk.origins[seg].coords, fk.tips[seg].coords);
+            let (along, across, _, _) = nodes[i];
+            let w_seg = pose.world_from_segment[seg];
             at[i].push((
-                nalgebra::center(&fk.origins[seg], &fk.tips[seg]).coords,
-                pose.world_from_segment[seg] * specs[i].model.segment_from_sensor,
+                0.5 * (o + tip) + (tip - o) * along + w_seg * across,
+                w_seg * specs[i].model.segment_from_sensor,
             ));
         }
         k += 1;
     }
     let recorded = k as f64 / RATE_HZ;
+    // Each node as its clock has it: `lag` seconds before the recording's tick.
+    for (i, node) in nodes.iter().enumerate() {
+        let f = node.3 * RATE_HZ;
+        let lerp_q = |a: &Rotation, b: &Rotation| {
+            *a * Rotation::from_scaled_axis((a.inverse() * b).scaled_axis() * (1.0 - f))
+        };
+        series[i] = series[i]
+            .windows(2)
+            .map(|w| lerp_q(&w[0], &w[1]))
+            .map(|q| q * Rotation::from_scaled_axis(crate::session::gaussian3(&mut rng, sd)))
+            .collect();
+        at[i] = at[i]
+            .windows(2)
+            .map(|w| (w[0].0 * f + w[1].0 * (1.0 - f), lerp_q(&w[0].1, &w[1].1)))
+            .collect();
+    }
     // Then the T-pose and (for the lab to pick from) every gesture, as the prompts would ask
     // for them.
     let react = rng.random_range(0.5..1.5);
@@ -197,7 +254,7 @@ pub fn simulate_walk(
             let a_world = (a - 2.0 * b + c) * (RATE_HZ * RATE_HZ);
             let f = node[k].1.inverse() * (a_world + Vector3::new(0.0, 0.0, GRAVITY)) / GRAVITY;
             let v = crate::session::gaussian3(&mut rng, acc_sd);
-            acc[i].push(f + v);
+            acc[i].push(f + v + nodes[i].2);
         }
     }
     // The accelerations need a tick either side: the recording is the ticks between.
@@ -250,6 +307,27 @@ pub fn simulate_walk(
     })
 }
 
+/// Training walk `k` of `seed`: training walks vary more than the evaluation's conditions:
+/// 8-20 s long, sensor noise 0.1-0.5 deg, drift up to 1.5 deg/min, accelerometer noise
+/// 0.005-0.03 g and bias up to 0.04 g, nodes up to 35 % of their segment from its middle and
+/// up to 6 cm off its axis, clocks up to 15 ms behind.
+pub fn training_walk(seed: u64, k: usize) -> Result<(WalkConditions, WalkSession), LabError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(crate::train::training_seed(seed, k) ^ 0x7A1_4E5);
+    let cond = WalkConditions {
+        walk_s: rng.random_range(8.0..20.0),
+        noise_deg: rng.random_range(0.1..0.5),
+        drift_deg_per_min: rng.random_range(0.0..1.5),
+        acc_noise_g: rng.random_range(0.005..0.03),
+        acc_bias_g: rng.random_range(0.0..0.04),
+        placement_along: rng.random_range(0.0..0.35),
+        placement_across_m: rng.random_range(0.0..0.06),
+        clock_offset_s: rng.random_range(0.0..0.015),
+        clip: None,
+    };
+    let s = simulate_walk(crate::train::training_seed(seed, k), &Segment::ALL, &cond)?;
+    Ok((cond, s))
+}
+
 /// Trains the motion model on `sessions` virtual walks drawn from `seed` (training seeds).
 pub fn train_motion(
     seed: u64,
@@ -257,20 +335,9 @@ pub fn train_motion(
     sure_margin: f64,
     mut progress: impl FnMut(usize),
 ) -> Result<flextrack_calib::motion::MotionModel, LabError> {
-    let segments = Segment::ALL.to_vec();
     let mut walks = Vec::with_capacity(sessions);
-    // Training walks vary more than the evaluation's conditions: 8-20 s long, sensor noise
-    // 0.1-0.5 deg, drift up to 1.5 deg/min, accelerometer noise 0.005-0.03 g.
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7A1_4E5);
     for k in 0..sessions {
-        let cond = WalkConditions {
-            walk_s: rng.random_range(8.0..20.0),
-            noise_deg: rng.random_range(0.1..0.5),
-            drift_deg_per_min: rng.random_range(0.0..1.5),
-            acc_noise_g: rng.random_range(0.005..0.03),
-            clip: None,
-        };
-        let s = simulate_walk(crate::train::training_seed(seed, k), &segments, &cond)?;
+        let (_, s) = training_walk(seed, k)?;
         let a = flextrack_calib::motion::analyse(&s.recording).map_err(|e| LabError::Svm {
             what: format!("training walk {k}"),
             detail: e.to_string(),
