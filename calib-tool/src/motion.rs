@@ -665,18 +665,26 @@ impl Dist {
         Dist { mean, sd }
     }
 
+    /// [`Dist::log_likelihood`] of the features from `first` on.
+    pub fn log_likelihood_from(&self, x: &[f64], first: usize) -> f64 {
+        self.terms(x).skip(first).sum()
+    }
+
     /// Student-t log-likelihood of the finite features of `x` (a missing one, NaN, counts
     /// nothing).
     pub fn log_likelihood(&self, x: &[f64]) -> f64 {
-        let mut l = 0.0;
-        for ((v, m), s) in x.iter().zip(&self.mean).zip(&self.sd) {
+        self.terms(x).sum()
+    }
+
+    /// Every feature's term of the log-likelihood, in feature order (0 for a missing one).
+    fn terms<'a>(&'a self, x: &'a [f64]) -> impl Iterator<Item = f64> + 'a {
+        x.iter().zip(&self.mean).zip(&self.sd).map(|((v, m), s)| {
             if !v.is_finite() {
-                continue;
+                return 0.0;
             }
             let z = (v - m) / s;
-            l += -0.5 * (NU + 1.0) * (1.0 + z * z / NU).ln() - s.ln();
-        }
-        l
+            -0.5 * (NU + 1.0) * (1.0 + z * z / NU).ln() - s.ln()
+        })
     }
 }
 
@@ -839,12 +847,36 @@ impl MotionModel {
                     } else {
                         &a.pair[j][i]
                     };
-                    s += d.log_likelihood(e);
+                    if lever_pair(*seg, *t) {
+                        s += d.log_likelihood(e);
+                    } else {
+                        s += d.log_likelihood(&e[..LEVER])
+                            + FAR_LEVER_WEIGHT * d.log_likelihood_from(e, LEVER);
+                    }
                 }
             }
         }
         s
     }
+}
+
+/// The pair features before the lever arms' (see [`Analysis`]).
+const LEVER: usize = 3;
+
+/// What the lever-arm features of a pair that is not [`lever_pair`] weigh. At full weight, a
+/// held-out walk was bound wrong (seed 7: a forearm node strapped near the wrist and a hand
+/// node above it, each of their sixteen arms saying so); with none, the trunk was (seed 13).
+/// A quarter bound fewer walks (97.3 % against 98.9 % at a half, seed 7, 1,000 walks).
+const FAR_LEVER_WEIGHT: f64 = 0.5;
+
+/// Whether the lever-arm features of a pair of segments count in full: neighbours on the body
+/// tree, and any two of the trunk group (pelvis, sternum, head, shoulders), whose rotations
+/// alone look alike. Where a node sits shows in its arm to every other node: counted in full
+/// over all pairs, one node strapped off its segment's middle would weigh sixteen times.
+fn lever_pair(a: Segment, b: Segment) -> bool {
+    use Segment::*;
+    let trunk = |s: Segment| matches!(s, Pelvis | Sternum | Head | LeftShoulder | RightShoulder);
+    a.parent() == Some(b) || b.parent() == Some(a) || (trunk(a) && trunk(b))
 }
 
 /// One node's binding from motion.
@@ -988,8 +1020,9 @@ pub fn lateral_offset(a: &Analysis, i: usize, j: usize, sign: f64) -> Option<(f6
 
 /// The two shoulder nodes, which the walk leaves as either-way-round mirror images (the
 /// girdle turns as one), are settled by [`lateral_offset`] when the accelerations tell the
-/// sides apart clearly: at least 3 cm, and 4 standard errors (over 2,000 held-out walks the
-/// true offset came out negative once, at -0.5 standard errors); and only when the pair is sure
+/// sides apart clearly: at least 3 cm, and 4 standard errors (over 2,000 held-out walks, seeds
+/// 17 and 19, the true offset came out negative twice, at -0.5 and -1.5 standard errors, and
+/// below 4 in 9); and only when the pair is sure
 /// of everything but the side (every rival of each but its mirror image falls short by what
 /// it needs).
 fn settle_sides(a: &Analysis, out: &mut [MotionBinding], sure_but_side: &[bool]) {
@@ -1588,5 +1621,22 @@ mod tests {
             .abs()
                 < 1e-12
         );
+        // The head and the tail add up to the whole.
+        let whole = d.log_likelihood(&[2.5, 4.0]);
+        let parts = d.log_likelihood(&[2.5]) + d.log_likelihood_from(&[2.5, 4.0], 1);
+        assert!((whole - parts).abs() < 1e-12);
+        assert_eq!(d.log_likelihood_from(&[2.5], 3), 0.0);
+    }
+
+    #[test]
+    fn lever_features_count_in_full_for_neighbours_and_the_trunk() {
+        use Segment::*;
+        assert!(lever_pair(LeftForearm, LeftHand));
+        assert!(lever_pair(LeftHand, LeftForearm));
+        assert!(lever_pair(Head, RightShoulder));
+        assert!(lever_pair(Pelvis, LeftUpperLeg));
+        assert!(!lever_pair(LeftHand, Pelvis));
+        assert!(!lever_pair(LeftForearm, RightForearm));
+        assert!(!lever_pair(Head, LeftUpperArm));
     }
 }

@@ -5,6 +5,8 @@
 //!
 //! With `SIDES=1`: every session not bound by the walk alone, with its shoulders' side test.
 //! With `Z=1`: only the shoulders' side test on the true binding (offset, standard error, z).
+//! With `SPARE=1`: every session's least spare margin (how close it came to a node unsure).
+//! Sure nodes bound wrong are always printed.
 use flextrack_calib::motion::{MotionModel, analyse, bind, lateral_offset, lateral_sign};
 use flextrack_calib_lab::motion::{WalkConditions, simulate_walk};
 use flextrack_calib_lab::train::evaluation_seed;
@@ -40,6 +42,14 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let b = bind(&model, &a, &Segment::ALL);
+        if std::env::var("SPARE").is_ok() {
+            let least = b
+                .iter()
+                .filter(|r| r.side_test.is_none())
+                .map(|r| r.spare)
+                .fold(f64::INFINITY, f64::min);
+            println!("SPARE {k} {least:.2}");
+        }
         if b.iter().all(|r| r.sure) {
             all_sure += 1;
         } else if std::env::var("SIDES").is_ok() {
@@ -54,6 +64,12 @@ fn main() -> anyhow::Result<()> {
         for r in &b {
             if r.segment != truth[r.node] {
                 wrong += 1;
+                if r.sure {
+                    println!(
+                        "SURE BUT WRONG session {k}: node {} bound {:?}, is {:?}: {r:?}; shoulders left to right {side:?}",
+                        r.node, r.segment, truth[r.node]
+                    );
+                }
             }
             if r.spare < 0.0 && r.side_test.is_none() {
                 let e = rivals.entry((truth[r.node], r.rival)).or_default();

@@ -514,6 +514,30 @@ mod tests {
     }
 
     #[test]
+    fn the_shoulders_sides_come_from_where_they_sit() {
+        use flextrack_calib::motion::{lateral_offset, lateral_sign};
+        let s = walk(crate::train::evaluation_seed(9_003, 0));
+        let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
+        let node = |seg: Segment| truth.iter().position(|x| *x == seg).unwrap();
+        let (ls, rs) = (node(Segment::LeftShoulder), node(Segment::RightShoulder));
+        let a = analyse(&s.recording).unwrap();
+        let sign = lateral_sign(&a, &truth).unwrap();
+        let (dx, se) = lateral_offset(&a, ls, rs, sign).unwrap();
+        assert!(dx > 0.05 && dx > 4.0 * se, "{dx} +- {se}");
+        // Both ways round, the same distance.
+        let (back, _) = lateral_offset(&a, rs, ls, sign).unwrap();
+        assert!((back + dx).abs() < 1e-9);
+        // Without accelerations, no side test and no lever-arm features.
+        let mut rec = s.recording.clone();
+        rec.acc_sensor_g.clear();
+        let a = analyse(&rec).unwrap();
+        assert!(lateral_offset(&a, ls, rs, sign).is_none());
+        assert!(a.pair[ls][rs][3].is_nan());
+        let model = MotionModel::default_model().unwrap();
+        assert!(model.score(&a, &truth).is_finite());
+    }
+
+    #[test]
     fn a_node_that_does_not_move_is_named() {
         let mut s = walk(11);
         let still = s.recording.world_from_sensor[3][0];
