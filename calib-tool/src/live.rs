@@ -125,11 +125,14 @@ struct Stream {
     index: HashMap<NodeAddr, usize>,
     recent: Vec<VecDeque<(Instant, Rotation)>>,
     /// Fresh samples of every node over the last half second, by the service's receive time
-    /// (unix ns): orientation and specific force (g, sensor frame; zero when not sent).
-    fresh: Vec<VecDeque<(u64, Rotation, nalgebra::Vector3<f64>)>>,
-    /// Whether every node has sent acceleration with every fresh sample so far.
-    all_acc: bool,
+    /// (unix ns): orientation and specific force (g, sensor frame), when the sample had it (a
+    /// node answering mid-cycle may return a quaternion without its acceleration).
+    fresh: Vec<VecDeque<FreshSample>>,
 }
+
+/// A node's sample: the service's receive time (unix ns), orientation, and specific force (g,
+/// sensor frame) when the sample had it.
+type FreshSample = (u64, Rotation, Option<nalgebra::Vector3<f64>>);
 
 impl Stream {
     fn push(&mut self, batch: &NodeSamples, now: Instant) {
@@ -143,16 +146,13 @@ impl Stream {
             if !s.has(sample_flags::REPEAT)
                 && let Some(f) = self.fresh.get_mut(i)
             {
-                let acc = if s.has(sample_flags::HAS_ACCELERATION) {
+                let acc = s.has(sample_flags::HAS_ACCELERATION).then(|| {
                     nalgebra::Vector3::new(
                         f64::from(s.acc_g[0]),
                         f64::from(s.acc_g[1]),
                         f64::from(s.acc_g[2]),
                     )
-                } else {
-                    self.all_acc = false;
-                    nalgebra::Vector3::zeros()
-                };
+                });
                 // Receive times only move forward per node; an older one is dropped.
                 if f.back().is_none_or(|b| s.receive_time_ns > b.0) {
                     f.push_back((s.receive_time_ns, quat_from_wxyz_f32(s.quat_wxyz), acc));
@@ -179,14 +179,15 @@ impl Stream {
 
     /// Every node's orientation and specific force at `t_ns` (unix ns), interpolated between
     /// its fresh samples around it (nodes are sampled at different instants: taking each one's
-    /// latest would skew them by up to a sample period). `None` until every node has a sample
+    /// latest would skew them by up to a sample period); the force between the nearest samples
+    /// that had one, `None` when none on either side did. `None` until every node has a sample
     /// after `t_ns`, except that a node silent for `stall_ns` past it is held at its latest.
     fn at(
         &self,
         t_ns: u64,
         now_ns: u64,
         stall_ns: u64,
-    ) -> Option<Vec<(Rotation, nalgebra::Vector3<f64>)>> {
+    ) -> Option<Vec<(Rotation, Option<nalgebra::Vector3<f64>>)>> {
         let mut out = Vec::with_capacity(self.fresh.len());
         for f in &self.fresh {
             let last = f.back()?;
@@ -205,7 +206,16 @@ impl Stream {
             };
             let u = (t_ns - before.0) as f64 / (after.0 - before.0).max(1) as f64;
             let q = before.1.try_slerp(&after.1, u, 1e-9).unwrap_or(after.1);
-            out.push((q, before.2 + (after.2 - before.2) * u));
+            let prev = f.range(..k).rev().find_map(|x| x.2.map(|a| (x.0, a)));
+            let next = f.range(k..).find_map(|x| x.2.map(|a| (x.0, a)));
+            let acc = match (prev, next) {
+                (Some((t0, a0)), Some((t1, a1))) => {
+                    let u = (t_ns.saturating_sub(t0)) as f64 / (t1 - t0).max(1) as f64;
+                    Some(a0 + (a1 - a0) * u)
+                }
+                _ => None,
+            };
+            out.push((q, acc));
         }
         Some(out)
     }
@@ -358,7 +368,6 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
         index: nodes.iter().enumerate().map(|(i, a)| (*a, i)).collect(),
         recent: vec![VecDeque::new(); nodes.len()],
         fresh: vec![VecDeque::new(); nodes.len()],
-        all_acc: true,
         nodes,
     };
 
@@ -639,6 +648,7 @@ fn run_motion(
     let ticks = (m.walk.as_secs_f64() * rate_hz) as usize;
     let mut series: Vec<Vec<Rotation>> = vec![Vec::with_capacity(ticks); nodes.len()];
     let mut acc: Vec<Vec<nalgebra::Vector3<f64>>> = vec![Vec::with_capacity(ticks); nodes.len()];
+    let mut acc_missing = vec![0usize; nodes.len()];
     let mut reference: Option<Vec<Rotation>> = None;
     let mut next_tick_ns: Option<u64> = None;
     let t0 = Instant::now();
@@ -686,9 +696,18 @@ fn run_motion(
             let Some(values) = stream.at(t, now_ns, 200_000_000) else {
                 break;
             };
-            for ((s, a), (q, f)) in series.iter_mut().zip(acc.iter_mut()).zip(values) {
+            for (((s, a), missing), (q, f)) in series
+                .iter_mut()
+                .zip(acc.iter_mut())
+                .zip(acc_missing.iter_mut())
+                .zip(values)
+            {
                 s.push(q);
-                a.push(f);
+                // A gap is filled after the walk, from the ticks either side.
+                a.push(f.unwrap_or_else(|| {
+                    *missing += 1;
+                    nalgebra::Vector3::new(f64::NAN, f64::NAN, f64::NAN)
+                }));
             }
             t += tick_ns;
         }
@@ -708,11 +727,26 @@ fn run_motion(
             last_draw = Instant::now();
         }
     }
-    let all_acc = stream.all_acc;
-    if !all_acc {
+    // Accelerations count when every node had them for nine ticks in ten (a node answering
+    // mid-cycle may return a quaternion without its acceleration): the gaps are filled between
+    // the ticks either side.
+    let short: Vec<String> = acc_missing
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| **m * 10 > ticks)
+        .map(|(i, _)| stream.nodes[i].to_string())
+        .collect();
+    let all_acc = short.is_empty();
+    if all_acc {
+        for a in &mut acc {
+            fill_gaps(a);
+        }
+    } else {
         let _ = writeln!(
             err,
-            "  (not every node sends acceleration, frame 0x51: the sides of the shoulders will come from a gesture)"
+            "  ({} of the nodes sent no acceleration (frame 0x51) for more than a tick in ten: {}. Without it the walk cannot tell the trunk's nodes apart, and gestures will; set RSW to include acceleration)",
+            short.len(),
+            short.join(", ")
         );
     }
     let _ = writeln!(err, "\r  walk {} recorded", bar(1.0));
@@ -727,8 +761,8 @@ fn run_motion(
     let rec = Recording {
         rate_hz,
         world_from_sensor: series,
-        // Without acceleration from every node the side test is off (the sides of the
-        // shoulders then come from a gesture).
+        // Without acceleration from every node the lever arms and the side test are off (the
+        // trunk and the shoulders' sides then come from the gestures).
         acc_sensor_g: if all_acc { acc } else { Vec::new() },
     };
     let fail = |prompter: &mut Prompter, msg: String| {
@@ -981,4 +1015,52 @@ fn to_calibration(
             })
             .collect(),
     )
+}
+
+/// Fills the NaN gaps of a series linearly between the values either side (held at the ends;
+/// left alone when the series has no value at all).
+fn fill_gaps(a: &mut [nalgebra::Vector3<f64>]) {
+    let known: Vec<usize> = (0..a.len()).filter(|&k| a[k].x.is_finite()).collect();
+    let (Some(&first), Some(&last)) = (known.first(), known.last()) else {
+        return;
+    };
+    for k in 0..first {
+        a[k] = a[first];
+    }
+    for k in last + 1..a.len() {
+        a[k] = a[last];
+    }
+    for w in known.windows(2) {
+        let (i, j) = (w[0], w[1]);
+        for k in i + 1..j {
+            let u = (k - i) as f64 / (j - i) as f64;
+            a[k] = a[i] + (a[j] - a[i]) * u;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn gaps_in_a_series_are_filled_from_either_side() {
+        let nan = Vector3::new(f64::NAN, f64::NAN, f64::NAN);
+        let mut a = vec![
+            nan,
+            Vector3::new(1.0, 0.0, 0.0),
+            nan,
+            nan,
+            Vector3::new(4.0, 3.0, 0.0),
+            nan,
+        ];
+        fill_gaps(&mut a);
+        let x: Vec<f64> = a.iter().map(|v| v.x).collect();
+        assert_eq!(x, vec![1.0, 1.0, 2.0, 3.0, 4.0, 4.0]);
+        assert_eq!(a[2].y, 1.0);
+        let mut none = vec![nan; 3];
+        fill_gaps(&mut none);
+        assert!(none.iter().all(|v| v.x.is_nan()));
+    }
 }

@@ -41,6 +41,15 @@ fn end_to_end(name: &str, from_motion: bool) {
     let mut emu = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
         motion: flextrack_sim::Motion::Idle,
         seed: Some(seed),
+        // The walk reads where the nodes sit from their accelerations (frame 0x51).
+        frames: if from_motion {
+            vec![
+                flextrack_shared::wire::FrameType::Acceleration,
+                flextrack_shared::wire::FrameType::Quaternion,
+            ]
+        } else {
+            vec![flextrack_shared::wire::FrameType::Quaternion]
+        },
         ..u.sim(17)
     })
     .unwrap();
