@@ -6,7 +6,7 @@
 //! With `SIDES=1`: every session not bound by the walk alone, with its shoulders' side test.
 //! With `Z=1`: only the shoulders' side test on the true binding (offset, standard error, z).
 //! With `SPARE=1`: every session's least spare margin (how close it came to a node unsure).
-//! Sure nodes bound wrong are always printed.
+//! Sure nodes bound wrong are always printed. `WALK_S=10`: 10 s walks (15 by default).
 use flextrack_calib::motion::{MotionModel, analyse, bind, lateral_offset, lateral_sign};
 use flextrack_calib_lab::motion::{WalkConditions, simulate_walk};
 use flextrack_calib_lab::train::evaluation_seed;
@@ -27,7 +27,13 @@ fn main() -> anyhow::Result<()> {
         let s = simulate_walk(
             evaluation_seed(seed, k),
             &Segment::ALL,
-            &WalkConditions::default(),
+            &WalkConditions {
+                walk_s: std::env::var("WALK_S")
+                    .ok()
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(15.0),
+                ..WalkConditions::default()
+            },
         )?;
         let a = analyse(&s.recording)?;
         let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();

@@ -210,8 +210,11 @@ pub fn simulate_walk(
             let (o, tip) = (fk.origins[seg].coords, fk.tips[seg].coords);
             let (along, across, _, _) = nodes[i];
             let w_seg = pose.world_from_segment[seg];
+            // Across the segment: what lies along its axis is `along`'s.
+            let axis = (tip - o).try_normalize(1e-9).unwrap_or_else(Vector3::zeros);
+            let off = w_seg * across;
             at[i].push((
-                0.5 * (o + tip) + (tip - o) * along + w_seg * across,
+                0.5 * (o + tip) + (tip - o) * along + off - axis * axis.dot(&off),
                 w_seg * specs[i].model.segment_from_sensor,
             ));
         }
