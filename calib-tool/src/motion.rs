@@ -766,9 +766,22 @@ impl MotionModel {
                 }
             }
         }
+        // The body is its own mirror image: what the model got wrong on one side it may get
+        // wrong on the other (held-out walks of seed 17 took a head for a left shoulder, sure
+        // by 5.2, where cross-validation had found 9.5 needed against the right one only).
+        let mirrored: Vec<f64> = (0..worst.len())
+            .map(|k| {
+                let (a, b) = (
+                    Segment::ALL[k / SEGMENT_COUNT],
+                    Segment::ALL[k % SEGMENT_COUNT],
+                );
+                worst[a.mirror().index() * SEGMENT_COUNT + b.mirror().index()]
+            })
+            .collect();
         m.required = worst
             .iter()
-            .map(|w| sure_margin.max(1.5 * w + 2.0))
+            .zip(&mirrored)
+            .map(|(w, v)| sure_margin.max(1.5 * w.max(*v) + 2.0))
             .collect();
         m
     }

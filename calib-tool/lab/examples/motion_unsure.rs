@@ -6,7 +6,8 @@
 //! With `SIDES=1`: every session not bound by the walk alone, with its shoulders' side test.
 //! With `Z=1`: only the shoulders' side test on the true binding (offset, standard error, z).
 //! With `SPARE=1`: every session's least spare margin (how close it came to a node unsure).
-//! Sure nodes bound wrong are always printed. `WALK_S=10`: 10 s walks (15 by default).
+//! Sure nodes bound wrong are always printed. `WALK_S=10`: 10 s walks (15 by default);
+//! `NOISE2=1`: sensor noise and drift doubled.
 use flextrack_calib::motion::{MotionModel, analyse, bind, lateral_offset, lateral_sign};
 use flextrack_calib_lab::motion::{WalkConditions, simulate_walk};
 use flextrack_calib_lab::train::evaluation_seed;
@@ -32,6 +33,16 @@ fn main() -> anyhow::Result<()> {
                     .ok()
                     .and_then(|v| v.parse().ok())
                     .unwrap_or(15.0),
+                noise_deg: if std::env::var("NOISE2").is_ok() {
+                    0.4
+                } else {
+                    0.2
+                },
+                drift_deg_per_min: if std::env::var("NOISE2").is_ok() {
+                    1.0
+                } else {
+                    0.5
+                },
                 ..WalkConditions::default()
             },
         )?;
