@@ -219,11 +219,6 @@ pub struct Analysis {
     pub sagittal: Vec<Vec<f64>>,
     /// Recording ticks per second.
     pub rate_hz: f64,
-    /// Yaw rate of every node (rad/s, turn included) at every rate tick.
-    pub yaw_rate: Vec<Vec<f64>>,
-    /// Acceleration of every node in the world (m/s², gravity removed: strapping-free) at every
-    /// rate tick; empty without acceleration in the recording.
-    pub acc_world: Vec<Vec<Vector3<f64>>>,
     /// Where every node sits from every other ([`lever_arms`]); all `None` without
     /// accelerations.
     pub lever: Vec<Vec<Option<LeverArm>>>,
@@ -279,6 +274,18 @@ fn phasor(x: &[f64], rate_hz: f64, f: f64) -> (f64, f64) {
 fn high_pass(x: &[f64], half: usize) -> Vec<f64> {
     let m = moving_average(x, half);
     x.iter().zip(m).map(|(a, b)| a - b).collect()
+}
+
+/// Runs `filter` over every entry of a series of matrices, entry by entry.
+fn filter_entries(m: &mut [nalgebra::Matrix3<f64>], filter: impl Fn(&[f64]) -> Vec<f64>) {
+    for r in 0..3 {
+        for c in 0..3 {
+            let col: Vec<f64> = m.iter().map(|x| x[(r, c)]).collect();
+            for (x, v) in m.iter_mut().zip(filter(&col)) {
+                x[(r, c)] = v;
+            }
+        }
+    }
 }
 
 fn skew(v: &Vector3<f64>) -> nalgebra::Matrix3<f64> {
@@ -343,6 +350,8 @@ pub fn lever_arms(
             .collect()
     };
     let q = |i: usize, k: usize| rec.world_from_sensor[i][k + h];
+    // The ticks every filter has covered in full.
+    let span = d + half;
     // Per node: the regressor at every tick (its own frame), low-passed, and its normal matrix.
     let mut regressors: Vec<Vec<Matrix3<f64>>> = Vec::with_capacity(nodes);
     let mut normal: Vec<Option<Matrix3<f64>>> = Vec::with_capacity(nodes);
@@ -359,30 +368,15 @@ pub fn lever_arms(
                 sw * sw
             })
             .collect();
-        for r in 0..3 {
-            for c in 0..3 {
-                let col: Vec<f64> = reg.iter().map(|x| x[(r, c)]).collect();
-                for (x, v) in reg.iter_mut().zip(trapezoid_average(&col, d)) {
-                    x[(r, c)] = v;
-                }
-            }
-        }
+        filter_entries(&mut reg, |col| trapezoid_average(col, d));
         for (k, x) in reg.iter_mut().enumerate() {
             let (lo, hi) = (k.saturating_sub(d), (k + d).min(m - 1));
             let alpha = (w[hi] - w[lo]) * rate / (hi - lo).max(1) as f64;
             *x += skew(&alpha);
         }
-        for r in 0..3 {
-            for c in 0..3 {
-                let col: Vec<f64> = reg.iter().map(|x| x[(r, c)]).collect();
-                for (x, v) in reg.iter_mut().zip(moving_average(&col, half)) {
-                    x[(r, c)] = v;
-                }
-            }
-        }
+        filter_entries(&mut reg, |col| moving_average(col, half));
         // Centred: an accelerometer's bias (fixed in its frame, so fixed in `i`'s for a rigid
         // pair) is what the mean of the difference holds, not the lever arm.
-        let span = d + half;
         let mean: Matrix3<f64> =
             reg[span..m - span].iter().sum::<Matrix3<f64>>() / (m - 2 * span) as f64;
         for x in &mut reg {
@@ -392,7 +386,6 @@ pub fn lever_arms(
         normal.push(a.try_inverse());
         regressors.push(reg);
     }
-    let span = d + half;
     for i in 0..nodes {
         let Some(inv) = normal[i] else { continue };
         for j in 0..nodes {
@@ -464,10 +457,6 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
     let mut rates = rates_with_baseline(rec, h);
     let m = rates.first().map_or(0, Vec::len);
     let nodes = rates.len();
-    let yaw_rate: Vec<Vec<f64>> = rates
-        .iter()
-        .map(|r| r.iter().map(|w| w.z).collect())
-        .collect();
     let acc_world = world_accelerations(rec, m, h);
     // The shared turn (median yaw rate, smoothed) out.
     let turn: Vec<f64> = (0..m)
@@ -627,8 +616,6 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         swing,
         sagittal: sag,
         rate_hz: rate,
-        yaw_rate,
-        acc_world,
         lever,
         half_baseline: h,
     })
@@ -887,10 +874,17 @@ const FAR_LEVER_WEIGHT: f64 = 0.5;
 /// alone look alike. Where a node sits shows in its arm to every other node: counted in full
 /// over all pairs, one node strapped off its segment's middle would weigh sixteen times.
 fn lever_pair(a: Segment, b: Segment) -> bool {
-    use Segment::*;
-    let trunk = |s: Segment| matches!(s, Pelvis | Sternum | Head | LeftShoulder | RightShoulder);
-    a.parent() == Some(b) || b.parent() == Some(a) || (trunk(a) && trunk(b))
+    a.parent() == Some(b) || b.parent() == Some(a) || (TRUNK.contains(&a) && TRUNK.contains(&b))
 }
+
+/// The trunk group: segments whose nodes turn nearly as one in a walk.
+const TRUNK: [Segment; 5] = [
+    Segment::Pelvis,
+    Segment::Sternum,
+    Segment::Head,
+    Segment::LeftShoulder,
+    Segment::RightShoulder,
+];
 
 /// One node's binding from motion.
 #[derive(Debug, Clone, PartialEq)]
@@ -945,7 +939,7 @@ fn mirror_groups(declared: &[Segment]) -> Vec<Vec<Segment>> {
 fn look_alike_groups(declared: &[Segment]) -> Vec<Vec<Segment>> {
     use Segment::*;
     let groups = [
-        vec![Pelvis, Sternum, Head, LeftShoulder, RightShoulder],
+        TRUNK.to_vec(),
         vec![
             LeftUpperArm,
             LeftForearm,
@@ -1035,9 +1029,8 @@ pub fn lateral_offset(a: &Analysis, i: usize, j: usize, sign: f64) -> Option<(f6
 /// girdle turns as one), are settled by [`lateral_offset`] when the accelerations tell the
 /// sides apart clearly: at least 3 cm, and 4 standard errors (over 2,000 held-out walks, seeds
 /// 17 and 19, the true offset came out negative twice, at -0.5 and -1.5 standard errors, and
-/// below 4 in 9); and only when the pair is sure
-/// of everything but the side (every rival of each but its mirror image falls short by what
-/// it needs).
+/// below 4 in 9); and only when the pair is sure of everything but the side (every rival of
+/// each but its mirror image falls short by what it needs).
 fn settle_sides(a: &Analysis, out: &mut [MotionBinding], sure_but_side: &[bool]) {
     let segs: Vec<Segment> = out.iter().map(|b| b.segment).collect();
     let Some(sign) = lateral_sign(a, &segs) else {
