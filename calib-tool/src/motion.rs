@@ -695,9 +695,10 @@ pub struct MotionModel {
     /// Per pair of segments `a < b`, at `a * 17 + b`.
     pub pair: Vec<Option<Dist>>,
     /// The margin a binding must have over exchanging segments `a` and `b` (at `a * 17 + b`):
-    /// `sure_margin`, or more where in some training walk the model preferred that exchange
-    /// to the truth (1.5 times by how much, plus 2): the model is surer than it should be of
-    /// some look-alikes (head and sternum of a walker looking straight ahead).
+    /// `sure_margin`, or more where cross-validation on the training walks found the model
+    /// preferring that exchange (or its mirror image) to the truth, or coming close: 1.5 times
+    /// the worst case plus 2, and what its tail puts at [`TAIL_P`] per walk ([`tail_margin`]).
+    /// The model is surer than it should be of some look-alikes (the trunk's nodes).
     pub required: Vec<f64>,
 }
 
@@ -725,52 +726,71 @@ impl MotionModel {
             .iter()
             .map(|(a, segs)| m.score(a, segs) / segs.len().max(1) as f64)
             .fold(f64::INFINITY, f64::min);
-        // How far the model ever preferred an exchange to the truth, on walks it was not
-        // fitted to: fit on each half, judge the other (in-sample it never does).
-        let mut worst = vec![f64::NEG_INFINITY; SEGMENT_COUNT * SEGMENT_COUNT];
-        if walks.len() >= 4 {
-            let half = walks.len() / 2;
-            for (fit_on, judge) in [
-                (&walks[..half], &walks[half..]),
-                (&walks[half..], &walks[..half]),
-            ] {
-                let fold = MotionModel::fit_distributions(fit_on, seed, sure_margin);
-                for (a, segs) in judge {
-                    let truth = fold.score(a, segs);
-                    for i in 0..segs.len() {
-                        for j in i + 1..segs.len() {
-                            let mut alt = segs.clone();
-                            alt.swap(i, j);
-                            let d = fold.score(a, &alt) - truth;
-                            for k in [
-                                segs[i].index() * SEGMENT_COUNT + segs[j].index(),
-                                segs[j].index() * SEGMENT_COUNT + segs[i].index(),
-                            ] {
-                                worst[k] = worst[k].max(d);
-                            }
-                        }
-                    }
-                }
-            }
-        }
+        let cv = MotionModel::cross_validation(walks, seed, sure_margin);
         // The body is its own mirror image: what the model got wrong on one side it may get
         // wrong on the other (held-out walks of seed 17 took a head for a left shoulder, sure
         // by 5.2, where cross-validation had found 9.5 needed against the right one only).
-        let mirrored: Vec<f64> = (0..worst.len())
+        // So a pair and its mirror image are judged together.
+        m.required = (0..cv.len())
             .map(|k| {
                 let (a, b) = (
                     Segment::ALL[k / SEGMENT_COUNT],
                     Segment::ALL[k % SEGMENT_COUNT],
                 );
-                worst[a.mirror().index() * SEGMENT_COUNT + b.mirror().index()]
+                let mirror = a.mirror().index() * SEGMENT_COUNT + b.mirror().index();
+                let mut pooled = cv[k].clone();
+                if mirror != k {
+                    pooled.extend(&cv[mirror]);
+                }
+                let worst = pooled.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                sure_margin
+                    .max(1.5 * worst + 2.0)
+                    .max(tail_margin(&mut pooled, TAIL_P))
             })
             .collect();
-        m.required = worst
-            .iter()
-            .zip(&mirrored)
-            .map(|(w, v)| sure_margin.max(1.5 * w.max(*v) + 2.0))
-            .collect();
         m
+    }
+
+    /// How far the model preferred exchanging two nodes to the truth, on walks it was not
+    /// fitted to (fit on each half, judge the other; in-sample it never does): for every
+    /// ordered pair of segments (`a * SEGMENT_COUNT + b`), the score of the exchange less the
+    /// truth's, one per judged walk that wore both. Only exchanges: calibrated on every
+    /// alternative [`bind`] weighs (rearrangements of look-alikes, mirror images), the margins
+    /// left 96.4-97.2 % of held-out walks bound by the walk alone (seeds 13 and 31), against
+    /// 99.2-99.6 %.
+    pub fn cross_validation(
+        walks: &[(Analysis, Vec<Segment>)],
+        seed: u64,
+        sure_margin: f64,
+    ) -> Vec<Vec<f64>> {
+        let mut deltas = vec![Vec::new(); SEGMENT_COUNT * SEGMENT_COUNT];
+        if walks.len() < 4 {
+            return deltas;
+        }
+        let half = walks.len() / 2;
+        for (fit_on, judge) in [
+            (&walks[..half], &walks[half..]),
+            (&walks[half..], &walks[..half]),
+        ] {
+            let fold = MotionModel::fit_distributions(fit_on, seed, sure_margin);
+            for (a, segs) in judge {
+                let truth = fold.score(a, segs);
+                for i in 0..segs.len() {
+                    for j in i + 1..segs.len() {
+                        let mut alt = segs.clone();
+                        alt.swap(i, j);
+                        let d = fold.score(a, &alt) - truth;
+                        for k in [
+                            segs[i].index() * SEGMENT_COUNT + segs[j].index(),
+                            segs[j].index() * SEGMENT_COUNT + segs[i].index(),
+                        ] {
+                            deltas[k].push(d);
+                        }
+                    }
+                }
+            }
+        }
+        deltas
     }
 
     /// The distributions alone (no calibration).
@@ -858,6 +878,30 @@ impl MotionModel {
         }
         s
     }
+}
+
+/// The exceedance probability per walk [`MotionModel::required`] is set for, by
+/// [`tail_margin`]. The worst case of 800 cross-validated walks alone was too little: where it
+/// left the sternum against a shoulder at the base margin (its worst -6.8), a held-out walk
+/// with doubled noise (seed 31) took one for the other, sure by 3.9. The exponential tail is
+/// conservative: fitted to the same walks, it puts that walk's 3.9 at about 7e-4 per walk,
+/// where 15,000 held-out walks saw it once.
+pub const TAIL_P: f64 = 2e-4;
+
+/// The value that "score of an exchange less the truth's" exceeds with probability `p`, from an
+/// exponential tail fitted to the highest 5 % of `deltas` (at least ten): the k-th highest
+/// `u`, the mean excess over it `beta`, `u + beta ln(k / (n p))`. Minus infinity for fewer than
+/// twenty. Sorts `deltas`.
+pub fn tail_margin(deltas: &mut [f64], p: f64) -> f64 {
+    let n = deltas.len();
+    let k = (n / 20).max(10);
+    if n < 2 * k || p <= 0.0 {
+        return f64::NEG_INFINITY;
+    }
+    deltas.sort_by(|x, y| y.total_cmp(x));
+    let u = deltas[k];
+    let beta = deltas[..k].iter().sum::<f64>() / k as f64 - u;
+    u + beta * (k as f64 / (n as f64 * p)).ln()
 }
 
 /// The pair features before the lever arms' (see [`Analysis`]).
@@ -1010,6 +1054,30 @@ fn permutations(n: usize) -> Vec<Vec<usize>> {
     out
 }
 
+/// Every binding [`bind`] weighs against `segs` (of `declared`): each swap of two nodes, each
+/// rearrangement within a group of look-alikes, each mirror image of [`mirror_groups`].
+/// `segs` itself is not among them.
+fn alternatives(declared: &[Segment], segs: &[Segment]) -> Vec<Vec<Segment>> {
+    let n = segs.len();
+    let mut out = Vec::new();
+    for i in 0..n {
+        for j in i + 1..n {
+            let mut alt = segs.to_vec();
+            alt.swap(i, j);
+            out.push(alt);
+        }
+    }
+    for group in look_alike_groups(declared) {
+        if let Some((_, alts)) = rearrangements(&group, segs) {
+            out.extend(alts.into_iter().filter(|alt| alt != segs));
+        }
+    }
+    for g in mirror_groups(declared) {
+        out.push(mirrored(segs, &g));
+    }
+    out
+}
+
 fn mirrored(segs: &[Segment], group: &[Segment]) -> Vec<Segment> {
     segs.iter()
         .map(|s| if group.contains(s) { s.mirror() } else { *s })
@@ -1155,38 +1223,10 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
             spare_beside_mirror[i] = spare_beside_mirror[i].min(left);
         }
     };
-    for i in 0..n {
-        for j in i + 1..n {
-            let mut alt = segs.clone();
-            alt.swap(i, j);
-            let d = best - model.score(a, &alt);
-            note(i, d, segs[j], &segs);
-            note(j, d, segs[i], &segs);
-        }
-    }
-    for group in look_alike_groups(declared) {
-        let Some((members, alts)) = rearrangements(&group, &segs) else {
-            continue;
-        };
-        for alt in alts {
-            if alt == segs {
-                continue;
-            }
-            let d = best - model.score(a, &alt);
-            for &i in &members {
-                if alt[i] != segs[i] {
-                    note(i, d, alt[i], &segs);
-                }
-            }
-        }
-    }
-    for g in &groups {
-        let alt = mirrored(&segs, g);
+    for alt in alternatives(declared, &segs) {
         let d = best - model.score(a, &alt);
-        for i in 0..n {
-            if g.contains(&segs[i]) {
-                note(i, d, segs[i].mirror(), &segs);
-            }
+        for i in (0..n).filter(|&i| alt[i] != segs[i]) {
+            note(i, d, alt[i], &segs);
         }
     }
     // A walk unlike the training walks (another activity, a strange gait): trust nothing.
@@ -1605,6 +1645,21 @@ mod tests {
         let lateral = vec![Vector3::x(); rates[0].len()];
         let arms = lever_arms(&rec, &rates, &[], 2, &lateral);
         assert!(arms.iter().flatten().all(Option::is_none));
+    }
+
+    #[test]
+    fn the_tail_margin_finds_a_rare_exceedance_of_an_exponential_tail() {
+        // Quantiles of an exponential with scale 4 (any order): P(d > x) = exp(-x / 4).
+        let n = 1600;
+        let mut d: Vec<f64> = (0..n)
+            .map(|i| -4.0 * ((i as f64 + 0.5) / n as f64).ln())
+            .rev()
+            .collect();
+        let x = tail_margin(&mut d, 1e-4);
+        let truth = 4.0 * 1e4f64.ln();
+        assert!((x - truth).abs() < 0.05 * truth, "{x} against {truth}");
+        // Too few to fit a tail.
+        assert_eq!(tail_margin(&mut [1.0; 19], 1e-4), f64::NEG_INFINITY);
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! With `Z=1`: only the shoulders' side test on the true binding (offset, standard error, z).
 //! With `SPARE=1`: every session's least spare margin (how close it came to a node unsure).
 //! Sure nodes bound wrong are always printed. `WALK_S=10`: 10 s walks (15 by default);
-//! `NOISE2=1`: sensor noise and drift doubled.
+//! `NOISE2=1`: sensor noise and drift doubled. `ONLY=K`: session K alone, every node printed.
 use flextrack_calib::motion::{MotionModel, analyse, bind, lateral_offset, lateral_sign};
 use flextrack_calib_lab::motion::{WalkConditions, simulate_walk};
 use flextrack_calib_lab::train::evaluation_seed;
@@ -24,7 +24,11 @@ fn main() -> anyhow::Result<()> {
     };
     let mut rivals: BTreeMap<(Segment, Option<Segment>), (usize, f64)> = BTreeMap::new();
     let (mut all_sure, mut wrong) = (0, 0);
+    let only: Option<usize> = std::env::var("ONLY").ok().and_then(|v| v.parse().ok());
     for k in 0..n {
+        if only.is_some_and(|o| o != k) {
+            continue;
+        }
         let s = simulate_walk(
             evaluation_seed(seed, k),
             &Segment::ALL,
@@ -51,6 +55,15 @@ fn main() -> anyhow::Result<()> {
         let node = |seg: Segment| truth.iter().position(|x| *x == seg).unwrap_or(0);
         let (ls, rs) = (node(Segment::LeftShoulder), node(Segment::RightShoulder));
         let side = lateral_sign(&a, &truth).and_then(|sg| lateral_offset(&a, ls, rs, sg));
+        if std::env::var("GIRDLE").is_ok() {
+            let st = node(Segment::Sternum);
+            let sg = lateral_sign(&a, &truth);
+            let off = |i, j| sg.and_then(|sg| lateral_offset(&a, i, j, sg));
+            if let (Some((l, ls_se)), Some((r, rs_se))) = (off(ls, st), off(st, rs)) {
+                println!("GIRDLE {k} {l:.4} {ls_se:.4} {r:.4} {rs_se:.4}");
+            }
+            continue;
+        }
         if std::env::var("Z").is_ok() {
             match side {
                 Some((dx, se)) => println!("Z {k} {dx:.4} {se:.4} {:.2}", dx / se),
@@ -59,6 +72,11 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let b = bind(&model, &a, &Segment::ALL);
+        if only.is_some() {
+            for r in &b {
+                println!("  node {:2} is {:<14} {r:?}", r.node, truth[r.node].name());
+            }
+        }
         if std::env::var("SPARE").is_ok() {
             let least = b
                 .iter()

@@ -517,6 +517,28 @@ mod tests {
     }
 
     #[test]
+    fn the_walk_once_bound_wrong_is_not() {
+        // Held-out seed 31, session 518, doubled noise and drift: its sternum node sits where a
+        // right shoulder node would, and the model with margins from the worst case of its
+        // cross-validation alone bound the two the wrong way round, sure by 3.9.
+        let s = simulate_walk(
+            crate::train::evaluation_seed(31, 518),
+            &Segment::ALL,
+            &WalkConditions {
+                noise_deg: 0.4,
+                drift_deg_per_min: 1.0,
+                ..WalkConditions::default()
+            },
+        )
+        .unwrap();
+        let a = analyse(&s.recording).unwrap();
+        let model = MotionModel::default_model().unwrap();
+        for r in bind(&model, &a, &Segment::ALL).iter().filter(|r| r.sure) {
+            assert_eq!(r.segment, s.truth[r.node].0, "{r:?}");
+        }
+    }
+
+    #[test]
     fn the_shoulders_sides_come_from_where_they_sit() {
         use flextrack_calib::motion::{lateral_offset, lateral_sign};
         let s = walk(crate::train::evaluation_seed(9_003, 0));
