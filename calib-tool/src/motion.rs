@@ -837,7 +837,8 @@ impl MotionModel {
             .max(self.sure_margin)
     }
 
-    fn pair_dist(&self, a: Segment, b: Segment) -> Option<&Dist> {
+    /// The distribution of the features of a pair of segments (either order), if trained.
+    pub fn pair_dist(&self, a: Segment, b: Segment) -> Option<&Dist> {
         let (a, b) = if a.index() < b.index() {
             (a, b)
         } else {
@@ -867,12 +868,7 @@ impl MotionModel {
                     } else {
                         &a.pair[j][i]
                     };
-                    if lever_pair(*seg, *t) {
-                        s += d.log_likelihood(e);
-                    } else {
-                        s += d.log_likelihood(&e[..LEVER])
-                            + FAR_LEVER_WEIGHT * d.log_likelihood_from(e, LEVER);
-                    }
+                    s += pair_weight(*seg, *t) * d.log_likelihood(e);
                 }
             }
         }
@@ -904,20 +900,32 @@ pub fn tail_margin(deltas: &mut [f64], p: f64) -> f64 {
     u + beta * (k as f64 / (n as f64 * p)).ln()
 }
 
-/// The pair features before the lever arms' (see [`Analysis`]).
-const LEVER: usize = 3;
+/// What all features of a pair that is not a [`full_pair`] weigh. A fact about one node shows
+/// in its pairs with every other node: counted in full over all sixteen, noise in it weighs
+/// sixteen times. So it went wrong twice on held-out walks: with the lever arms of all pairs
+/// in full, a forearm node strapped near the wrist and a hand node above it were exchanged
+/// (seed 7); with only the lever arms of far pairs at a half, a left shoulder node whose small
+/// swing the doubled noise had blurred out of phase with the gait was taken for the sternum,
+/// sure by 15 (seed 37, session 479: +1.3 from each of its ten pairs with a limb). With every
+/// feature of far pairs at a half, the cross-validated margins of the trunk fell from
+/// 8.3-15.7 to the base 3, and that seed's doubled-noise walks went from 98.2 % bound by the
+/// walk alone, one wrong, to 99.9 %, none.
+const FAR_PAIR_WEIGHT: f64 = 0.5;
 
-/// What the lever-arm features of a pair that is not [`lever_pair`] weigh. At full weight, a
-/// held-out walk was bound wrong (seed 7: a forearm node strapped near the wrist and a hand
-/// node above it, each of their sixteen arms saying so); with none, the trunk was (seed 13).
-/// A quarter bound fewer walks (97.3 % against 98.9 % at a half, seed 7, 1,000 walks).
-const FAR_LEVER_WEIGHT: f64 = 0.5;
+/// What a pair of segments' features weigh in [`MotionModel::score`]: 1 for a [`full_pair`],
+/// [`FAR_PAIR_WEIGHT`] otherwise.
+pub fn pair_weight(a: Segment, b: Segment) -> f64 {
+    if full_pair(a, b) {
+        1.0
+    } else {
+        FAR_PAIR_WEIGHT
+    }
+}
 
-/// Whether the lever-arm features of a pair of segments count in full: neighbours on the body
-/// tree, and any two of the trunk group (pelvis, sternum, head, shoulders), whose rotations
-/// alone look alike. Where a node sits shows in its arm to every other node: counted in full
-/// over all pairs, one node strapped off its segment's middle would weigh sixteen times.
-fn lever_pair(a: Segment, b: Segment) -> bool {
+/// Whether a pair of segments counts in full ([`FAR_PAIR_WEIGHT`] otherwise): neighbours on the
+/// body tree, and any two of the trunk group (pelvis, sternum, head, shoulders), whose
+/// rotations alone look alike.
+fn full_pair(a: Segment, b: Segment) -> bool {
     a.parent() == Some(b) || b.parent() == Some(a) || (TRUNK.contains(&a) && TRUNK.contains(&b))
 }
 
@@ -1690,14 +1698,14 @@ mod tests {
     }
 
     #[test]
-    fn lever_features_count_in_full_for_neighbours_and_the_trunk() {
+    fn pairs_count_in_full_for_neighbours_and_the_trunk() {
         use Segment::*;
-        assert!(lever_pair(LeftForearm, LeftHand));
-        assert!(lever_pair(LeftHand, LeftForearm));
-        assert!(lever_pair(Head, RightShoulder));
-        assert!(lever_pair(Pelvis, LeftUpperLeg));
-        assert!(!lever_pair(LeftHand, Pelvis));
-        assert!(!lever_pair(LeftForearm, RightForearm));
-        assert!(!lever_pair(Head, LeftUpperArm));
+        assert!(full_pair(LeftForearm, LeftHand));
+        assert!(full_pair(LeftHand, LeftForearm));
+        assert!(full_pair(Head, RightShoulder));
+        assert!(full_pair(Pelvis, LeftUpperLeg));
+        assert!(!full_pair(LeftHand, Pelvis));
+        assert!(!full_pair(LeftForearm, RightForearm));
+        assert!(!full_pair(Head, LeftUpperArm));
     }
 }

@@ -9,9 +9,10 @@
 //! `NOISE2=1`: held-out walks with sensor noise and drift doubled. `TOP=1`: also the highest
 //! cross-validated cases of the closest pairs, and the margin [`tail_margin`] puts at three
 //! exceedance probabilities.
+mod common;
+
 use flextrack_calib::motion::{MotionModel, analyse, tail_margin};
-use flextrack_calib_lab::motion::{WalkConditions, simulate_walk, training_walk};
-use flextrack_calib_lab::train::evaluation_seed;
+use flextrack_calib_lab::motion::training_walk;
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
 
 fn main() -> anyhow::Result<()> {
@@ -29,18 +30,9 @@ fn main() -> anyhow::Result<()> {
     }
     let cv = MotionModel::cross_validation(&walks, 1, 3.0);
     let model = MotionModel::fit(&walks, 1, 3.0);
-    let noise2 = std::env::var("NOISE2").is_ok();
     let mut held: Vec<Vec<f64>> = vec![Vec::new(); SEGMENT_COUNT * SEGMENT_COUNT];
     for k in 0..eval_n {
-        let s = simulate_walk(
-            evaluation_seed(eval_seed, k),
-            &Segment::ALL,
-            &WalkConditions {
-                noise_deg: if noise2 { 0.4 } else { 0.2 },
-                drift_deg_per_min: if noise2 { 1.0 } else { 0.5 },
-                ..WalkConditions::default()
-            },
-        )?;
+        let s = common::held_out_walk(eval_seed, k)?;
         let a = analyse(&s.recording)?;
         let segs: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
         let truth = model.score(&a, &segs);

@@ -8,9 +8,9 @@
 //! With `SPARE=1`: every session's least spare margin (how close it came to a node unsure).
 //! Sure nodes bound wrong are always printed. `WALK_S=10`: 10 s walks (15 by default);
 //! `NOISE2=1`: sensor noise and drift doubled. `ONLY=K`: session K alone, every node printed.
+mod common;
+
 use flextrack_calib::motion::{MotionModel, analyse, bind, lateral_offset, lateral_sign};
-use flextrack_calib_lab::motion::{WalkConditions, simulate_walk};
-use flextrack_calib_lab::train::evaluation_seed;
 use flextrack_shared::body::Segment;
 use std::collections::BTreeMap;
 
@@ -29,27 +29,7 @@ fn main() -> anyhow::Result<()> {
         if only.is_some_and(|o| o != k) {
             continue;
         }
-        let s = simulate_walk(
-            evaluation_seed(seed, k),
-            &Segment::ALL,
-            &WalkConditions {
-                walk_s: std::env::var("WALK_S")
-                    .ok()
-                    .and_then(|v| v.parse().ok())
-                    .unwrap_or(15.0),
-                noise_deg: if std::env::var("NOISE2").is_ok() {
-                    0.4
-                } else {
-                    0.2
-                },
-                drift_deg_per_min: if std::env::var("NOISE2").is_ok() {
-                    1.0
-                } else {
-                    0.5
-                },
-                ..WalkConditions::default()
-            },
-        )?;
+        let s = common::held_out_walk(seed, k)?;
         let a = analyse(&s.recording)?;
         let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
         let node = |seg: Segment| truth.iter().position(|x| *x == seg).unwrap_or(0);

@@ -57,6 +57,18 @@ impl Default for WalkConditions {
     }
 }
 
+impl WalkConditions {
+    /// The default walk with sensor noise and drift doubled (the evaluation's third condition).
+    pub fn noise_and_drift_doubled() -> WalkConditions {
+        let d = WalkConditions::default();
+        WalkConditions {
+            noise_deg: 2.0 * d.noise_deg,
+            drift_deg_per_min: 2.0 * d.drift_deg_per_min,
+            ..d
+        }
+    }
+}
+
 /// One virtual walk: the recording the tool would make, and the truth.
 #[derive(Debug, Clone)]
 pub struct WalkSession {
@@ -517,24 +529,27 @@ mod tests {
     }
 
     #[test]
-    fn the_walk_once_bound_wrong_is_not() {
-        // Held-out seed 31, session 518, doubled noise and drift: its sternum node sits where a
-        // right shoulder node would, and the model with margins from the worst case of its
-        // cross-validation alone bound the two the wrong way round, sure by 3.9.
-        let s = simulate_walk(
-            crate::train::evaluation_seed(31, 518),
-            &Segment::ALL,
-            &WalkConditions {
-                noise_deg: 0.4,
-                drift_deg_per_min: 1.0,
-                ..WalkConditions::default()
-            },
-        )
-        .unwrap();
-        let a = analyse(&s.recording).unwrap();
+    fn the_walks_once_bound_wrong_are_not() {
+        // Held-out walks with doubled noise and drift. Seed 31, session 518: its sternum node
+        // sits where a right shoulder node would, and margins from the worst case of
+        // cross-validation alone let the two be exchanged, sure by 3.9. Seed 37, session 479:
+        // the left shoulder node's small swing blurred out of phase with the gait, counted in
+        // full through its pairs with every limb, had it taken for the sternum, sure by 15.
         let model = MotionModel::default_model().unwrap();
-        for r in bind(&model, &a, &Segment::ALL).iter().filter(|r| r.sure) {
-            assert_eq!(r.segment, s.truth[r.node].0, "{r:?}");
+        for (seed, session) in [(31, 518), (37, 479)] {
+            let s = simulate_walk(
+                crate::train::evaluation_seed(seed, session),
+                &Segment::ALL,
+                &WalkConditions::noise_and_drift_doubled(),
+            )
+            .unwrap();
+            let a = analyse(&s.recording).unwrap();
+            for r in bind(&model, &a, &Segment::ALL).iter().filter(|r| r.sure) {
+                assert_eq!(
+                    r.segment, s.truth[r.node].0,
+                    "seed {seed}, session {session}: {r:?}"
+                );
+            }
         }
     }
 

@@ -133,11 +133,7 @@ pub fn evaluate_motion_table(
         ),
         (
             "walk 15 s, sensor noise x2, drift x2",
-            WalkConditions {
-                noise_deg: 0.4,
-                drift_deg_per_min: 1.0,
-                ..WalkConditions::default()
-            },
+            WalkConditions::noise_and_drift_doubled(),
         ),
     ];
     let mut all = Vec::new();
