@@ -775,17 +775,10 @@ impl MotionModel {
             let fold = MotionModel::fit_distributions(fit_on, seed, sure_margin);
             for (a, segs) in judge {
                 let truth = fold.score(a, segs);
-                for i in 0..segs.len() {
-                    for j in i + 1..segs.len() {
-                        let mut alt = segs.clone();
-                        alt.swap(i, j);
-                        let d = fold.score(a, &alt) - truth;
-                        for k in [
-                            segs[i].index() * SEGMENT_COUNT + segs[j].index(),
-                            segs[j].index() * SEGMENT_COUNT + segs[i].index(),
-                        ] {
-                            deltas[k].push(d);
-                        }
+                for alt in swaps(segs) {
+                    let d = fold.score(a, &alt) - truth;
+                    for (s, t) in segs.iter().zip(&alt).filter(|(s, t)| s != t) {
+                        deltas[s.index() * SEGMENT_COUNT + t.index()].push(d);
                     }
                 }
             }
@@ -1062,19 +1055,23 @@ fn permutations(n: usize) -> Vec<Vec<usize>> {
     out
 }
 
+/// `segs` with two nodes swapped, for every pair of nodes.
+fn swaps(segs: &[Segment]) -> impl Iterator<Item = Vec<Segment>> + '_ {
+    let n = segs.len();
+    (0..n).flat_map(move |i| {
+        (i + 1..n).map(move |j| {
+            let mut alt = segs.to_vec();
+            alt.swap(i, j);
+            alt
+        })
+    })
+}
+
 /// Every binding [`bind`] weighs against `segs` (of `declared`): each swap of two nodes, each
 /// rearrangement within a group of look-alikes, each mirror image of [`mirror_groups`].
 /// `segs` itself is not among them.
 fn alternatives(declared: &[Segment], segs: &[Segment]) -> Vec<Vec<Segment>> {
-    let n = segs.len();
-    let mut out = Vec::new();
-    for i in 0..n {
-        for j in i + 1..n {
-            let mut alt = segs.to_vec();
-            alt.swap(i, j);
-            out.push(alt);
-        }
-    }
+    let mut out: Vec<Vec<Segment>> = swaps(segs).collect();
     for group in look_alike_groups(declared) {
         if let Some((_, alts)) = rearrangements(&group, segs) {
             out.extend(alts.into_iter().filter(|alt| alt != segs));

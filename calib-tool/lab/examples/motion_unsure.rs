@@ -5,6 +5,8 @@
 //!
 //! With `SIDES=1`: every session not bound by the walk alone, with its shoulders' side test.
 //! With `Z=1`: only the shoulders' side test on the true binding (offset, standard error, z).
+//! With `GIRDLE=1`: only how far the true sternum node sits right of the left shoulder node
+//! and left of the right one (metres and standard errors).
 //! With `SPARE=1`: every session's least spare margin (how close it came to a node unsure).
 //! Sure nodes bound wrong are always printed. `WALK_S=10`: 10 s walks (15 by default);
 //! `NOISE2=1`: sensor noise and drift doubled. `ONLY=K`: session K alone, every node printed.
@@ -34,11 +36,11 @@ fn main() -> anyhow::Result<()> {
         let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
         let node = |seg: Segment| truth.iter().position(|x| *x == seg).unwrap_or(0);
         let (ls, rs) = (node(Segment::LeftShoulder), node(Segment::RightShoulder));
-        let side = lateral_sign(&a, &truth).and_then(|sg| lateral_offset(&a, ls, rs, sg));
+        let sign = lateral_sign(&a, &truth);
+        let off = |i, j| sign.and_then(|sg| lateral_offset(&a, i, j, sg));
+        let side = off(ls, rs);
         if std::env::var("GIRDLE").is_ok() {
             let st = node(Segment::Sternum);
-            let sg = lateral_sign(&a, &truth);
-            let off = |i, j| sg.and_then(|sg| lateral_offset(&a, i, j, sg));
             if let (Some((l, ls_se)), Some((r, rs_se))) = (off(ls, st), off(st, rs)) {
                 println!("GIRDLE {k} {l:.4} {ls_se:.4} {r:.4} {rs_se:.4}");
             }
