@@ -9,10 +9,9 @@
 //! in the upper-limb gesture, come in left/right pairs far from it), and `Rz(-ψ)` undoes it.
 
 use flextrack_shared::math::{
-    Feature, Rotation, rotation_vector, transform_quaternion, yaw_rotation,
+    Feature, Rotation, rotation_vector, transform_quaternion, wrap_pi, yaw_rotation,
 };
 use flextrack_shared::pose::Gesture;
-use std::f64::consts::{PI, TAU};
 
 /// The orientations of all nodes in one held pose.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,10 +49,6 @@ pub fn max_deviation_deg(qs: &[Rotation], mean: &Rotation) -> f64 {
 const PURE_YAW_RADIAL: f64 = 0.06;
 /// Width of the window (radians) in which pure-yaw nodes agree on the turn.
 const TURN_WINDOW: f64 = 0.30;
-
-fn wrap(a: f64) -> f64 {
-    (a + PI).rem_euclid(TAU) - PI
-}
 
 /// Tilts (radial feature) up to which nodes are taken as pure yaws when too few agree at
 /// [`PURE_YAW_RADIAL`]: a subject's still trunk and standing leg may lean 15-25 degrees between
@@ -95,11 +90,11 @@ fn densest_yaw_window(features: &[Feature], max_radial: f64) -> Option<(usize, f
     for &y in &yaws {
         let mut group: Vec<f64> = yaws
             .iter()
-            .map(|&o| wrap(o - y))
+            .map(|&o| wrap_pi(o - y))
             .filter(|d| d.abs() <= TURN_WINDOW / 2.0)
             .collect();
         group.sort_by(f64::total_cmp);
-        let median = wrap(y + group[group.len() / 2]);
+        let median = wrap_pi(y + group[group.len() / 2]);
         let spread = group.last().copied().unwrap_or(0.0) - group.first().copied().unwrap_or(0.0);
         // Most nodes wins; among equals the tighter group, then the smaller turn.
         let better = match best {

@@ -14,10 +14,10 @@ use flextrack_app::{unix_ns, write_atomic};
 use flextrack_ipc::{Ipc, IpcError, Publishing, Subscribing};
 use flextrack_shared::body::{BodyModel, Segment};
 use flextrack_shared::calibration::{Calibration, CalibrationError, NodeBinding};
-use flextrack_shared::frame::{
+use flextrack_shared::math::{Rotation, quat_from_wxyz_f32};
+use flextrack_shared::payload::{
     CalibrationPrompt, NodeAddr, NodeSamples, Topics, prompt_state, sample_flags,
 };
-use flextrack_shared::math::{Rotation, quat_from_wxyz_f32};
 use flextrack_shared::pose::Gesture;
 use std::collections::{HashMap, VecDeque};
 use std::io::Write;
@@ -631,7 +631,7 @@ fn run_motion(
         m.walk.as_secs_f64()
     );
     prompter.send_pose(
-        flextrack_shared::frame::WALK_PROMPT_POSE,
+        flextrack_shared::payload::WALK_PROMPT_POSE,
         prompt_state::WAITING,
         0,
         1,
@@ -717,7 +717,7 @@ fn run_motion(
             let _ = write!(err, "\r  walk {}", bar(progress));
             let _ = err.flush();
             prompter.send_pose(
-                flextrack_shared::frame::WALK_PROMPT_POSE,
+                flextrack_shared::payload::WALK_PROMPT_POSE,
                 prompt_state::HOLDING,
                 0,
                 1,
@@ -751,7 +751,7 @@ fn run_motion(
     }
     let _ = writeln!(err, "\r  walk {} recorded", bar(1.0));
     prompter.send_pose(
-        flextrack_shared::frame::WALK_PROMPT_POSE,
+        flextrack_shared::payload::WALK_PROMPT_POSE,
         prompt_state::CAPTURED,
         0,
         1,

@@ -169,8 +169,7 @@ pub fn tilt_spread(q: &[Rotation]) -> f64 {
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
 use serde::{Deserialize, Serialize};
 
-/// Standard gravity, m/s² (the JY901 reports acceleration in g).
-pub const GRAVITY: f64 = 9.80665;
+use flextrack_shared::math::GRAVITY;
 
 /// Per-node features (see [`Analysis`]).
 pub const UNARY: usize = 7;

@@ -31,14 +31,14 @@ use flextrack_app::{unix_ns, write_atomic};
 use flextrack_ipc::{Ipc, IpcError, Publishing};
 use flextrack_shared::body::{BodyModel, Segment};
 use flextrack_shared::calibration::{Calibration, CalibrationError, NodeBinding};
-use flextrack_shared::frame::{
+use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32, wrap_pi, yaw_rotation};
+use flextrack_shared::payload::{
     CalibrationPrompt, NodeAddr, NodeSamples, Topics, prompt_state, sample_flags,
 };
-use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32, yaw_rotation};
 use flextrack_shared::pose::{BodyPose, Gesture, GestureShape, gesture_pose};
 use nalgebra::Vector3;
 use std::collections::{HashMap, VecDeque};
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::PI;
 use std::fmt;
 use std::io::Write;
 use std::path::PathBuf;
@@ -282,10 +282,6 @@ fn not_in_pose(pose: ResetPose, nodes: &[(BoundNode, f64)], max_tilt_deg: f64) -
     )
 }
 
-fn wrap(a: f64) -> f64 {
-    (a + PI).rem_euclid(TAU) - PI
-}
-
 /// A forward axis must be at least this horizontal for its heading to count.
 const MIN_HORIZONTAL: f64 = 0.5;
 /// Votes within this of the median refine it (their mean), radians.
@@ -319,7 +315,7 @@ fn consensus(votes: &[f64]) -> Option<f64> {
         .iter()
         .fold((0.0, 0.0), |(s, c), h| (s + h.sin(), c + h.cos()));
     let centre = s.atan2(c);
-    let mut d: Vec<f64> = votes.iter().map(|h| wrap(h - centre)).collect();
+    let mut d: Vec<f64> = votes.iter().map(|h| wrap_pi(h - centre)).collect();
     d.sort_by(f64::total_cmp);
     let n = d.len();
     let median = if n % 2 == 1 {
@@ -337,7 +333,7 @@ fn consensus(votes: &[f64]) -> Option<f64> {
     } else {
         near.iter().sum::<f64>() / near.len() as f64
     };
-    let h = wrap(centre + refined);
+    let h = wrap_pi(centre + refined);
     h.is_finite().then_some(h)
 }
 
@@ -456,13 +452,13 @@ pub fn realign(
         nodes.push(NodeChange {
             node: b.node,
             segment: b.segment,
-            heading_offset_deg: implied.map(|i| wrap(i - heading).to_degrees()),
+            heading_offset_deg: implied.map(|i| wrap_pi(i - heading).to_degrees()),
             tilt_deg: tilt.to_degrees(),
             strapping_change_deg: angle_between(&b.segment_from_sensor, &segment_from_sensor)
                 .to_degrees(),
         });
     }
-    let mut heading_deg = wrap(heading).to_degrees();
+    let mut heading_deg = wrap_pi(heading).to_degrees();
     if heading_deg <= -180.0 {
         heading_deg += 360.0;
     }
@@ -697,7 +693,7 @@ pub fn reset(cfg: &ResetConfig, stop: &AtomicBool) -> Result<ResetResult, ResetE
 fn capture_and_realign(
     cfg: &ResetConfig,
     stop: &AtomicBool,
-    current_sub: &flextrack_ipc::Subscribing<flextrack_shared::frame::CalibrationRequest>,
+    current_sub: &flextrack_ipc::Subscribing<flextrack_shared::payload::CalibrationRequest>,
     samples: &flextrack_ipc::Subscribing<NodeSamples>,
     prompter: &mut Prompter,
     started: Instant,
@@ -841,7 +837,7 @@ mod tests {
         };
         let held = holds(pose, 85.0, &truth, drift);
         let r = realign(&old, &held, pose, &Rules::default(), 2_000).unwrap();
-        let heading_error = wrap((r.heading_deg - 85.0).to_radians()).to_degrees();
+        let heading_error = wrap_pi((r.heading_deg - 85.0).to_radians()).to_degrees();
         assert!(
             heading_error.abs() < 0.5,
             "{pose}: heading {}",

@@ -1,5 +1,5 @@
 //! What every fuzz target checks, one function per target. The fuzz targets call these; the
-//! stable test `shared/tests/fuzz_corpus.rs` includes this file and runs every corpus file
+//! stable test `tests/tests/e2e/fuzz_corpus.rs` includes this file and runs every corpus file
 //! through the same functions, so CI checks the corpora without a fuzzer.
 //!
 //! Each function must not panic on any input: a panic is a bug (a crash for the fuzzer, a
@@ -11,9 +11,9 @@
 // A failed expectation is what a check reports.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use flextrack_shared::bvh::{Bvh, MAX_DEPTH, MAX_JOINTS, MAX_VALUE};
+use flextrack_bvh::{Bvh, MAX_DEPTH, MAX_JOINTS, MAX_VALUE};
 use flextrack_shared::calibration::{Calibration, HEADING_RANGE_DEG, HEIGHT_RANGE_M};
-use flextrack_shared::frame::{NodeAddr, NodeSample, sample_flags};
+use flextrack_shared::payload::{NodeAddr, NodeSample, sample_flags};
 use flextrack_shared::rawlog;
 use flextrack_shared::wire::{self, FRAME_LEN};
 

@@ -2,10 +2,11 @@
 //! checked [`Calibration`] by the control thread (or at start-up), handed to the loop through
 //! a bounded channel, freed outside the loop.
 
+use flextrack_estimate::FrameMeta;
 use flextrack_shared::body::{BodyModel, Segment};
 use flextrack_shared::calibration::Calibration;
-use flextrack_shared::frame::NodeAddr;
 use flextrack_shared::math::Rotation;
+use flextrack_shared::payload::NodeAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A calibration as the loop uses it.
@@ -38,6 +39,17 @@ impl LoopCalibration {
                 .iter()
                 .map(|b| (b.node, b.segment, b.segment_from_sensor.inverse()))
                 .collect(),
+        }
+    }
+
+    /// What a skeleton frame under this calibration says besides the estimate.
+    pub fn frame_meta(&self, frame_no: u64, time_ns: u64) -> FrameMeta {
+        FrameMeta {
+            frame_no,
+            time_ns,
+            calibration_id: self.id,
+            body_height_m: self.body.height_m as f32,
+            heading_deg: self.heading_deg,
         }
     }
 

@@ -7,7 +7,7 @@ use crate::stats::SlotSegments;
 use crate::table::Table;
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::calibration::Calibration;
-use flextrack_shared::frame::{CalibrationRequest, CalibrationResponse};
+use flextrack_shared::payload::{CalibrationRequest, CalibrationResponse};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};

@@ -11,7 +11,7 @@
 use crate::table::{ANSWERED_PROBE, Table, pack, unpack};
 use flextrack_app::unix_ns;
 use flextrack_ipc::{IpcError, Publishing};
-use flextrack_shared::frame::{TableEvent, table_event};
+use flextrack_shared::payload::{TableEvent, table_event};
 use std::collections::HashMap;
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};

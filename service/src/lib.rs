@@ -18,7 +18,6 @@ mod nodes;
 mod query;
 pub mod replay;
 mod rings;
-mod skeleton;
 mod stats;
 mod table;
 
@@ -29,7 +28,7 @@ use calibration::LoopCalibration;
 use detect::DetectConfig;
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::calibration::{Calibration, CalibrationError};
-use flextrack_shared::frame::Topics;
+use flextrack_shared::payload::Topics;
 use flextrack_shared::rawlog::RawLogError;
 use query::{LoopConfig, QueryLoop};
 use socket2::{Domain, Protocol, Socket, Type};

@@ -11,7 +11,7 @@
 
 use crate::table::{NodeReply, Table};
 use flextrack_ipc::{Ipc, IpcError};
-use flextrack_shared::frame::{
+use flextrack_shared::payload::{
     MAX_NODES, NodeAddr, NodeCommand, NodeCommandResponse, NodeResult, node_op, node_set, put_text,
 };
 use flextrack_shared::wire::{Baud, CalibrationMode, Command, OutputRate, UartBudget, reg};

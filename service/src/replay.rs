@@ -19,17 +19,15 @@
 
 use crate::ServiceError;
 use crate::calibration::LoopCalibration;
-use crate::skeleton::{self, SegmentInput};
 use flextrack_app::unix_ns;
+use flextrack_estimate::locomotion::SpecificForce;
+use flextrack_estimate::{EstimatorConfig, FrameInputs, SegmentInput, SkeletonEstimator};
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT};
 use flextrack_shared::calibration::Calibration;
-use flextrack_shared::drift::DriftCorrector;
-use flextrack_shared::frame::{NodeAddr, NodeSample, NodeSamples, Topics, sample_flags};
-use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
 use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
+use flextrack_shared::payload::{NodeAddr, NodeSample, NodeSamples, Topics, sample_flags};
 use flextrack_shared::rawlog::{self, Record, Step};
-use flextrack_shared::smooth::Smoother;
 use std::collections::HashMap;
 use std::io::Read as _;
 use std::ops::RangeInclusive;
@@ -329,8 +327,6 @@ pub fn run_with(
     (drift_correction, smoothing): (bool, bool),
     stop: &AtomicBool,
 ) -> Result<ReplaySummary, ServiceError> {
-    let mut drift = drift_correction.then(|| Box::new(DriftCorrector::default()));
-    let mut smooth = smoothing.then(|| Box::new(Smoother::default()));
     let speed = check_speed(speed).map_err(|e| ServiceError::Invalid(format!("--speed {e}")))?;
     let mut reader = LogReader::open(path)?;
     let _lock = crate::lock_prefix(topics)?;
@@ -341,10 +337,16 @@ pub fn run_with(
     let mut cal: Option<LoopCalibration> = calibration.map(|c| LoopCalibration::new(c, &last_id));
     let fixed_calibration = cal.is_some();
     let mut latest: HashMap<NodeAddr, Latest> = HashMap::new();
-    let mut root = Box::new(RootEstimator::new(
-        &cal.as_ref()
-            .map_or_else(|| BodyModel::from_height(1.75), |c| c.body.clone()),
-    ));
+    let mut estimator = SkeletonEstimator::new(
+        EstimatorConfig {
+            smoothing,
+            drift_correction,
+        },
+        &BodyModel::from_height(1.75),
+    );
+    if let Some(c) = &cal {
+        estimator.set_calibration(&c.body);
+    }
     let started = Instant::now();
     let mut summary = ReplaySummary::default();
     let mut pacer = Pacer::default();
@@ -372,14 +374,7 @@ pub fn run_with(
                     Ok(c) => {
                         latest.clear();
                         let lc = LoopCalibration::new(&c, &last_id);
-                        root.set_body(&lc.body);
-                        // The new strapping re-aligned the headings.
-                        if let Some(d) = drift.as_mut() {
-                            d.reset();
-                        }
-                        if let Some(s) = smooth.as_mut() {
-                            s.reset();
-                        }
+                        estimator.set_calibration(&lc.body);
                         cal = Some(lc);
                     }
                     Err(e) => {
@@ -409,11 +404,7 @@ pub fn run_with(
                             &skeleton_pub,
                             c,
                             &latest,
-                            (
-                                &mut root,
-                                (drift.as_deref_mut(), smooth.as_deref_mut()),
-                                started,
-                            ),
+                            (&mut estimator, started),
                             &mut frame_no,
                             &mut summary,
                         );
@@ -446,11 +437,7 @@ pub fn run_with(
             &skeleton_pub,
             c,
             &latest,
-            (
-                &mut root,
-                (drift.as_deref_mut(), smooth.as_deref_mut()),
-                started,
-            ),
+            (&mut estimator, started),
             &mut frame_no,
             &mut summary,
         );
@@ -534,64 +521,43 @@ impl Latest {
     }
 }
 
-/// The skeleton's inputs from the nodes' latest samples at `now`, smoothed and drift corrected
-/// at `t_s` (monotonic seconds) when those are given.
+/// The skeleton's inputs from the nodes' latest samples at `now`.
 fn frame_inputs(
     cal: &LoopCalibration,
     latest: &HashMap<NodeAddr, Latest>,
     now: Instant,
-    (drift, smooth): (Option<&mut DriftCorrector>, Option<&mut Smoother>),
-    t_s: f64,
-) -> ([SegmentInput; SEGMENT_COUNT], SpecificForce) {
-    let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
-    let mut force = SpecificForce::NONE;
-    let mut rates = [0.0; SEGMENT_COUNT];
+) -> FrameInputs {
+    let mut inputs: FrameInputs = [None; SEGMENT_COUNT];
     for &(a, seg, sensor_from_segment) in &cal.bindings {
         if let Some(l) = latest.get(&a) {
-            inputs[seg.index()] = Some((
-                l.world_from_sensor * sensor_from_segment,
-                a,
-                now.duration_since(l.at)
+            inputs[seg.index()] = Some(SegmentInput {
+                world_from_segment: l.world_from_sensor * sensor_from_segment,
+                source: a,
+                age_us: now
+                    .duration_since(l.at)
                     .as_micros()
                     .min(u128::from(u32::MAX)) as u32,
-            ));
-            force.set(seg, l.force);
-            rates[seg.index()] = l.rate_rad_s;
+                rate_rad_s: l.rate_rad_s,
+                force_world: l.force,
+            });
         }
     }
-    if let Some(s) = smooth {
-        skeleton::smooth(s, &mut inputs, t_s);
-    }
-    if let Some(d) = drift {
-        skeleton::correct_drift(d, &mut inputs, &rates, t_s);
-    }
-    (inputs, force)
+    inputs
 }
 
 fn publish_skeleton(
-    out: &flextrack_ipc::Publishing<flextrack_shared::frame::SkeletonFrame>,
+    out: &flextrack_ipc::Publishing<flextrack_shared::payload::SkeletonFrame>,
     cal: &LoopCalibration,
     latest: &HashMap<NodeAddr, Latest>,
-    (root, filters, started): (
-        &mut RootEstimator,
-        (Option<&mut DriftCorrector>, Option<&mut Smoother>),
-        Instant,
-    ),
+    (estimator, started): (&mut SkeletonEstimator, Instant),
     frame_no: &mut u64,
     summary: &mut ReplaySummary,
 ) {
     let now = Instant::now();
-    let t_s = now.duration_since(started).as_secs_f64();
-    let (inputs, force) = frame_inputs(cal, latest, now, filters, t_s);
-    let clock = skeleton::FrameClock {
-        frame_no: *frame_no,
-        time_ns: unix_ns(),
-        t_s,
-    };
-    if out
-        .send_with(|f| skeleton::fill(f, cal, &inputs, root, &force, &clock))
-        .is_ok()
-    {
+    let inputs = frame_inputs(cal, latest, now);
+    let estimate = estimator.update(now.duration_since(started).as_secs_f64(), &inputs);
+    let meta = cal.frame_meta(*frame_no, unix_ns());
+    if out.send_with(|f| estimate.write(f, &meta)).is_ok() {
         summary.skeletons += 1;
     }
     *frame_no += 1;

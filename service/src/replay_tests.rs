@@ -242,17 +242,29 @@ fn a_replay_corrects_heading_drift_like_the_live_loop() {
         let first = Latest::of(&smp, 0, None, now);
         latest.insert(smp.addr, Latest::of(&smp, 200 * MS, Some(first), now));
     }
-    let heading_deg = |inputs: &[SegmentInput; SEGMENT_COUNT]| {
-        let (r, _, _) = inputs[thigh.index()].expect("the thigh's node");
-        heading_of(&r).map_or(f64::NAN, f64::to_degrees)
+    let heading_deg = |e: &flextrack_estimate::Estimate| {
+        heading_of(&e.world_from_segment[thigh.index()]).map_or(f64::NAN, f64::to_degrees)
     };
-    let mut drift = DriftCorrector::default();
+    let only_drift = |drift_correction| {
+        let mut e = SkeletonEstimator::new(
+            EstimatorConfig {
+                smoothing: false,
+                drift_correction,
+            },
+            &cal.body,
+        );
+        e.set_calibration(&cal.body);
+        e
+    };
+    let (mut with, mut without) = (only_drift(true), only_drift(false));
     let mut end = (f64::NAN, f64::NAN);
     for k in 0..6000 {
         let t = k as f64 * 0.01;
-        let (with, _) = frame_inputs(&cal, &latest, now, (Some(&mut drift), None), t);
-        let (without, _) = frame_inputs(&cal, &latest, now, (None, None), t);
-        end = (heading_deg(&with), heading_deg(&without));
+        let inputs = frame_inputs(&cal, &latest, now);
+        end = (
+            heading_deg(&with.update(t, &inputs)),
+            heading_deg(&without.update(t, &inputs)),
+        );
     }
     assert!((end.1 - 10.0).abs() < 1e-3, "without correction: {}", end.1);
     // 60 s of rest with a 20 s time constant: most of the 10 deg pulled back.

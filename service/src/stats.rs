@@ -4,7 +4,7 @@
 use crate::table::{self, HISTOGRAM_US, RTT_RING, Table};
 use flextrack_app::unix_ns;
 use flextrack_ipc::{IpcError, Publishing};
-use flextrack_shared::frame::{MAX_NODES, NodeStats, Statistics};
+use flextrack_shared::payload::{MAX_NODES, NodeStats, Statistics};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::{Duration, Instant};

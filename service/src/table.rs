@@ -7,7 +7,7 @@
 //! latest sample. Every change of membership bumps `version`, so the loop re-reads the slots
 //! only when something changed.
 
-use flextrack_shared::frame::{MAX_NODES, NodeAddr};
+use flextrack_shared::payload::{MAX_NODES, NodeAddr};
 use std::net::{Ipv4Addr, SocketAddrV4};
 use std::sync::atomic::{AtomicU8, AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;

@@ -267,7 +267,7 @@ pub struct BodyModel {
 
 /// The positions forward kinematics gives: each segment's origin (proximal joint) and bone tip.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SkeletonPose {
+pub struct SegmentPositions {
     pub origins: [Point3<f64>; SEGMENT_COUNT],
     pub tips: [Point3<f64>; SEGMENT_COUNT],
 }
@@ -338,7 +338,7 @@ impl BodyModel {
         &self,
         pelvis_position: &Point3<f64>,
         world_from_segment: &[Rotation; SEGMENT_COUNT],
-    ) -> SkeletonPose {
+    ) -> SegmentPositions {
         let mut origins = [Point3::origin(); SEGMENT_COUNT];
         let mut tips = [Point3::origin(); SEGMENT_COUNT];
         // Segment::ALL lists parents before children.
@@ -350,7 +350,7 @@ impl BodyModel {
             origins[seg.index()] = origin;
             tips[seg.index()] = origin + world_from_segment[seg.index()] * self.tip(seg);
         }
-        SkeletonPose { origins, tips }
+        SegmentPositions { origins, tips }
     }
 
     /// Pelvis position of a subject standing in the T-pose on the floor at the world origin.

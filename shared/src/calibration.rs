@@ -1,7 +1,7 @@
 //! The calibration file: which node sits on which segment and how it is strapped on.
 //!
 //! Written by `flextrack-calib`, read by the service (`--calibration FILE`) and sent to a running
-//! service as a [`crate::frame::CalibrationRequest`]. JSON:
+//! service as a [`crate::payload::CalibrationRequest`]. JSON:
 //!
 //! ```json
 //! { "format": "flextrack-calibration/1", "created_unix_ms": 1765627200000,
@@ -15,8 +15,8 @@
 //! (counter-clockwise from north); viewers may turn the skeleton by it so that it faces forward.
 
 use crate::body::Segment;
-use crate::frame::{Binding, CalibrationRequest, MAX_NODES, NodeAddr};
 use crate::math::{Rotation, quat_from_wxyz, quat_to_wxyz, quat_to_wxyz_f32};
+use crate::payload::{Binding, CalibrationRequest, MAX_NODES, NodeAddr};
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
 use std::net::SocketAddrV4;

@@ -3,23 +3,18 @@
 //! - [`wire`]: the JY901 serial protocol (frames and commands), streaming decoder.
 //! - [`math`]: quaternion math of the calibration (paper, section 3.1).
 //! - [`body`]: the 17 body segments, their tree, proportions and forward kinematics.
-//! - [`bvh`]: BVH files: parse, write, forward kinematics, joint-to-segment mapping.
 //! - [`calibration`]: the calibration file (JSON) and its checks.
 //! - [`rawlog`]: the lossless raw log of node samples (format and parser).
 //! - [`pose`]: body poses and the calibration gestures (what a prompt names, what the
 //!   classifier expects).
 //! - [`rows`]: CSV and JSON rows of node samples and skeleton segments.
-//! - [`frame`]: the shared-memory payloads and the topic names.
+//! - [`payload`]: the shared-memory payloads and the topic names.
 
 pub mod body;
-pub mod bvh;
 pub mod calibration;
-pub mod drift;
-pub mod frame;
-pub mod locomotion;
 pub mod math;
+pub mod payload;
 pub mod pose;
 pub mod rawlog;
 pub mod rows;
-pub mod smooth;
 pub mod wire;

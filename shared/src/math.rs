@@ -13,6 +13,10 @@
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+/// Standard gravity, m/s²: the JY901's unit of acceleration (it reports specific force in g),
+/// what the emulated accelerometers add to the motion and the gravity of a flight.
+pub const GRAVITY: f64 = 9.80665;
+
 /// Unit quaternion in `f64`; the name of a value says which frames it maps between.
 pub type Rotation = UnitQuaternion<f64>;
 
@@ -119,6 +123,11 @@ pub fn heading_of(world_from_body: &Rotation) -> Option<f64> {
     let f = world_from_body * Vector3::y();
     let h = (f.x * f.x + f.y * f.y).sqrt();
     (h > 1e-6).then(|| (-f.x).atan2(f.y))
+}
+
+/// `a` wrapped into `[-π, π)` radians (NaN stays NaN).
+pub fn wrap_pi(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 /// The smallest angle (radians, `[0, π]`) of the rotation between two orientations.

@@ -12,7 +12,7 @@
 //! crc     = CRC-32 (IEEE) of kind, flags, reserved, len and the payload
 //! kind 1  = header, JSON: {"format":"flextrack-raw/2","started_unix_ns":..,"source":..}
 //! kind 2  = calibration, JSON as in the calibration file; in force for the samples after it
-//! kind 3  = node sample, the bytes of `frame::NodeSample` (repr(C), Pod)
+//! kind 3  = node sample, the bytes of `payload::NodeSample` (repr(C), Pod)
 //! ```
 //!
 //! A record is only ever appended whole; a file cut short (a recorder killed mid-write) reads
@@ -28,7 +28,7 @@
 //! [`decode`] reads a whole file in memory; [`Decoder`] reads one piece at a time (a replay
 //! streams files of gigabytes).
 
-use crate::frame::NodeSample;
+use crate::payload::NodeSample;
 
 /// The magic this version writes.
 pub const MAGIC: &[u8; 8] = b"FLXRAW02";

@@ -2,7 +2,7 @@
 //! node samples and skeleton segments. Values only; the callers write them.
 
 use crate::body::Segment;
-use crate::frame::{NodeSample, SkeletonFrame, sample_flags};
+use crate::payload::{NodeSample, SkeletonFrame, sample_flags};
 use serde_json::json;
 
 pub const NODE_CSV_HEADER: &str = "receive_time_ns,node,sequence,w,x,y,z,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps,roll_deg,pitch_deg,yaw_deg,rtt_us,flags";

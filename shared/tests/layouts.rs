@@ -6,7 +6,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use flextrack_shared::frame::*;
+use flextrack_shared::payload::*;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use std::fmt::Write as _;
 
@@ -275,9 +275,9 @@ fn listing() -> String {
     s
 }
 
-/// Doc comments of every `pub` field of every struct in `frame.rs`: (struct, field) -> text.
+/// Doc comments of every `pub` field of every struct in `payload.rs`: (struct, field) -> text.
 fn field_docs() -> std::collections::HashMap<(String, String), String> {
-    let src = include_str!("../src/frame.rs");
+    let src = include_str!("../src/payload.rs");
     let mut docs = std::collections::HashMap::new();
     let mut current = String::new();
     let mut pending: Vec<String> = Vec::new();

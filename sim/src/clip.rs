@@ -2,7 +2,7 @@
 //!
 //! Each frame of the file becomes a body pose: every segment takes the world rotation of the
 //! joint mapped to it (by name, with the mapping the retargeter uses too:
-//! `flextrack_shared::bvh::SegmentMapping`), corrected by the rotation between the file's rest
+//! `flextrack_bvh::SegmentMapping`), corrected by the rotation between the file's rest
 //! bone direction and this project's T-pose bone direction, so that files with an A-pose rest
 //! play back with the limbs pointing where the file's do. Segments without a joint follow their
 //! parent.
@@ -18,8 +18,8 @@
 //! ended (position and heading), so a walking clip walks on instead of jumping back.
 
 use crate::performer::LocalPose;
+use flextrack_bvh::{Bvh, BvhAxes, JointNaming, SegmentMapping, segment_name_candidates};
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
-use flextrack_shared::bvh::{Bvh, BvhAxes, JointNaming, SegmentMapping, segment_name_candidates};
 use flextrack_shared::math::{Rotation, heading_of};
 use flextrack_shared::pose::{BodyPose, slerp};
 use nalgebra::{Point3, Vector2, Vector3};

@@ -11,7 +11,7 @@
 use crate::performer::Performer;
 
 use flextrack_ipc::Ipc;
-use flextrack_shared::frame::{Topics, WALK_PROMPT_POSE, prompt_state};
+use flextrack_shared::payload::{Topics, WALK_PROMPT_POSE, prompt_state};
 use flextrack_shared::pose::Gesture;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

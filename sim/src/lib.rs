@@ -13,8 +13,8 @@ pub mod performer;
 pub mod uart;
 
 use clip::Clip;
+use flextrack_bvh::Bvh;
 use flextrack_shared::body::{BodyModel, Segment};
-use flextrack_shared::bvh::Bvh;
 use flextrack_shared::math::{Rotation, quat_to_wxyz};
 use flextrack_shared::pose::Gesture;
 use flextrack_shared::wire::{Baud, FrameType, OutputRate};
@@ -49,7 +49,7 @@ pub enum SimError {
     #[error("{}: {source}", path.display())]
     Bvh {
         path: PathBuf,
-        source: flextrack_shared::bvh::BvhError,
+        source: flextrack_bvh::BvhError,
     },
     #[error("mapping {} onto the 17 segments: {source}", path.display())]
     Clip {
@@ -638,7 +638,7 @@ impl Emulator {
     /// [`SimConfig::after_calibration`] (a BVH file named there is read now).
     pub fn follow_prompts(
         &mut self,
-        topics: &flextrack_shared::frame::Topics,
+        topics: &flextrack_shared::payload::Topics,
         reactions: follow::Reactions,
     ) -> Result<(), SimError> {
         let plan = Plan::new(&self.after_calibration, &self.performer.body)?;
@@ -831,7 +831,7 @@ pub fn run(
     cfg: &SimConfig,
     stop: &AtomicBool,
     status: Option<Duration>,
-    follow_prompts: Option<&flextrack_shared::frame::Topics>,
+    follow_prompts: Option<&flextrack_shared::payload::Topics>,
 ) -> Result<(), SimError> {
     let mut emu = Emulator::start(cfg)?;
     if let Some(topics) = follow_prompts {

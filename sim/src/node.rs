@@ -178,7 +178,7 @@ pub struct Node {
 /// The firmware's version string, as the emulator reports it (`FE 46 54 56`).
 pub const FIRMWARE: &str = "flextrack-sim emulated node";
 
-const GRAVITY: f64 = 9.80665;
+use flextrack_shared::math::GRAVITY;
 const UNLOCK_WINDOW: Duration = Duration::from_secs(10);
 
 impl Node {

@@ -29,7 +29,7 @@
 
 use crate::clip::Clip;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
-use flextrack_shared::math::{Rotation, heading_of, yaw_rotation};
+use flextrack_shared::math::{Rotation, heading_of, wrap_pi, yaw_rotation};
 use flextrack_shared::pose::{
     BodyPose, Gesture, GestureShape, arms_down, gesture_pose, rot_axis, rot_x, rot_y, rot_z, slerp,
 };
@@ -42,8 +42,7 @@ use std::sync::{Arc, Mutex, RwLock};
 
 use Segment::*;
 
-/// Standard gravity, m/s² (what the emulated accelerometers add to the motion).
-pub const GRAVITY: f64 = 9.80665;
+use flextrack_shared::math::GRAVITY;
 
 /// Index of the left foot in [`WorldPose::feet`].
 pub const LEFT: usize = 0;
@@ -781,10 +780,6 @@ fn smoother(x: f64) -> f64 {
 /// `x`, or `default` when it is not a finite number.
 fn finite(x: f64, default: f64) -> f64 {
     if x.is_finite() { x } else { default }
-}
-
-fn wrap_pi(a: f64) -> f64 {
-    (a + PI).rem_euclid(TAU) - PI
 }
 
 /// Small sway of a held pose: the whole body rocks about the ankles, arms tremble a little.

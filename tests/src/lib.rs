@@ -8,7 +8,7 @@
 
 use flextrack_service::ServiceConfig;
 use flextrack_service::{ServiceError, Subnet};
-use flextrack_shared::frame::Topics;
+use flextrack_shared::payload::Topics;
 use flextrack_sim::{Emulator, SimConfig};
 use std::net::{Ipv4Addr, SocketAddrV4};
 use std::path::PathBuf;

@@ -4,10 +4,11 @@
 //! resamples the stream to.
 
 use crate::LabError;
+use flextrack_bvh::Bvh;
 use flextrack_calib::features::{Capture, max_deviation_deg, mean_rotation};
-use flextrack_calib::motion::{GRAVITY, Recording};
+use flextrack_calib::motion::Recording;
 use flextrack_shared::body::Segment;
-use flextrack_shared::bvh::Bvh;
+use flextrack_shared::math::GRAVITY;
 use flextrack_shared::math::{Rotation, yaw_rotation};
 use flextrack_shared::pose::Gesture;
 use flextrack_sim::clip::Clip;

@@ -2,10 +2,10 @@
 //! BVH clip of a folder played through the performer.
 
 use crate::motion::{MotionTally, WalkConditions, evaluate_motion};
+use flextrack_bvh::Bvh;
 use flextrack_calib::model::Model;
 use flextrack_calib::motion::MotionModel;
 use flextrack_shared::body::Segment;
-use flextrack_shared::bvh::Bvh;
 use std::io::Write as _;
 use std::path::Path;
 use std::sync::Arc;

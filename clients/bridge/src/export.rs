@@ -5,7 +5,7 @@ use crate::{
     key, peer_count, zenoh_config, zerr,
 };
 use flextrack_ipc::{Ipc, Publishing, Subscribing};
-use flextrack_shared::frame::{
+use flextrack_shared::payload::{
     CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, Topics,
 };
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -6,7 +6,7 @@ use crate::{
     encoding_of, key, peer_count, schema_of, zenoh_config, zerr,
 };
 use flextrack_ipc::{Ipc, Publishing};
-use flextrack_shared::frame::{
+use flextrack_shared::payload::{
     CalibrationRequest, CalibrationResponse, NodeAddr, NodeCommand, NodeCommandResponse,
     NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Topics,
 };

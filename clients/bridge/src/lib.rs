@@ -29,7 +29,7 @@ pub use import::{ImportConfig, ImportSummary, import};
 
 use bytemuck::{Pod, Zeroable};
 use flextrack_ipc::IpcError;
-use flextrack_shared::frame::{
+use flextrack_shared::payload::{
     CalibrationPrompt, CalibrationRequest, CalibrationResponse, MAX_NODES, NodeCommand,
     NodeCommandResponse, NodeSample, NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent,
 };
@@ -256,7 +256,7 @@ pub(crate) fn refused_command(why: &str) -> NodeCommandResponse {
         refused: 1,
         ..NodeCommandResponse::default()
     };
-    flextrack_shared::frame::put_text(&mut r.message, why);
+    flextrack_shared::payload::put_text(&mut r.message, why);
     r
 }
 
@@ -326,7 +326,7 @@ mod tests {
 
     #[test]
     fn keys_follow_the_prefix_and_the_service_names() {
-        let t = flextrack_shared::frame::Topics::new("studio");
+        let t = flextrack_shared::payload::Topics::new("studio");
         for topic in Topic::FORWARD.into_iter().chain([Topic::Prompts]) {
             let service = format!("studio/{}", topic.suffix());
             assert!(

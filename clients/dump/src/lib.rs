@@ -6,7 +6,7 @@
 
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::body::Segment;
-use flextrack_shared::frame::{SkeletonFrame, Statistics, TableEvent, Topics};
+use flextrack_shared::payload::{SkeletonFrame, Statistics, TableEvent, Topics};
 use flextrack_shared::rows;
 use serde_json::json;
 use std::io::Write;
@@ -111,8 +111,8 @@ fn stats_rows(s: &Statistics, format: Format, out: &mut dyn Write) -> std::io::R
 
 fn event_row(e: &TableEvent, format: Format, out: &mut dyn Write) -> std::io::Result<()> {
     let kind = match e.kind {
-        flextrack_shared::frame::table_event::ADDED => "added",
-        flextrack_shared::frame::table_event::REMOVED => "removed",
+        flextrack_shared::payload::table_event::ADDED => "added",
+        flextrack_shared::payload::table_event::REMOVED => "removed",
         _ => "unknown",
     };
     match format {
@@ -179,7 +179,7 @@ pub fn run(cfg: &DumpConfig, stop: &AtomicBool, out: &mut impl Write) -> Result<
     match cfg.topic {
         Topic::Nodes => drain!(
             ipc.node_samples_subscriber()?,
-            |b: &flextrack_shared::frame::NodeSamples,
+            |b: &flextrack_shared::payload::NodeSamples,
              sm: &mut Summary,
              o: &mut dyn Write|
              -> std::io::Result<()> {

@@ -7,7 +7,7 @@
 
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::body::Segment;
-use flextrack_shared::frame::{
+use flextrack_shared::payload::{
     NodeAddr, NodeCommand, NodeCommandResponse, NodeResult, Statistics, Topics, node_op, node_set,
 };
 use flextrack_shared::wire::{Baud, FrameType, OutputRate, UartBudget};

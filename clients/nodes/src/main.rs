@@ -3,7 +3,7 @@
 use clap::{Parser, Subcommand};
 use flextrack_app::{List, StopFlag, TopicsArg};
 use flextrack_nodes::{NodesError, Settings, check, config_command, describe, list, send};
-use flextrack_shared::frame::{NodeAddr, NodeCommand, node_op};
+use flextrack_shared::payload::{NodeAddr, NodeCommand, node_op};
 use flextrack_shared::wire::FrameType;
 use std::net::SocketAddrV4;
 use std::process::ExitCode;

@@ -12,11 +12,11 @@
 //! queue depth, never samples. Gaps in sequence numbers are counted and reported.
 
 use flextrack_app::{unix_ns, write_atomic};
+use flextrack_bvh::{SkeletonBvh, Units, write_motion_line};
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::body::BodyModel;
-use flextrack_shared::bvh::{SkeletonBvh, Units, write_motion_line};
 use flextrack_shared::calibration::Calibration;
-use flextrack_shared::frame::{CalibrationRequest, NodeAddr, NodeSamples, SkeletonFrame, Topics};
+use flextrack_shared::payload::{CalibrationRequest, NodeAddr, NodeSamples, SkeletonFrame, Topics};
 use flextrack_shared::rawlog::{self, Record};
 use flextrack_shared::rows;
 use std::collections::HashMap;
@@ -685,7 +685,7 @@ mod tests {
         assert!((239..=241).contains(&frames), "{frames} frames");
         assert_eq!(held, 0);
         let text = std::fs::read_to_string(dir.join("r.bvh")).unwrap();
-        let bvh = flextrack_shared::bvh::Bvh::parse(&text).unwrap();
+        let bvh = flextrack_bvh::Bvh::parse(&text).unwrap();
         assert_eq!(bvh.frames.len() as u64, frames);
         assert!(
             (bvh.frame_time * 120.0 - 1.0).abs() < 0.01,
@@ -718,7 +718,7 @@ mod tests {
         // The .part reads as a BVH now (a recorder killed here loses nothing flushed).
         let part = dir.join("g.bvh.part");
         let text = std::fs::read_to_string(&part).unwrap();
-        let bvh = flextrack_shared::bvh::Bvh::parse(&text).unwrap();
+        let bvh = flextrack_bvh::Bvh::parse(&text).unwrap();
         assert!(
             (299..=301).contains(&bvh.frames.len()),
             "{}",
@@ -737,8 +737,7 @@ mod tests {
         assert_eq!(r.path, dir.join("g.bvh"));
         assert_eq!(r.frames as usize, bvh.frames.len());
         assert_eq!(r.dropped_bytes, 9);
-        let back =
-            flextrack_shared::bvh::Bvh::parse(&std::fs::read_to_string(&r.path).unwrap()).unwrap();
+        let back = flextrack_bvh::Bvh::parse(&std::fs::read_to_string(&r.path).unwrap()).unwrap();
         assert_eq!(back.frames.len(), bvh.frames.len());
         // Finished normally: the stall is held (60 slots), Frame Time stays 1/120.
         let mut w = Writer::open(&cfg).unwrap();

@@ -3,7 +3,7 @@
 //! The target rig comes from a BVH file's hierarchy: joint names, offsets (its rest pose, a
 //! T-pose or an A-pose), per-joint channel orders, its units. The 17 segments map onto its
 //! joints by name, with the one mapping the emulator's BVH playback uses too
-//! (`flextrack_shared::bvh::SegmentMapping`: this project's names, CMU/MotionBuilder, Mixamo,
+//! (`flextrack_bvh::SegmentMapping`: this project's names, CMU/MotionBuilder, Mixamo,
 //! Unity HumanBodyBones, the Biovision `LeftCollar`/`LeftShoulder`/`LeftElbow`/`LeftWrist`
 //! family, Poser, 3ds Max Biped), or from a mapping file.
 //!
@@ -17,11 +17,11 @@
 //! toes) keep their rest pose relative to their parent. The root moves with the pelvis, scaled
 //! by the ratio of leg lengths.
 
-use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
-use flextrack_shared::bvh::{
+use flextrack_bvh::{
     Bvh, BvhAxes, Channel, SegmentMapping, euler_from_rotation, hierarchy_problems,
     unwrap_euler_deg,
 };
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
 use flextrack_shared::math::Rotation;
 use nalgebra::{Point3, Vector3};
 use std::collections::HashMap;
@@ -43,7 +43,7 @@ pub enum RetargetError {
     BadMap(String),
     #[error("the mapping maps {0} to two joints, or one joint to two segments")]
     Duplicate(String),
-    #[error("the rig has {0} joints; the live stream carries at most {max}", max = flextrack_shared::frame::MAX_RIG_JOINTS)]
+    #[error("the rig has {0} joints; the live stream carries at most {max}", max = flextrack_shared::payload::MAX_RIG_JOINTS)]
     TooManyJoints(usize),
     #[error(transparent)]
     Ipc(#[from] flextrack_ipc::IpcError),
@@ -416,7 +416,7 @@ impl Retargeter {
 /// The body height of the calibration in force on `topics` (its topic keeps the last one), or
 /// `None` when none arrives within `wait`.
 pub fn calibrated_height(
-    topics: &flextrack_shared::frame::Topics,
+    topics: &flextrack_shared::payload::Topics,
     wait: std::time::Duration,
 ) -> Result<Option<f64>, RetargetError> {
     let ipc = flextrack_ipc::Ipc::new(topics, "flextrack-retarget")?;
@@ -436,12 +436,12 @@ pub fn calibrated_height(
 /// and returns the motion lines for the BVH.
 pub fn run_live(
     r: &mut Retargeter,
-    topics: &flextrack_shared::frame::Topics,
+    topics: &flextrack_shared::payload::Topics,
     duration: Option<std::time::Duration>,
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<Vec<Vec<f64>>, RetargetError> {
-    use flextrack_shared::frame::{MAX_RIG_JOINTS, RigFrame};
     use flextrack_shared::math::quat_to_wxyz_f32;
+    use flextrack_shared::payload::{MAX_RIG_JOINTS, RigFrame};
     use std::sync::atomic::Ordering;
     use std::time::{Duration, Instant};
     if r.rig.joints.len() > MAX_RIG_JOINTS {

@@ -3,9 +3,9 @@
 use anyhow::Context;
 use clap::Parser;
 use flextrack_app::{StopFlag, TopicsArg, limits, parse_duration, read_input_to_string};
+use flextrack_bvh::{Bvh, SkeletonBvh, Units};
 use flextrack_retarget::{Mapping, Retargeter};
 use flextrack_shared::body::BodyModel;
-use flextrack_shared::bvh::{Bvh, SkeletonBvh, Units};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -18,7 +18,7 @@ mod server;
 mod source;
 
 use flextrack_ipc::IpcError;
-use flextrack_shared::frame::Topics;
+use flextrack_shared::payload::Topics;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -9,7 +9,7 @@
 use axum::body::Bytes;
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::body::{BodyModel, Segment};
-use flextrack_shared::frame::{
+use flextrack_shared::payload::{
     CalibrationRequest, SkeletonFrame, Statistics, Topics, contact, root_phase,
 };
 use serde_json::{Value, json};

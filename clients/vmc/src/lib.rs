@@ -15,8 +15,8 @@
 //! frames are identity in the T-pose, as VRM's normalised bones are.
 
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
-use flextrack_shared::frame::SkeletonFrame;
 use flextrack_shared::math::Rotation;
+use flextrack_shared::payload::SkeletonFrame;
 use nalgebra::Vector3;
 use rosc::{OscBundle, OscMessage, OscPacket, OscTime, OscType};
 
@@ -225,7 +225,7 @@ pub enum Protocol {
 /// Configuration of the bridge.
 #[derive(Debug, Clone)]
 pub struct VmcConfig {
-    pub topics: flextrack_shared::frame::Topics,
+    pub topics: flextrack_shared::payload::Topics,
     pub target: std::net::SocketAddr,
     pub rate_hz: f64,
     pub duration: Option<std::time::Duration>,

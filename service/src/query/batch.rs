@@ -3,7 +3,7 @@
 use crate::table::Table;
 use flextrack_app::unix_ns;
 use flextrack_ipc::Publishing;
-use flextrack_shared::frame::{NodeSample, NodeSamples};
+use flextrack_shared::payload::{NodeSample, NodeSamples};
 use std::time::{Duration, Instant};
 
 /// Listeners of the node samples are woken at most this often (and at every publishing tick).

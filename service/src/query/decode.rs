@@ -3,7 +3,7 @@
 //! address, receive time, round trip and flags) and the node's own streaming decoder, which
 //! keeps a frame split across two datagrams.
 
-use flextrack_shared::frame::{NodeSample, sample_flags};
+use flextrack_shared::payload::{NodeSample, sample_flags};
 use flextrack_shared::wire::{Decoder, Frame};
 
 /// At most this many samples come out of one datagram (a reply holds one frame set; more
@@ -138,7 +138,7 @@ pub fn sample_key(s: &NodeSample) -> [u32; 14] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use flextrack_shared::frame::NodeAddr;
+    use flextrack_shared::payload::NodeAddr;
 
     fn template() -> NodeSample {
         NodeSample {

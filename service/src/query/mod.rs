@@ -21,17 +21,14 @@ mod window;
 pub use strategy::Strategy;
 
 use crate::calibration::LoopCalibration;
-use crate::skeleton::{self, SegmentInput};
 use crate::table::{self, Table};
 use batch::Batch;
 use flextrack_app::unix_ns;
+use flextrack_estimate::{EstimatorConfig, FrameInputs, SegmentInput, SkeletonEstimator};
 use flextrack_ipc::Publishing;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
-use flextrack_shared::drift::DriftCorrector;
-use flextrack_shared::frame::{MAX_NODES, NodeAddr, NodeSamples, STALE_AFTER_US, SkeletonFrame};
-use flextrack_shared::locomotion::{RootEstimator, SpecificForce};
 use flextrack_shared::math::Rotation;
-use flextrack_shared::smooth::Smoother;
+use flextrack_shared::payload::{MAX_NODES, NodeAddr, NodeSamples, SkeletonFrame};
 use flextrack_shared::wire::{self, Decoder};
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::AtomicBool;
@@ -231,16 +228,11 @@ pub struct QueryLoop<'a> {
     version_seen: u64,
     batch: Batch,
     frame_no: u64,
-    /// Root translation from foot contact, across calibrations.
-    root: Box<RootEstimator>,
-    /// Whether a calibration has placed the root yet.
-    root_placed: bool,
-    /// The root estimate's clock starts here.
+    /// The skeleton from the bound nodes (smoothing, drift correction, root), across
+    /// calibrations.
+    estimator: SkeletonEstimator,
+    /// The estimator's clock starts here.
     started: Instant,
-    /// Heading drift correction (None: off).
-    drift: Option<Box<DriftCorrector>>,
-    /// Orientation smoothing (None: off).
-    smooth: Option<Box<Smoother>>,
     scratch: Decoder,
     buf: Box<[u8; 2048]>,
     last_tick: Option<Instant>,
@@ -277,13 +269,14 @@ impl<'a> QueryLoop<'a> {
             version_seen: u64::MAX,
             batch: Batch::new(),
             frame_no: 0,
-            root: Box::new(RootEstimator::new(&BodyModel::from_height(1.75))),
-            root_placed: false,
+            estimator: SkeletonEstimator::new(
+                EstimatorConfig {
+                    smoothing: cfg.smoothing,
+                    drift_correction: cfg.drift_correction,
+                },
+                &BodyModel::from_height(1.75),
+            ),
             started: Instant::now(),
-            drift: cfg
-                .drift_correction
-                .then(|| Box::new(DriftCorrector::default())),
-            smooth: cfg.smoothing.then(|| Box::new(Smoother::default())),
             scratch: Decoder::new(),
             buf: Box::new([0u8; 2048]),
             last_tick: None,
@@ -473,18 +466,7 @@ impl<'a> QueryLoop<'a> {
         if let Ok(new) = self.out.calibrations.try_recv() {
             self.table.set_calibration_id(new.id);
             // A new calibration (a reset, a re-binding) keeps the body where it is.
-            self.root.set_body(&new.body);
-            // The new strapping re-aligned the headings (and every orientation jumps).
-            if let Some(d) = self.drift.as_mut() {
-                d.reset();
-            }
-            if let Some(s) = self.smooth.as_mut() {
-                s.reset();
-            }
-            if !self.root_placed {
-                self.root.reset_on_floor(0.0, 0.0, 0.0);
-                self.root_placed = true;
-            }
+            self.estimator.set_calibration(&new.body);
             if let Some(old) = self.calibration.replace(new) {
                 // Hand the old one back so that it is freed outside the loop.
                 let _ = self.out.retired.try_send(old);
@@ -518,44 +500,29 @@ impl<'a> QueryLoop<'a> {
             return;
         };
         let now = Instant::now();
-        let mut inputs: [SegmentInput; SEGMENT_COUNT] = [None; SEGMENT_COUNT];
-        let mut force = SpecificForce::NONE;
-        let mut rates = [0.0; SEGMENT_COUNT];
+        let mut inputs: FrameInputs = [None; SEGMENT_COUNT];
         for s in self.slots.iter() {
             let (Some((seg, sensor_from_segment)), Some(latest), true) =
                 (s.binding, s.latest, s.active)
             else {
                 continue;
             };
-            let age = now.duration_since(latest.at);
-            inputs[seg.index()] = Some((
-                latest.world_from_sensor * sensor_from_segment,
-                s.node_addr,
-                age.as_micros() as u32,
-            ));
-            rates[seg.index()] = latest.rate_rad_s;
-            // Only current accelerations tell a flight.
-            let f = latest
-                .force_world
-                .filter(|_| age.as_micros() < u128::from(STALE_AFTER_US));
-            force.set(seg, f);
+            inputs[seg.index()] = Some(SegmentInput {
+                world_from_segment: latest.world_from_sensor * sensor_from_segment,
+                source: s.node_addr,
+                age_us: now
+                    .duration_since(latest.at)
+                    .as_micros()
+                    .min(u128::from(u32::MAX)) as u32,
+                rate_rad_s: latest.rate_rad_s,
+                force_world: latest.force_world,
+            });
         }
-        let clock = skeleton::FrameClock {
-            frame_no: self.frame_no,
-            time_ns: unix_ns(),
-            t_s: now.duration_since(self.started).as_secs_f64(),
-        };
-        let root = &mut self.root;
-        if let Some(s) = self.smooth.as_deref_mut() {
-            skeleton::smooth(s, &mut inputs, clock.t_s);
-        }
-        if let Some(d) = self.drift.as_deref_mut() {
-            skeleton::correct_drift(d, &mut inputs, &rates, clock.t_s);
-        }
-        let result = self
-            .out
-            .skeleton
-            .send_with(|f| skeleton::fill(f, cal, &inputs, root, &force, &clock));
+        let estimate = self
+            .estimator
+            .update(now.duration_since(self.started).as_secs_f64(), &inputs);
+        let meta = cal.frame_meta(self.frame_no, unix_ns());
+        let result = self.out.skeleton.send_with(|f| estimate.write(f, &meta));
         self.frame_no += 1;
         match result {
             Ok(()) => self.table.count_skeleton(),

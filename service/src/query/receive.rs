@@ -5,9 +5,9 @@
 use super::{Latest, PROBE_ANSWER_WINDOW, QueryLoop, RATE_BASELINE, Strategy, decode};
 use crate::table::{self, pack};
 use flextrack_app::unix_ns;
-use flextrack_shared::frame::{NodeSample, sample_flags};
-use flextrack_shared::locomotion::SpecificForce;
+use flextrack_estimate::locomotion::SpecificForce;
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
+use flextrack_shared::payload::{NodeSample, sample_flags};
 use flextrack_shared::wire::OutputRate;
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
 use std::net::{SocketAddr, SocketAddrV4};

@@ -2,7 +2,7 @@
 
 use super::window::{Window, next_due};
 use super::{FLUSH_AFTER, QueryLoop};
-use flextrack_shared::frame::MAX_NODES;
+use flextrack_shared::payload::MAX_NODES;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 

@@ -1,7 +1,7 @@
 //! The adaptive strategy's window: how many queries may be on the air at once, measured
 //! rather than configured; and the per-node schedule and timeout rules of the windowed loops.
 
-use flextrack_shared::frame::MAX_NODES;
+use flextrack_shared::payload::MAX_NODES;
 use std::time::{Duration, Instant};
 
 /// The adaptive strategy's window: epochs of `EPOCH` at windows 1, 2, 4, ... and finally

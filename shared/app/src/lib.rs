@@ -11,7 +11,7 @@
 //!   command line: regular files only, never more than a limit ([`limits`]).
 
 use flextrack_shared::body::Segment;
-use flextrack_shared::frame::Topics;
+use flextrack_shared::payload::Topics;
 use flextrack_shared::wire::FrameType;
 use std::error::Error;
 use std::io::{Read as _, Write as _};

@@ -8,7 +8,7 @@
 //! Signal handling is left to the application (iceoryx2's own handler is disabled), so that a
 //! process can stop cleanly on SIGINT/SIGTERM whatever it is waiting on.
 
-use flextrack_shared::frame::{
+use flextrack_shared::payload::{
     CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, NodeCommandResponse,
     NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Topics,
 };

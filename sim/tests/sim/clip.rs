@@ -12,8 +12,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use flextrack_bvh::{Bvh, Channel, JointNaming, SkeletonBvh, Units};
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
-use flextrack_shared::bvh::{Bvh, Channel, JointNaming, SkeletonBvh, Units};
 use flextrack_shared::math::angle_between;
 use flextrack_sim::clip::{Clip, ClipError};
 use flextrack_sim::performer::{Activity, Execution, Performer, WorldPose};
@@ -300,11 +300,8 @@ fn the_loop_seam_never_swings_a_segment_through_a_big_angle() {
     use flextrack_shared::math::angle_between;
     // A clip that ends facing another way than it starts: a quarter turn over its frames.
     let body = flextrack_shared::body::BodyModel::from_height(1.75);
-    let mut w = flextrack_shared::bvh::SkeletonBvh::new(
-        &body,
-        flextrack_shared::bvh::Units::Centimetres,
-        1.0 / 60.0,
-    );
+    let mut w =
+        flextrack_bvh::SkeletonBvh::new(&body, flextrack_bvh::Units::Centimetres, 1.0 / 60.0);
     let mut file = w.hierarchy.clone();
     let pelvis = body.standing_pelvis_position();
     for i in 0..60 {
@@ -313,7 +310,7 @@ fn the_loop_seam_never_swings_a_segment_through_a_big_angle() {
         let world = [r; flextrack_shared::body::SEGMENT_COUNT];
         file.frames.push(w.frame_values(&pelvis, &world));
     }
-    let bvh = flextrack_shared::bvh::Bvh::parse(&file.to_text()).expect("parses");
+    let bvh = flextrack_bvh::Bvh::parse(&file.to_text()).expect("parses");
     let clip = flextrack_sim::clip::Clip::from_bvh(&bvh, "quarter", &body).expect("a clip");
     let p = flextrack_sim::performer::Performer::new(
         body.clone(),

@@ -11,8 +11,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use flextrack_bvh::{Bvh, SkeletonBvh, Units};
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
-use flextrack_shared::bvh::{Bvh, SkeletonBvh, Units};
 use flextrack_shared::math::{angle_between, quat_from_wxyz, quat_from_wxyz_f32};
 use flextrack_shared::wire::{Command, Decoder, Frame, FrameType, RSW_ACC_GYRO_ANGLE_QUAT, reg};
 use flextrack_sim::clip::Clip;

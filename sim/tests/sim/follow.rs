@@ -4,10 +4,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use flextrack_bvh::{SkeletonBvh, Units};
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::BodyModel;
-use flextrack_shared::bvh::{SkeletonBvh, Units};
-use flextrack_shared::frame::{CalibrationPrompt, Topics, prompt_state};
+use flextrack_shared::payload::{CalibrationPrompt, Topics, prompt_state};
 use flextrack_shared::pose::Gesture;
 use flextrack_sim::follow::Reactions;
 use flextrack_sim::performer::{Execution, Performer};

@@ -13,7 +13,7 @@
 
 use flextrack_bridge::WireValue;
 use flextrack_ipc::Ipc;
-use flextrack_shared::frame::Topics;
+use flextrack_shared::payload::Topics;
 use flextrack_tests::{ChildGuard, Rig, bin, eventually};
 use std::collections::HashMap;
 use std::net::SocketAddrV4;

@@ -11,11 +11,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use flextrack_bvh::{Bvh, SkeletonBvh, Units};
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
-use flextrack_shared::bvh::{Bvh, SkeletonBvh, Units};
-use flextrack_shared::frame::NodeSample;
 use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
+use flextrack_shared::payload::NodeSample;
 use flextrack_shared::rawlog;
 use flextrack_tests::{ChildGuard, Rig, bin, emulator_time, eventually, python_bvh, unique};
 use std::path::PathBuf;
@@ -129,7 +129,7 @@ fn record_then_replay() {
                 r[9].parse().unwrap(),
             );
             let in_file =
-                flextrack_shared::bvh::BvhAxes::y_up_facing_z().to_body(&pos[seg.index()]) / 100.0;
+                flextrack_bvh::BvhAxes::y_up_facing_z().to_body(&pos[seg.index()]) / 100.0;
             assert!(
                 (in_file - face * p).norm() < 0.002,
                 "frame {k} {seg}: {in_file} vs {}",
@@ -189,7 +189,7 @@ fn record_then_replay() {
         assert_eq!(a.sequence, b.sequence);
         assert_eq!(a.receive_time_ns, b.receive_time_ns);
         assert_eq!(a.quat_wxyz, b.quat_wxyz);
-        assert!(a.has(flextrack_shared::frame::sample_flags::REPLAYED));
+        assert!(a.has(flextrack_shared::payload::sample_flags::REPLAYED));
     }
     assert!(
         skeletons > 10,
@@ -468,7 +468,7 @@ fn a_stall_of_every_node_is_marked_stale_and_the_recorder_says_so() {
                 // Stale exactly when the sample is older than the threshold.
                 assert_eq!(
                     p.stale == 1,
-                    p.data_age_us > flextrack_shared::frame::STALE_AFTER_US,
+                    p.data_age_us > flextrack_shared::payload::STALE_AFTER_US,
                     "frame {}: age {} us, stale {}",
                     f.frame,
                     p.data_age_us,

@@ -11,7 +11,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use flextrack_ipc::Ipc;
-use flextrack_shared::frame::{NodeAddr, sample_flags};
+use flextrack_shared::payload::{NodeAddr, sample_flags};
 use flextrack_shared::wire::{FrameType, to_fixed};
 use flextrack_tests::{ChildGuard, InProcessService, unique};
 use std::collections::HashMap;

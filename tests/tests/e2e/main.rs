@@ -7,6 +7,7 @@ mod bridge;
 mod calibration;
 mod clients;
 mod firmware;
+mod fuzz_corpus;
 mod motion;
 mod reset;
 mod retarget;

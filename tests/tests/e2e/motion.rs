@@ -9,10 +9,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use flextrack_bvh::Bvh;
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::Segment;
-use flextrack_shared::bvh::Bvh;
-use flextrack_shared::frame::{SkeletonFrame, root_phase};
+use flextrack_shared::payload::{SkeletonFrame, root_phase};
 use flextrack_sim::{Motion, Move};
 use flextrack_tests::{Rig, emulator_time, eventually, python_bvh};
 use std::sync::atomic::AtomicBool;

@@ -6,9 +6,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use flextrack_bvh::{Bvh, BvhAxes, SkeletonBvh, Units};
 use flextrack_retarget::{Mapping, RetargetError, Retargeter};
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment};
-use flextrack_shared::bvh::{Bvh, BvhAxes, SkeletonBvh, Units};
 use flextrack_shared::math::Rotation;
 use flextrack_shared::pose::{Gesture, GestureShape, gesture_pose};
 use flextrack_tests::python_bvh;

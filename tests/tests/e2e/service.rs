@@ -17,8 +17,8 @@
 
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::Segment;
-use flextrack_shared::frame::{NodeAddr, NodeSample, Statistics, TableEvent, table_event};
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
+use flextrack_shared::payload::{NodeAddr, NodeSample, Statistics, TableEvent, table_event};
 use flextrack_shared::wire::Frame;
 use flextrack_sim::Motion;
 use flextrack_tests::{ChildGuard, InProcessService, Rig, bin, emulator_time, eventually, unique};
@@ -211,10 +211,10 @@ fn a_subscriber_receives_every_sample_in_order() {
             assert!(w[1].receive_time_ns >= w[0].receive_time_ns);
         }
         let s = samples[0];
-        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_QUATERNION));
-        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_ACCELERATION));
-        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_ANGULAR_VELOCITY));
-        assert!(s.has(flextrack_shared::frame::sample_flags::HAS_EULER));
+        assert!(s.has(flextrack_shared::payload::sample_flags::HAS_QUATERNION));
+        assert!(s.has(flextrack_shared::payload::sample_flags::HAS_ACCELERATION));
+        assert!(s.has(flextrack_shared::payload::sample_flags::HAS_ANGULAR_VELOCITY));
+        assert!(s.has(flextrack_shared::payload::sample_flags::HAS_EULER));
         let norm: f32 = s.quat_wxyz.iter().map(|c| c * c).sum();
         assert!((norm - 1.0).abs() < 0.01);
     }

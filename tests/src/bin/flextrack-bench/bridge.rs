@@ -6,7 +6,7 @@ use crate::{cpu_ticks, now_ns, pct};
 use anyhow::Context;
 use flextrack_bridge::WireValue;
 use flextrack_ipc::Ipc;
-use flextrack_shared::frame::Topics;
+use flextrack_shared::payload::Topics;
 use flextrack_tests::{ChildGuard, InProcessService, bin, unique};
 use serde_json::json;
 use std::collections::HashMap;

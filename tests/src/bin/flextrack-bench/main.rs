@@ -10,7 +10,7 @@ mod bridge;
 mod motion;
 use flextrack_ipc::Ipc;
 use flextrack_service::Strategy;
-use flextrack_shared::frame::NodeAddr;
+use flextrack_shared::payload::NodeAddr;
 use flextrack_shared::wire::{FrameType, OutputRate};
 use flextrack_tests::{ChildGuard, InProcessService, bin, unique};
 use serde_json::json;
@@ -275,7 +275,7 @@ fn measure(
             for s in b.as_slice() {
                 let e = per.entry(s.addr).or_default();
                 e.0 += 1;
-                if !s.has(flextrack_shared::frame::sample_flags::REPEAT) {
+                if !s.has(flextrack_shared::payload::sample_flags::REPEAT) {
                     e.1 += 1;
                 }
             }
@@ -519,8 +519,8 @@ fn latency(
                 for s in b.as_slice() {
                     lat_s.push(t.saturating_sub(s.receive_time_ns) as f64 / 1e3);
                     // The sensor's clock counts from the emulator's start (within a day).
-                    if s.has(flextrack_shared::frame::sample_flags::HAS_TIME)
-                        && !s.has(flextrack_shared::frame::sample_flags::REPEAT)
+                    if s.has(flextrack_shared::payload::sample_flags::HAS_TIME)
+                        && !s.has(flextrack_shared::payload::sample_flags::REPEAT)
                     {
                         let sampled = f64::from(s.sensor_time_ms) / 1e3;
                         lat_sensor.push((now_emu - sampled) * 1e6);

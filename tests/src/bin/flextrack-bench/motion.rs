@@ -4,9 +4,10 @@
 //!
 //! Each frame: the performer's truth (`world_from_segment`, pelvis, feet) -> each node's heading
 //! drifted by its own rate (`--drift` deg/min, either sign) and, with `--disturbance`, magnetic
-//! disturbance episodes on a few nodes -> the drift corrector (when on) -> the root estimator
-//! (`shared::locomotion`, the code the service runs) with the pelvis and feet specific force from
-//! the truth's accelerations. Figures:
+//! disturbance episodes on a few nodes -> the service's own skeleton pipeline
+//! (`flextrack_estimate::SkeletonEstimator`: smoothing, drift correction when on, root from
+//! foot contact), every node's sample current (age 0), with the pelvis and feet specific force
+//! from the truth's accelerations. Figures:
 //! - segment orientation error against the truth at 1, 5 and 10 minutes (mean, p95 over the
 //!   segments and the 10 s before each mark);
 //! - root horizontal error at the end as a percentage of the distance walked (a 100 m walk with
@@ -17,11 +18,10 @@
 //! - crouch and sitting depth: pelvis height error while the true pelvis is below 80 % of its
 //!   standing height (cm).
 
+use flextrack_estimate::{EstimatorConfig, FrameInputs, SegmentInput, SkeletonEstimator};
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
-use flextrack_shared::drift::{DriftConfig, DriftCorrector};
-use flextrack_shared::locomotion::{GRAVITY, RootEstimator, SpecificForce};
-use flextrack_shared::math::{Rotation, angle_between, yaw_rotation};
-use flextrack_shared::smooth::Smoother;
+use flextrack_shared::math::{GRAVITY, Rotation, angle_between, yaw_rotation};
+use flextrack_shared::payload::NodeAddr;
 use flextrack_sim::performer::{Execution, LEFT, Performer, RIGHT, WorldPose};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -137,20 +137,24 @@ fn run(
     rate: f64,
     errors: &HeadingErrors,
     (correct, smooth): (bool, bool),
-) -> RunOut {
+) -> anyhow::Result<RunOut> {
     let dt = 1.0 / rate;
     let h = 0.005;
-    let mut root = RootEstimator::new(&p.body);
-    let mut corrector = DriftCorrector::new(DriftConfig::default());
-    let live = [true; SEGMENT_COUNT];
+    let mut estimator = SkeletonEstimator::new(
+        EstimatorConfig {
+            smoothing: smooth,
+            drift_correction: correct,
+        },
+        &p.body,
+    );
+    estimator.set_calibration(&p.body);
     let standing = p.body.offset(Segment::Pelvis).z;
     let first = p.sample(0.0);
-    root.reset_on_floor(first.pelvis_position.x, first.pelvis_position.y, 0.0);
+    estimator.place(first.pelvis_position.x, first.pelvis_position.y, 0.0);
     let mut out = RunOut::default();
     let marks = [1.0, 5.0, 10.0, 30.0, 60.0];
     let mut window: Vec<f64> = Vec::new();
     let mut per_segment = [0.0; SEGMENT_COUNT];
-    let mut smoother = smooth.then(Smoother::default);
     let mut next_mark = 0;
     let mut prev: Option<WorldPose> = None;
     let mut rng = ChaCha8Rng::seed_from_u64(0x0015E);
@@ -172,33 +176,32 @@ fn run(
             let a = (pos(&after, k) - 2.0 * pos(&truth, k) + pos(&before, k)) / (h * h);
             Some(a + Vector3::new(0.0, 0.0, GRAVITY))
         };
-        let f = SpecificForce {
-            pelvis: force(0),
-            left_foot: force(1),
-            right_foot: force(2),
-        };
-        let mut measured = [Rotation::identity(); SEGMENT_COUNT];
-        let mut rates = [0.0; SEGMENT_COUNT];
-        for i in 0..SEGMENT_COUNT {
-            measured[i] = errors.measure(i, t, &truth.world_from_segment[i], &mut rng);
-            rates[i] = prev.as_ref().map_or(0.0, |q| {
-                angle_between(&q.world_from_segment[i], &truth.world_from_segment[i]) / dt
+        let mut inputs: FrameInputs = [None; SEGMENT_COUNT];
+        for seg in Segment::ALL {
+            let i = seg.index();
+            inputs[i] = Some(SegmentInput {
+                world_from_segment: errors.measure(i, t, &truth.world_from_segment[i], &mut rng),
+                source: NodeAddr::UNSET,
+                age_us: 0,
+                rate_rad_s: prev.as_ref().map_or(0.0, |q| {
+                    angle_between(&q.world_from_segment[i], &truth.world_from_segment[i]) / dt
+                }),
+                force_world: match seg {
+                    Segment::Pelvis => force(0),
+                    Segment::LeftFoot => force(1),
+                    Segment::RightFoot => force(2),
+                    _ => None,
+                },
             });
         }
-        if let Some(sm) = smoother.as_mut() {
-            for (i, m) in measured.iter_mut().enumerate() {
-                *m = sm.filter(i, t, *m);
-            }
-        }
-        if correct {
-            corrector.update(t, &measured, &live, &rates);
-            corrector.apply(&mut measured, &live);
-            if corrector.at_rest() {
-                rests += 1;
-            }
+        let estimate = estimator.update(t, &inputs);
+        if estimate.at_rest {
+            rests += 1;
         }
         frames += 1;
-        let est = root.update(t, &measured, &live, &f);
+        let Some(est) = estimate.root.as_ref() else {
+            anyhow::bail!("the estimator pinned the root although every leg node is live");
+        };
 
         // Orientation error, in the 10 s before each mark.
         if next_mark < marks.len() && marks[next_mark] * 60.0 <= duration + 1e-9 {
@@ -264,7 +267,7 @@ fn run(
         t += dt;
     }
     out.rest_share = rests as f64 / frames.max(1) as f64;
-    out
+    Ok(out)
 }
 
 /// `verbose`: also print each run's mean error per segment at the end; `smooth`: the
@@ -336,11 +339,11 @@ pub fn motion(
         let walk_len = walk.duration().unwrap_or(walk_m);
         walker.push(0.0, walk, 0.0, 0.0);
         for correct in [false, true] {
-            let s = run(&session, duration, rate, &errors, (correct, smooth));
+            let s = run(&session, duration, rate, &errors, (correct, smooth))?;
             if correct {
                 rest_share = rest_share.max(s.rest_share);
             }
-            let w = run(&walker, walk_len, rate, &errors, (correct, smooth));
+            let w = run(&walker, walk_len, rate, &errors, (correct, smooth))?;
             let mut skate = s.skate_cm.clone();
             skate.extend(&w.skate_cm);
             skate.sort_by(f64::total_cmp);

@@ -23,8 +23,8 @@
 //! its usual intervals) starts it afresh too: blended with the pose from before the silence it
 //! would show motion long past as current, with a fresh sample's age.
 
-use crate::body::SEGMENT_COUNT;
-use crate::math::{Rotation, angle_between};
+use flextrack_shared::body::SEGMENT_COUNT;
+use flextrack_shared::math::{Rotation, angle_between};
 use std::f64::consts::TAU;
 
 /// The filter's settings.
@@ -74,7 +74,7 @@ struct State {
     interval: f64,
 }
 
-/// One filter per segment (index [`crate::body::Segment::index`]).
+/// One filter per segment (index [`flextrack_shared::body::Segment::index`]).
 #[derive(Debug, Clone)]
 pub struct Smoother {
     cfg: SmoothConfig,
@@ -204,7 +204,7 @@ impl Smoother {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pose::rot_x;
+    use flextrack_shared::pose::rot_x;
 
     #[test]
     fn still_noise_is_smoothed_and_a_swing_is_followed() {

@@ -4,10 +4,10 @@
 //! magnetic disturbance indoors adds steps or ramps of 10-40 deg on a few nodes for tens of
 //! seconds. Tilt is held by gravity; heading is not. What ties the headings together is the body:
 //! when the subject stands still in a neutral posture (T-pose, arms hanging, relaxed standing),
-//! every segment's forward axis (`y`, see [`crate::body`]) points the way the subject faces. A
+//! every segment's forward axis (`y`, see [`flextrack_shared::body`]) points the way the subject faces. A
 //! rotation about the forward axis (an arm hanging down instead of out) leaves that axis where
 //! it is, so one heading definition serves every neutral posture: the horizontal direction of the
-//! segment's `y` axis ([`crate::math::heading_of`]).
+//! segment's `y` axis ([`flextrack_shared::math::heading_of`]).
 //!
 //! [`DriftCorrector::update`], once per skeleton frame:
 //!
@@ -53,9 +53,9 @@
 //! allocate, lock or do I/O, and never panics. Non-live segments, non-finite rotations, rates or
 //! times are ignored (a non-live segment keeps its correction for when its node comes back).
 
-use crate::body::{SEGMENT_COUNT, Segment};
-use crate::math::{Rotation, yaw_rotation};
-use std::f64::consts::{PI, TAU};
+use flextrack_shared::body::{SEGMENT_COUNT, Segment};
+use flextrack_shared::math::{Rotation, wrap_pi, yaw_rotation};
+use std::f64::consts::PI;
 
 /// The corrector's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -166,7 +166,7 @@ fn is_extremity(s: Segment) -> bool {
 }
 
 fn wrap(a: f64) -> f64 {
-    let w = (a + PI).rem_euclid(TAU) - PI;
+    let w = wrap_pi(a);
     if w.is_finite() { w } else { 0.0 }
 }
 
@@ -617,7 +617,7 @@ pub fn rate_between(earlier: &Rotation, later: &Rotation, dt_s: f64) -> f64 {
     if !(dt_s.is_finite() && dt_s > 0.0) {
         return f64::NAN;
     }
-    crate::math::angle_between(earlier, later) / dt_s
+    flextrack_shared::math::angle_between(earlier, later) / dt_s
 }
 
 /// The robust heading of the body from the corrected headings (NaN: no vote), radians.
@@ -712,8 +712,9 @@ fn consensus_of(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::heading_of;
-    use crate::pose::{arms_down, rot_x, rot_y, rot_z};
+    use flextrack_shared::math::heading_of;
+    use flextrack_shared::pose::{arms_down, rot_x, rot_y, rot_z};
+    use std::f64::consts::TAU;
 
     const N: usize = SEGMENT_COUNT;
 

@@ -7,8 +7,8 @@
 //! directly. BVH files are conventionally Y-up; [`BvhAxes`] works out where the character faces
 //! from its rest pose.
 
-use crate::body::{SEGMENT_COUNT, Segment};
-use crate::math::Rotation;
+use flextrack_shared::body::{SEGMENT_COUNT, Segment};
+use flextrack_shared::math::Rotation;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use std::fmt::Write as _;
 
@@ -1263,7 +1263,11 @@ pub const SKELETON_ROTATION_ORDER: [Channel; 3] =
 
 impl SkeletonBvh {
     /// The hierarchy for `body`, with no frames yet.
-    pub fn new(body: &crate::body::BodyModel, units: Units, frame_time: f64) -> SkeletonBvh {
+    pub fn new(
+        body: &flextrack_shared::body::BodyModel,
+        units: Units,
+        frame_time: f64,
+    ) -> SkeletonBvh {
         let axes = BvhAxes::y_up_facing_z();
         let to_file = |v: Vector3<f64>| axes.body_from_file.inverse() * v * units.per_metre();
         let mut joints = Vec::with_capacity(SEGMENT_COUNT);
@@ -1752,7 +1756,7 @@ Frame Time: 0.033333
 
     #[test]
     fn skeleton_bvh_reads_back_the_pose() {
-        use crate::body::{BodyModel, tpose_orientations};
+        use flextrack_shared::body::{BodyModel, tpose_orientations};
         use nalgebra::Point3;
         let body = BodyModel::from_height(1.8);
         let mut w = SkeletonBvh::new(&body, Units::Centimetres, 1.0 / 60.0);
@@ -2156,7 +2160,7 @@ Frame Time: 0.033333
         );
 
         let ours = SkeletonBvh::new(
-            &crate::body::BodyModel::from_height(1.7),
+            &flextrack_shared::body::BodyModel::from_height(1.7),
             Units::Centimetres,
             0.01,
         )

@@ -78,12 +78,11 @@
 //! Called once per skeleton frame by the query loop: no allocation after construction, no
 //! locking, no I/O. ENU world frame (z up), metres, seconds.
 
-use crate::body::{BodyModel, SEGMENT_COUNT, Segment, SkeletonPose};
-use crate::math::Rotation;
+use flextrack_shared::body::{BodyModel, SEGMENT_COUNT, Segment, SegmentPositions};
+use flextrack_shared::math::Rotation;
 use nalgebra::{Matrix3, Point3, Vector3};
 
-/// Standard gravity (m/s²): the JY901's acceleration unit and the gravity of a flight.
-pub const GRAVITY: f64 = 9.80665;
+use flextrack_shared::math::GRAVITY;
 
 /// The feet in the order of every per-foot array of this module: left, right.
 pub const FEET: [Segment; 2] = [Segment::LeftFoot, Segment::RightFoot];
@@ -365,7 +364,7 @@ pub struct RootOutput {
     /// pinned foot are turned to keep it where it stands (module documentation).
     pub world_from_segment: [Rotation; SEGMENT_COUNT],
     /// Forward kinematics from `pelvis_position` and `world_from_segment`.
-    pub pose: SkeletonPose,
+    pub pose: SegmentPositions,
 }
 
 /// A foot's sole points relative to the pelvis origin, world axes.
@@ -1571,8 +1570,8 @@ fn finite_vector(v: Vector3<f64>) -> Vector3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::body::Segment::*;
-    use crate::math::angle_between;
+    use flextrack_shared::body::Segment::*;
+    use flextrack_shared::math::angle_between;
     use std::f64::consts::TAU;
 
     const LIVE: [bool; SEGMENT_COUNT] = [true; SEGMENT_COUNT];
@@ -2612,7 +2611,7 @@ mod tests {
     fn reset_and_a_new_body_model() {
         let body = BodyModel::from_height(1.7);
         let mut est = RootEstimator::new(&body);
-        let w = crate::body::tpose_orientations(0.4);
+        let w = flextrack_shared::body::tpose_orientations(0.4);
         let out = est.update(0.0, &w, &LIVE, &SpecificForce::NONE);
         assert!((out.pelvis_position - body.standing_pelvis_position()).norm() < 1e-9);
         assert!(out.floor_z.abs() < 1e-12);
