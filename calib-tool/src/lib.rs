@@ -6,7 +6,11 @@
 //! - [`features`]: captures, transform quaternions, turn compensation.
 //! - [`model`]: the gestures' classes and the model's dividing lines.
 //! - [`classify`]: scores, assignment, trust, strapping.
-//! - [`live`]: the guided procedure against a running service.
+//! - [`walk`]: binding from a walk (the walk's features, the walk model, the binding and the
+//!   gestures that settle what the walk could not).
+//! - [`session`]: what every live procedure shares: the service check, the prompts, the
+//!   window of recent samples (one REPEAT rule).
+//! - [`live`]: the guided procedure against a running service (poses, or a walk).
 //! - [`reset`]: the one-second re-alignment (strapping and heading) from a held T- or I-pose,
 //!   bindings kept.
 //!
@@ -17,5 +21,6 @@ pub mod classify;
 pub mod features;
 pub mod live;
 pub mod model;
-pub mod motion;
 pub mod reset;
+pub mod session;
+pub mod walk;

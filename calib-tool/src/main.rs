@@ -249,7 +249,7 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                     missing.join(", ")
                 );
                 Some(flextrack_calib::live::MotionRun {
-                    model: flextrack_calib::motion::MotionModel::load(motion_model.as_deref())?,
+                    model: flextrack_calib::walk::MotionModel::load(motion_model.as_deref())?,
                     walk,
                 })
             } else {

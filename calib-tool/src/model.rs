@@ -292,20 +292,9 @@ impl Model {
     }
 }
 
-impl crate::motion::MotionModel {
-    /// The motion model in `path`, or the shipped one.
-    pub fn load(path: Option<&std::path::Path>) -> Result<crate::motion::MotionModel, ModelError> {
-        load_json(
-            path,
-            crate::motion::DEFAULT_MOTION_MODEL_JSON,
-            "(built-in motion model)",
-        )
-    }
-}
-
 /// A model file read from `path` (size-limited, refused with its path when it does not
 /// parse), or `builtin` (named `builtin_name` in errors) when there is no path.
-fn load_json<T: serde::de::DeserializeOwned>(
+pub fn load_json<T: serde::de::DeserializeOwned>(
     path: Option<&std::path::Path>,
     builtin: &str,
     builtin_name: &str,

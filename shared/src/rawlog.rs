@@ -52,37 +52,13 @@ pub const MAX_RECORD: usize = 1 << 20;
 pub const SAMPLE_V1_BYTES: usize = 88;
 const SAMPLE_BYTES: usize = std::mem::size_of::<NodeSample>();
 
-/// CRC-32 as in IEEE 802.3, zlib and PNG (reflected polynomial 0xEDB88320): a 1 KiB table made
-/// at compile time.
-const CRC_TABLE: [u32; 256] = {
-    let mut table = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-            k += 1;
-        }
-        table[i] = c;
-        i += 1;
-    }
-    table
-};
-
-/// The CRC-32 of the concatenation of `parts`.
+/// The CRC-32 (IEEE 802.3, the zlib one) of the concatenation of `parts`.
 pub fn crc32(parts: &[&[u8]]) -> u32 {
-    let mut c = !0u32;
+    let mut h = crc32fast::Hasher::new();
     for part in parts {
-        for &b in *part {
-            c = CRC_TABLE[((c ^ u32::from(b)) & 0xFF) as usize] ^ (c >> 8);
-        }
+        h.update(part);
     }
-    !c
+    h.finalize()
 }
 
 /// One record of a raw log.

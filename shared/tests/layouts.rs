@@ -275,9 +275,16 @@ fn listing() -> String {
     s
 }
 
-/// Doc comments of every `pub` field of every struct in `payload.rs`: (struct, field) -> text.
+/// Doc comments of every `pub` field of every struct in `payload/`: (struct, field) -> text.
 fn field_docs() -> std::collections::HashMap<(String, String), String> {
-    let src = include_str!("../src/payload.rs");
+    let src = concat!(
+        include_str!("../src/payload/mod.rs"),
+        include_str!("../src/payload/samples.rs"),
+        include_str!("../src/payload/skeleton.rs"),
+        include_str!("../src/payload/nodes.rs"),
+        include_str!("../src/payload/calibration.rs"),
+        include_str!("../src/payload/rig.rs"),
+    );
     let mut docs = std::collections::HashMap::new();
     let mut current = String::new();
     let mut pending: Vec<String> = Vec::new();

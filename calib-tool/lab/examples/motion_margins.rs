@@ -11,8 +11,9 @@
 //! exceedance probabilities.
 mod common;
 
-use flextrack_calib::motion::{MotionModel, analyse, tail_margin};
-use flextrack_calib_lab::motion::training_walk;
+use flextrack_calib::walk::analyse;
+use flextrack_calib_lab::walk_train::{cross_validation, fit_walk_model, tail_margin};
+use flextrack_calib_lab::walks::training_walk;
 use flextrack_shared::body::{SEGMENT_COUNT, Segment};
 
 fn main() -> anyhow::Result<()> {
@@ -28,8 +29,8 @@ fn main() -> anyhow::Result<()> {
             s.truth.iter().map(|t| t.0).collect::<Vec<_>>(),
         ));
     }
-    let cv = MotionModel::cross_validation(&walks, 1, 3.0);
-    let model = MotionModel::fit(&walks, 1, 3.0);
+    let cv = cross_validation(&walks, 1, 3.0);
+    let model = fit_walk_model(&walks, 1, 3.0);
     let mut held: Vec<Vec<f64>> = vec![Vec::new(); SEGMENT_COUNT * SEGMENT_COUNT];
     for k in 0..eval_n {
         let s = common::held_out_walk(eval_seed, k)?;

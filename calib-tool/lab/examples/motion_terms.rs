@@ -7,7 +7,7 @@
 //! `NOISE2=1`: sensor noise and drift doubled, as in `motion_unsure`.
 mod common;
 
-use flextrack_calib::motion::{Dist, MotionModel, PAIR, UNARY, analyse, bind, pair_weight};
+use flextrack_calib::walk::{Dist, MotionModel, PAIR, UNARY, analyse, bind, pair_weight};
 use flextrack_shared::body::Segment;
 
 fn term(d: &Dist, x: &[f64], f: usize) -> f64 {

@@ -12,7 +12,7 @@
 //! `NOISE2=1`: sensor noise and drift doubled. `ONLY=K`: session K alone, every node printed.
 mod common;
 
-use flextrack_calib::motion::{MotionModel, analyse, bind, lateral_offset, lateral_sign};
+use flextrack_calib::walk::{MotionModel, analyse, bind, lateral_offset, lateral_sign};
 use flextrack_shared::body::Segment;
 use std::collections::BTreeMap;
 

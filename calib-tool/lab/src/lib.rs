@@ -9,10 +9,11 @@
 //! - [`evaluate`]: bound / repeat / wrong over held-out seeds (never overlapping training).
 
 pub mod evaluate;
-pub mod motion;
 pub mod report;
 pub mod session;
 pub mod train;
+pub mod walk_train;
+pub mod walks;
 
 /// Why a lab run failed.
 #[derive(Debug, thiserror::Error)]

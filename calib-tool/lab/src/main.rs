@@ -129,7 +129,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
         } => {
             anyhow::ensure!(sessions >= 20, "--sessions {sessions}: at least 20");
-            let model = flextrack_calib_lab::motion::train_motion(
+            let model = flextrack_calib_lab::walks::train_motion(
                 seed,
                 sessions,
                 sure_margin,
@@ -152,7 +152,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             motion_model,
         } => {
             let pose = Model::load(model.as_deref())?;
-            let motion = flextrack_calib::motion::MotionModel::load(motion_model.as_deref())?;
+            let motion = flextrack_calib::walk::MotionModel::load(motion_model.as_deref())?;
             flextrack_calib_lab::report::evaluate_motion_table(
                 &motion,
                 &pose,

@@ -1,10 +1,10 @@
 //! The motion method's evaluation table: virtual walks under several conditions, then every
 //! BVH clip of a folder played through the performer.
 
-use crate::motion::{MotionTally, WalkConditions, evaluate_motion};
+use crate::walks::{MotionTally, WalkConditions, evaluate_motion};
 use flextrack_bvh::Bvh;
 use flextrack_calib::model::Model;
-use flextrack_calib::motion::MotionModel;
+use flextrack_calib::walk::MotionModel;
 use flextrack_shared::body::Segment;
 use std::io::Write as _;
 use std::path::Path;

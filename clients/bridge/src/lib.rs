@@ -28,7 +28,7 @@ pub use export::{ExportConfig, ExportSummary, export};
 pub use import::{ImportConfig, ImportSummary, import};
 
 use bytemuck::{Pod, Zeroable};
-use flextrack_ipc::IpcError;
+use flextrack_ipc::{IpcError, versioned_name as type_name};
 use flextrack_shared::payload::{
     CalibrationPrompt, CalibrationRequest, CalibrationResponse, MAX_NODES, NodeCommand,
     NodeCommandResponse, NodeSample, NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent,
@@ -148,14 +148,6 @@ impl Query {
             Query::Calibration => type_name::<CalibrationResponse>(),
             Query::NodeControl => type_name::<NodeCommandResponse>(),
         }
-    }
-}
-
-pub(crate) fn type_name<T: iceoryx2::prelude::ZeroCopySend>() -> &'static str {
-    // SAFETY-free: `type_name` is an unsafe fn only because iceoryx2 trusts its result.
-    #[allow(unsafe_code)]
-    unsafe {
-        <T as iceoryx2::prelude::ZeroCopySend>::type_name()
     }
 }
 

@@ -44,13 +44,16 @@ fn segments_without_a_node_follow_their_parent_and_no_leg_pins_the_root() {
     let pelvis = out.positions.origins[Segment::Pelvis.index()];
     assert!((pelvis.coords - body().offset(Segment::Pelvis)).norm() < 1e-9);
     let mut f = SkeletonFrame::default();
-    out.write(&mut f, &FrameMeta {
-        frame_no: 7,
-        time_ns: 1,
-        calibration_id: 3,
-        body_height_m: 1.75,
-        heading_deg: 0.0,
-    });
+    out.write(
+        &mut f,
+        &FrameMeta {
+            frame_no: 7,
+            time_ns: 1,
+            calibration_id: 3,
+            body_height_m: 1.75,
+            heading_deg: 0.0,
+        },
+    );
     assert_eq!(f.root_phase, root_phase::PINNED);
     assert_eq!((f.frame, f.calibration_id), (7, 3));
     assert_eq!(f.segments[Segment::Pelvis.index()].valid, 1);
@@ -74,13 +77,16 @@ fn a_stale_sample_is_marked_and_its_acceleration_tells_no_flight() {
             let out = e.update(k as f64 * 0.01, &inputs);
             phase = out.root.as_ref().map_or(Phase::Standing, |r| r.phase);
             let mut f = SkeletonFrame::default();
-            out.write(&mut f, &FrameMeta {
-                frame_no: k,
-                time_ns: 0,
-                calibration_id: 1,
-                body_height_m: 1.75,
-                heading_deg: 0.0,
-            });
+            out.write(
+                &mut f,
+                &FrameMeta {
+                    frame_no: k,
+                    time_ns: 0,
+                    calibration_id: 1,
+                    body_height_m: 1.75,
+                    heading_deg: 0.0,
+                },
+            );
             assert_eq!(f.segments[0].stale, u8::from(age > STALE_AFTER_US));
         }
         assert_eq!(phase == Phase::Flight, flies, "age {age} µs: {phase:?}");

@@ -93,8 +93,9 @@ impl IpcErrorKind {
 }
 
 /// The payload's iceoryx2 type name with its version (`flextrack.NodeSamples.v2`): what a
-/// program built against another layout differs in.
-fn versioned_name<T: ZeroCopySend>() -> &'static str {
+/// program built against another layout differs in. The one place outside the payloads that
+/// reads it (the bridge names its Zenoh encodings by it too).
+pub fn versioned_name<T: ZeroCopySend>() -> &'static str {
     // SAFETY: `type_name` is unsafe only because iceoryx2 trusts the name a type declares; it
     // has no precondition for reading it.
     #[allow(unsafe_code)]

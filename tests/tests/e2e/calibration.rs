@@ -73,7 +73,7 @@ fn end_to_end(name: &str, from_motion: bool) {
         wait_nodes: Duration::from_secs(10),
         max_attempts: 3,
         from_motion: from_motion.then(|| flextrack_calib::live::MotionRun {
-            model: flextrack_calib::motion::MotionModel::default_model().unwrap(),
+            model: flextrack_calib::walk::MotionModel::default_model().unwrap(),
             walk: Duration::from_secs(12),
         }),
     };

@@ -6,7 +6,7 @@
 use crate::LabError;
 use flextrack_bvh::Bvh;
 use flextrack_calib::features::{Capture, max_deviation_deg, mean_rotation};
-use flextrack_calib::motion::Recording;
+use flextrack_calib::walk::Recording;
 use flextrack_shared::body::Segment;
 use flextrack_shared::math::GRAVITY;
 use flextrack_shared::math::{Rotation, yaw_rotation};
@@ -350,22 +350,18 @@ pub fn train_motion(
     sessions: usize,
     sure_margin: f64,
     mut progress: impl FnMut(usize),
-) -> Result<flextrack_calib::motion::MotionModel, LabError> {
+) -> Result<flextrack_calib::walk::MotionModel, LabError> {
     let mut walks = Vec::with_capacity(sessions);
     for k in 0..sessions {
         let (_, s) = training_walk(seed, k)?;
-        let a = flextrack_calib::motion::analyse(&s.recording).map_err(|e| LabError::Svm {
+        let a = flextrack_calib::walk::analyse(&s.recording).map_err(|e| LabError::Svm {
             what: format!("training walk {k}"),
             detail: e.to_string(),
         })?;
         walks.push((a, s.truth.iter().map(|t| t.0).collect()));
         progress(k + 1);
     }
-    Ok(flextrack_calib::motion::MotionModel::fit(
-        &walks,
-        seed,
-        sure_margin,
-    ))
+    Ok(crate::walk_train::fit_walk_model(&walks, seed, sure_margin))
 }
 
 /// Bound / unsure / wrong over held-out virtual walks.
@@ -402,7 +398,7 @@ pub struct MotionTally {
 /// Runs the motion method on `sessions` held-out walks.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_motion(
-    model: &flextrack_calib::motion::MotionModel,
+    model: &flextrack_calib::walk::MotionModel,
     pose_model: &flextrack_calib::model::Model,
     name: &str,
     cond: &WalkConditions,
@@ -411,7 +407,7 @@ pub fn evaluate_motion(
     segments: &[Segment],
     mut progress: impl FnMut(usize),
 ) -> Result<MotionTally, LabError> {
-    use flextrack_calib::motion::{Settled, analyse, bind, gestures_to_settle, settle};
+    use flextrack_calib::walk::{Settled, analyse, bind, gestures_to_settle, settle};
     let mut t = MotionTally {
         condition: name.to_owned(),
         sessions,
@@ -507,7 +503,7 @@ pub fn evaluate_motion(
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
-    use flextrack_calib::motion::{MotionError, MotionModel, Problem, analyse, bind, problems};
+    use flextrack_calib::walk::{MotionError, MotionModel, Problem, analyse, bind, problems};
 
     fn walk(seed: u64) -> WalkSession {
         simulate_walk(seed, &Segment::ALL, &WalkConditions::default()).unwrap()
@@ -556,7 +552,7 @@ mod tests {
 
     #[test]
     fn the_shoulders_sides_come_from_where_they_sit() {
-        use flextrack_calib::motion::{lateral_offset, lateral_sign};
+        use flextrack_calib::walk::{lateral_offset, lateral_sign};
         let s = walk(crate::train::evaluation_seed(9_003, 0));
         let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
         let node = |seg: Segment| truth.iter().position(|x| *x == seg).unwrap();

@@ -1,0 +1,236 @@
+//! The pose procedure: capturing a held pose (stillness, not a timer), and the calibration
+//! written and sent from the captures.
+
+use super::*;
+use crate::classify::NodeResult;
+use crate::features::Capture;
+use crate::session::Prompter;
+use flextrack_app::{unix_ns, write_atomic};
+use flextrack_ipc::{Ipc, Subscribing};
+use flextrack_shared::calibration::{Calibration, CalibrationError, NodeBinding};
+use flextrack_shared::math::Rotation;
+use flextrack_shared::payload::{NodeAddr, NodeSamples, prompt_state};
+use flextrack_shared::pose::Gesture;
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Prompts for `g` and captures it: waits until the subject has moved and then every node has
+/// been still for the hold time.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn capture_pose(
+    cfg: &RunConfig,
+    samples: &Subscribing<NodeSamples>,
+    stop: &AtomicBool,
+    g: Gesture,
+    step: u16,
+    attempt: u8,
+    stream: &mut Stream,
+    prompter: &mut Prompter,
+) -> Result<Capture, LiveError> {
+    let mut err = std::io::stderr();
+    let _ = writeln!(
+        err,
+        "\n[{}/{}] {}{}\n{}",
+        step + 1,
+        prompter.steps(),
+        g.instruction(),
+        if attempt > 1 { " (again)" } else { "" },
+        drawing(g),
+    );
+    prompter.send(g.id(), prompt_state::WAITING, step, attempt, 0.0, true);
+    let t0 = Instant::now();
+    let mut at_prompt: Option<Vec<Rotation>> = None;
+    let mut moved = false;
+    let mut still_since: Option<Instant> = None;
+    let mut last_draw = Instant::now();
+    let mut hinted = false;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return Err(LiveError::Interrupted);
+        }
+        let mut batches = Vec::new();
+        samples.receive_all(Duration::from_millis(20), &mut batches)?;
+        let now = Instant::now();
+        for b in &batches {
+            stream.push(b, now);
+        }
+        let Some(latest) = stream.latest() else {
+            continue;
+        };
+        let reference = at_prompt.get_or_insert_with(|| latest.clone());
+        if !moved {
+            let max_move = latest
+                .iter()
+                .zip(reference.iter())
+                .map(|(a, b)| a.angle_to(b).to_degrees())
+                .fold(0.0, f64::max);
+            moved = max_move > cfg.moved_deg;
+        }
+        // A capture needs a movement after the prompt: a subject still in the previous
+        // pose (reaction time) must not be taken for the new one.
+        let may_capture = moved;
+        if !moved && !hinted && t0.elapsed() > Duration::from_secs(8) {
+            let _ = writeln!(
+                err,
+                "  (waiting for you to move into the pose; if you are already in it, relax and take it again)"
+            );
+            hinted = true;
+        }
+        let window = stream.window(Duration::from_millis(120), now);
+        let still_now = window.as_ref().is_some_and(|(_, d)| *d < cfg.still_deg);
+        if may_capture && still_now {
+            let since = *still_since.get_or_insert(now);
+            let held = now.duration_since(since) + Duration::from_millis(120);
+            let progress = held.as_secs_f64() / cfg.hold.as_secs_f64();
+            prompter.send(
+                g.id(),
+                prompt_state::HOLDING,
+                step,
+                attempt,
+                progress.min(1.0),
+                false,
+            );
+            if held >= cfg.hold
+                && let Some((means, dev)) = stream.window(cfg.hold, now)
+                && dev < cfg.still_deg
+            {
+                let _ = writeln!(
+                    err,
+                    "\r  hold {} captured {:.1} s after the prompt ({:.1} deg max deviation)",
+                    bar(1.0),
+                    t0.elapsed().as_secs_f64(),
+                    dev
+                );
+                prompter.send(g.id(), prompt_state::CAPTURED, step, attempt, 1.0, false);
+                return Ok(Capture {
+                    pose: g,
+                    world_from_sensor: means,
+                    max_deviation_deg: dev,
+                });
+            }
+            if last_draw.elapsed() > Duration::from_millis(100) {
+                let _ = write!(err, "\r  hold {}", bar(progress));
+                let _ = err.flush();
+                last_draw = Instant::now();
+            }
+        } else {
+            still_since = None;
+        }
+        if t0.elapsed() > cfg.pose_timeout {
+            return Err(LiveError::Procedure(format!(
+                "no still {} pose within {:?}",
+                g, cfg.pose_timeout
+            )));
+        }
+    }
+}
+
+/// The node addresses of node indices, for messages.
+pub(crate) fn named(nodes: &[NodeAddr], idx: &[usize]) -> String {
+    idx.iter()
+        .map(|&i| {
+            nodes
+                .get(i)
+                .map_or_else(|| format!("#{i}"), |n| n.to_string())
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Writes the calibration, sends it to the service and tells the performer it is over.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn finish(
+    cfg: &RunConfig,
+    ipc: &Ipc,
+    nodes: &[NodeAddr],
+    results: &[NodeResult],
+    heading: f64,
+    started: Instant,
+    repeats: usize,
+    prompter: &mut Prompter,
+    model_id: &str,
+) -> Result<RunResult, LiveError> {
+    let mut err = std::io::stderr();
+    // 4. Write and send.
+    let calibration = to_calibration(nodes, results, cfg, heading, model_id)?;
+    write_atomic(&cfg.out, calibration.to_json().as_bytes()).map_err(|source| {
+        LiveError::Write {
+            path: cfg.out.clone(),
+            source,
+        }
+    })?;
+    let _ = writeln!(
+        err,
+        "flextrack-calib: calibration written to {}",
+        cfg.out.display()
+    );
+    for r in results {
+        let _ = writeln!(
+            err,
+            "  {:<18} {:<14} margin {:.3}",
+            nodes[r.node].to_string(),
+            r.segment.name(),
+            r.margin
+        );
+    }
+    let (mut accepted, mut answer) = (None, None);
+    if cfg.send {
+        match ipc.send_calibration(&calibration.to_request(), Duration::from_secs(3))? {
+            Some(r) => {
+                accepted = Some(r.accepted == 1);
+                answer = Some(r.reason());
+                let _ = writeln!(
+                    err,
+                    "flextrack-calib: service {}: {}",
+                    if r.accepted == 1 {
+                        "accepted"
+                    } else {
+                        "REJECTED"
+                    },
+                    r.reason()
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    err,
+                    "flextrack-calib: no service answered; load the file with flextrack-service --calibration {}",
+                    cfg.out.display()
+                );
+            }
+        }
+    }
+    let wall_time = started.elapsed();
+    let steps = prompter.steps();
+    prompter.send(Gesture::TPose.id(), prompt_state::DONE, steps, 1, 1.0, true);
+    Ok(RunResult {
+        calibration,
+        wall_time,
+        accepted,
+        service_answer: answer,
+        repeats,
+    })
+}
+
+fn to_calibration(
+    nodes: &[NodeAddr],
+    results: &[NodeResult],
+    cfg: &RunConfig,
+    heading: f64,
+    model_id: &str,
+) -> Result<Calibration, CalibrationError> {
+    Calibration::new(
+        unix_ns() / 1_000_000,
+        cfg.body_height_m,
+        heading.to_degrees(),
+        model_id.to_owned(),
+        results
+            .iter()
+            .map(|r| NodeBinding {
+                node: nodes[r.node],
+                segment: r.segment,
+                segment_from_sensor: r.segment_from_sensor,
+            })
+            .collect(),
+    )
+}

@@ -1,0 +1,137 @@
+//! The calibration request-response and the prompts the calibration tool publishes.
+
+use super::*;
+use bytemuck::{Pod, Zeroable};
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+
+/// One binding of a calibration request.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.Binding.v1")]
+pub struct Binding {
+    /// The node.
+    pub addr: NodeAddr,
+    /// `segment_from_sensor`, **w, x, y, z**.
+    pub segment_from_sensor_wxyz: [f32; 4],
+    /// [`Segment`] id.
+    pub segment: u8,
+    pub _pad: [u8; 3],
+}
+
+/// A calibration sent to the running service (request-response).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.CalibrationRequest.v1")]
+pub struct CalibrationRequest {
+    /// When the calibration was made (ms since the Unix epoch); the service answers with the id it got.
+    pub created_unix_ms: u64,
+    /// The subject's body height, metres (segment lengths scale with it).
+    pub body_height_m: f32,
+    /// Direction the subject faced in the T-pose, degrees counter-clockwise from north.
+    pub heading_deg: f32,
+    /// Bindings in use at the front of `bindings`.
+    pub count: u32,
+    /// Model id, UTF-8, zero padded.
+    pub model_id: [u8; 60],
+    /// One per node, `count` of them.
+    pub bindings: [Binding; MAX_NODES],
+}
+
+impl Default for CalibrationRequest {
+    fn default() -> CalibrationRequest {
+        CalibrationRequest::zeroed()
+    }
+}
+
+/// The service's answer to a [`CalibrationRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.CalibrationResponse.v1")]
+pub struct CalibrationResponse {
+    /// Id the calibration got when accepted, 0 when rejected.
+    pub calibration_id: u64,
+    /// 1 accepted, 0 rejected.
+    pub accepted: u32,
+    /// Reason of a rejection (or a note), UTF-8, zero padded.
+    pub reason: [u8; 244],
+}
+
+impl Default for CalibrationResponse {
+    fn default() -> CalibrationResponse {
+        CalibrationResponse::zeroed()
+    }
+}
+
+impl CalibrationResponse {
+    pub fn new(accepted: bool, calibration_id: u64, reason: &str) -> CalibrationResponse {
+        let mut r = CalibrationResponse {
+            calibration_id,
+            accepted: u32::from(accepted),
+            ..CalibrationResponse::default()
+        };
+        // Cut at a character boundary that fits.
+        let mut n = reason.len().min(r.reason.len());
+        while !reason.is_char_boundary(n) {
+            n -= 1;
+        }
+        r.reason[..n].copy_from_slice(&reason.as_bytes()[..n]);
+        r
+    }
+
+    pub fn reason(&self) -> String {
+        let end = self
+            .reason
+            .iter()
+            .position(|&c| c == 0)
+            .unwrap_or(self.reason.len());
+        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+    }
+}
+
+/// States of a [`CalibrationPrompt`].
+pub mod prompt_state {
+    /// The subject is asked to take the pose.
+    pub const WAITING: u8 = 1;
+    /// The subject holds still in the pose; `progress` grows to 1.
+    pub const HOLDING: u8 = 2;
+    /// The pose was captured.
+    pub const CAPTURED: u8 = 3;
+    /// The calibration is finished (accepted or written).
+    pub const DONE: u8 = 4;
+    /// The calibration gave up.
+    pub const FAILED: u8 = 5;
+}
+
+/// The [`CalibrationPrompt::pose`] of the walk that binding from motion records
+/// (`flextrack-calib run --from-motion`): walk about, arms swinging, with a few turns;
+/// `progress` is the share of the walk recorded so far.
+pub const WALK_PROMPT_POSE: u8 = 64;
+
+/// What the calibration tool is waiting for, published whenever it changes (so that a virtual
+/// performer, or a display, can follow).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[type_name("flextrack.CalibrationPrompt.v1")]
+pub struct CalibrationPrompt {
+    /// Increases with every prompt.
+    pub seq: u64,
+    /// When the prompt was published.
+    pub time_ns: u64,
+    /// Hold progress, 0..1.
+    pub progress: f32,
+    /// Pose index in the procedure and number of poses.
+    pub step: u16,
+    /// Number of poses in the procedure.
+    pub steps: u16,
+    /// Pose id ([`crate::pose::Gesture::id`]: 0 T-pose, 1 upper limbs, 2 left leg,
+    /// 3 right leg, 4 arms down, 5 bow, 6 left-leg-reach, 7 right-leg-bow;
+    /// [`WALK_PROMPT_POSE`] (64): walk about).
+    pub pose: u8,
+    /// [`prompt_state`].
+    pub state: u8,
+    /// 1 for the first time a pose is asked for, 2 and more for repeats.
+    pub attempt: u8,
+    pub _pad: u8,
+    pub _reserved: u32,
+}

@@ -1,0 +1,54 @@
+use super::*;
+
+#[test]
+fn type_names_are_versioned() {
+    // SAFETY-free: type_name is an unsafe fn only because iceoryx2 trusts its result.
+    #[allow(unsafe_code)]
+    let names = unsafe {
+        [
+            NodeSample::type_name(),
+            NodeSamples::type_name(),
+            SkeletonFrame::type_name(),
+        ]
+    };
+    assert_eq!(
+        names,
+        [
+            "flextrack.NodeSample.v2",
+            "flextrack.NodeSamples.v2",
+            "flextrack.SkeletonFrame.v4"
+        ]
+    );
+}
+
+#[test]
+fn batch_holds_at_least_32_nodes() {
+    let mut b = NodeSamples::default();
+    for i in 0..MAX_NODES {
+        assert!(
+            b.push(NodeSample {
+                slot: i as u16,
+                ..NodeSample::default()
+            })
+            .is_ok()
+        );
+    }
+    assert!(b.is_full());
+    assert!(b.push(NodeSample::default()).is_err());
+    assert_eq!(b.as_slice().len(), 32);
+}
+
+#[test]
+fn addresses_round_trip() {
+    let a: SocketAddrV4 = "127.0.1.3:9250".parse().expect("addr");
+    let n = NodeAddr::from(a);
+    assert_eq!(SocketAddrV4::from(n), a);
+    assert_eq!(n.to_string(), "127.0.1.3:9250");
+}
+
+#[test]
+fn topics_share_one_prefix() {
+    let t = Topics::new("test-42/");
+    assert_eq!(t.node_samples(), "test-42/nodes/samples");
+    assert!(t.skeleton().starts_with("test-42/"));
+}

@@ -1,0 +1,319 @@
+//! [`Emulator`]: the nodes' sockets and threads, the performer's plan, start and stop.
+
+use super::*;
+use clip::Clip;
+use flextrack_bvh::Bvh;
+use flextrack_shared::body::BodyModel;
+use flextrack_shared::math::quat_to_wxyz;
+use flextrack_shared::pose::Gesture;
+use node::{Mode, Node};
+use performer::{Activity, Performer, script_calibration};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::net::{SocketAddrV4, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// A running emulator.
+pub struct Emulator {
+    pub truth: Truth,
+    /// The shared medium, when the channel model is on.
+    pub medium: Option<Arc<channel::Medium>>,
+    pub performer: Arc<Performer>,
+    pub nodes: Vec<Arc<Node>>,
+    /// With `--uart-out`: each node's serial link, in node order.
+    pub uart_links: Vec<Arc<uart::Link>>,
+    pub epoch: Instant,
+    /// What follows a calibration in follow mode ([`SimConfig::after_calibration`]).
+    after_calibration: Motion,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Emulator {
+    /// Binds every node's socket and starts serving.
+    /// Refuses (`SimError::NotLoopback`) any node address or target outside 127.0.0.0/8.
+    pub fn start(cfg: &SimConfig) -> Result<Emulator, SimError> {
+        require_loopback(SocketAddrV4::new(cfg.base_addr, cfg.port).into())?;
+        if let Mode::AutoSend {
+            target: Some(t), ..
+        } = cfg.mode
+        {
+            require_loopback(t)?;
+        }
+        let seed = cfg.seed.unwrap_or_else(rand::random);
+        let (body, heading, specs) = draw_session(cfg, seed)?;
+        let truth = Truth {
+            seed,
+            body_height_m: body.height_m,
+            heading_deg: heading.to_degrees(),
+            nodes: specs
+                .iter()
+                .map(|s| TruthNode {
+                    number: s.number,
+                    address: s.addr.to_string(),
+                    segment: s.model.segment,
+                    strapping_wxyz: quat_to_wxyz(&s.model.segment_from_sensor),
+                    drift_deg_per_min: s.model.drift_rad_per_s.to_degrees() * 60.0,
+                    disturbance: s.model.disturbance,
+                })
+                .collect(),
+        };
+        let performer = Arc::new(Performer::new(
+            body.clone(),
+            heading,
+            cfg.execution,
+            ChaCha8Rng::seed_from_u64(seed ^ 0x005E_ED0F_BEEF),
+        ));
+        let plan = Plan::new(&cfg.motion, &body)?;
+        script_motion(&performer, &plan);
+        if let Some(path) = &cfg.truth {
+            let text = serde_json::to_string_pretty(&truth).unwrap_or_default();
+            flextrack_app::write_atomic(path, text.as_bytes())
+                .map_err(io(format!("writing truth file {}", path.display())))?;
+        }
+        let epoch = Instant::now();
+        let stop = Arc::new(AtomicBool::new(false));
+        let medium = cfg.channel.map(|p| Arc::new(channel::Medium::new(p, seed)));
+        let mut nodes = Vec::new();
+        let mut sockets = Vec::new();
+        for spec in specs {
+            // With --uart-out the host firmware owns the node's address.
+            let socket = match cfg.uart_out {
+                Some(_) => None,
+                None => Some(UdpSocket::bind(spec.addr).map_err(io(format!(
+                    "binding node {} to {} (is another emulator running?)",
+                    spec.number, spec.addr
+                )))?),
+            };
+            let rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(spec.number as u64 * 7919));
+            let mut node = Node::new(
+                spec,
+                performer.clone(),
+                epoch,
+                &cfg.frames,
+                cfg.sensor_rate,
+                cfg.baud,
+                rng,
+            );
+            node.channel = medium.clone();
+            nodes.push(Arc::new(node));
+            sockets.push(socket);
+        }
+        let uart_links = match &cfg.uart_out {
+            Some(dir) => nodes
+                .iter()
+                .map(|n| uart::Link::create(dir, n.spec.number).map(Arc::new))
+                .collect::<Result<Vec<_>, _>>()?,
+            None => Vec::new(),
+        };
+        let mut threads = Vec::new();
+        let mut links = uart_links.clone().into_iter();
+        for (node, socket) in nodes.iter().zip(sockets) {
+            let node = node.clone();
+            let stop = stop.clone();
+            let mode = cfg.mode;
+            let job: Box<dyn FnOnce() + Send> = match socket {
+                Some(socket) => Box::new(move || node.serve(&socket, mode, &stop)),
+                None => {
+                    let link = links
+                        .next()
+                        .ok_or_else(|| SimError::Config("internal: a UART link per node".into()))?;
+                    let garbage = cfg.uart_garbage;
+                    let rng = ChaCha8Rng::seed_from_u64(seed ^ (node.spec.number as u64) << 32);
+                    Box::new(move || link.serve(&node, garbage, rng, &stop))
+                }
+            };
+            let t = std::thread::Builder::new()
+                .name(format!("node-{}", nodes.len()))
+                .spawn(job)
+                .map_err(io("spawning a node thread"))?;
+            threads.push(t);
+        }
+        Ok(Emulator {
+            truth,
+            medium,
+            performer,
+            nodes,
+            uart_links,
+            epoch,
+            after_calibration: cfg.after_calibration.clone(),
+            stop,
+            threads,
+        })
+    }
+
+    /// Makes the performer follow the calibration tool's prompts on `topics` (in a thread that
+    /// ends with the emulator); when the calibration is done it does
+    /// [`SimConfig::after_calibration`] (a BVH file named there is read now).
+    pub fn follow_prompts(
+        &mut self,
+        topics: &flextrack_shared::payload::Topics,
+        reactions: follow::Reactions,
+    ) -> Result<(), SimError> {
+        let plan = Plan::new(&self.after_calibration, &self.performer.body)?;
+        let finale = move |p: &Performer, at: f64| schedule_after(p, &plan, at);
+        let (topics, performer, epoch, stop, seed) = (
+            topics.clone(),
+            self.performer.clone(),
+            self.epoch,
+            self.stop.clone(),
+            self.truth.seed,
+        );
+        // Open the subscription before returning, so that no prompt is missed.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let t = std::thread::Builder::new()
+            .name("follow-prompts".into())
+            .spawn(move || {
+                let r = follow::follow(
+                    &topics,
+                    performer,
+                    epoch,
+                    reactions,
+                    seed,
+                    &stop,
+                    Some(tx),
+                    &finale,
+                );
+                if let Err(e) = r {
+                    tracing::error!("following prompts: {e}");
+                }
+            })
+            .map_err(io("spawning the prompt follower"))?;
+        let _ = rx.recv_timeout(Duration::from_secs(5));
+        self.threads.push(t);
+        Ok(())
+    }
+
+    /// Seconds since the nodes started.
+    pub fn now(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+
+    /// Stops every node and waits for their threads.
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// A motion with its file read and checked: ready to go on a timeline (now or after a
+/// calibration).
+#[derive(Debug, Clone)]
+pub(crate) enum Plan {
+    Motion(Motion),
+    Clip(Arc<Clip>),
+}
+
+impl Plan {
+    pub(crate) fn new(motion: &Motion, body: &BodyModel) -> Result<Plan, SimError> {
+        let Motion::Bvh(path) = motion else {
+            return Ok(Plan::Motion(motion.clone()));
+        };
+        let text = flextrack_app::read_input_to_string(path, flextrack_app::limits::BVH).map_err(
+            |source| SimError::Input {
+                what: "BVH clip",
+                source,
+            },
+        )?;
+        let (bvh, note) = Bvh::parse_lenient(&text).map_err(|source| SimError::Bvh {
+            path: path.clone(),
+            source,
+        })?;
+        if let Some(note) = note {
+            tracing::warn!("{}: {note}", path.display());
+        }
+        let name = path
+            .file_name()
+            .map_or("clip".into(), |n| n.to_string_lossy().into_owned());
+        let clip = Clip::from_bvh(&bvh, &name, body).map_err(|source| SimError::Clip {
+            path: path.clone(),
+            source,
+        })?;
+        if !clip.unmapped.is_empty() {
+            let names: Vec<&str> = clip.unmapped.iter().map(|s| s.name()).collect();
+            tracing::warn!(
+                "{}: read as {}; no joint for {} of the 17 segments ({}): they follow their parents",
+                path.display(),
+                clip.naming,
+                names.len(),
+                names.join(", ")
+            );
+        }
+        if clip.in_place {
+            tracing::warn!(
+                "{}: has no root translation channels: it plays in place",
+                path.display()
+            );
+        }
+        Ok(Plan::Clip(Arc::new(clip)))
+    }
+
+    /// The one activity the plan plays, if it is one.
+    fn activity(&self, p: &Performer) -> Option<Activity> {
+        Some(match self {
+            Plan::Clip(c) => Activity::Clip(c.clone()),
+            Plan::Motion(m) => match m {
+                Motion::Hold(g) => p.hold(*g),
+                Motion::Idle => Activity::Idle,
+                Motion::Walk => Activity::Walk,
+                Motion::Wave => Activity::Wave,
+                Motion::Calibrate | Motion::Bvh(_) => return None,
+                Motion::Script(moves) => {
+                    let items = moves.iter().map(|m| m.activity(p)).collect();
+                    p.script(items, true).unwrap_or(Activity::Stand)
+                }
+                Motion::Session { minutes } => p.session_script(*minutes),
+            },
+        })
+    }
+}
+
+/// Puts the motion on the performer's timeline at the start: free motions after half a second
+/// of idling, clips and grounded motions from the first instant.
+pub(crate) fn script_motion(p: &Performer, plan: &Plan) {
+    match plan {
+        Plan::Motion(Motion::Idle) => {}
+        Plan::Motion(Motion::Calibrate) => {
+            script_calibration(p, &Gesture::FULL_BODY, 1.0);
+        }
+        Plan::Motion(Motion::Hold(_) | Motion::Walk | Motion::Wave) => {
+            if let Some(a) = plan.activity(p) {
+                p.push(0.5, a, 1.0, 0.0);
+            }
+        }
+        _ => {
+            if let Some(a) = plan.activity(p) {
+                p.push(0.0, a, 0.0, 0.0);
+            }
+        }
+    }
+}
+
+/// Puts the motion on the timeline at `at` seconds, blending in over a second.
+pub(crate) fn schedule_after(p: &Performer, plan: &Plan, at: f64) {
+    match plan {
+        Plan::Motion(Motion::Calibrate) => {
+            script_calibration(p, &Gesture::FULL_BODY, at);
+        }
+        _ => {
+            if let Some(a) = plan.activity(p) {
+                p.push(at, a, 1.0, 0.0);
+            }
+        }
+    }
+}

@@ -1,0 +1,260 @@
+//! `flextrack-bench`: the figures of the system, each subcommand a table on stdout
+//! (`--json FILE` writes them too). Everything runs on loopback with the emulator.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+mod bridge;
+mod motion;
+use flextrack_service::Strategy;
+use flextrack_shared::wire::OutputRate;
+use std::path::PathBuf;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+mod acquisition;
+use acquisition::*;
+mod latency;
+use latency::*;
+mod query_loop;
+use query_loop::*;
+mod calibration;
+use calibration::*;
+
+#[derive(Parser)]
+#[command(about = "flextrack benchmarks: acquisition rates, latency, loop jitter")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+    /// Also write every figure as JSON.
+    #[arg(long, global = true)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Per-node receive rate, loss and Jain's fairness index per strategy and node count.
+    Acquisition {
+        #[arg(long, default_value = "1,2,4,6,8,12,17,24,32", value_delimiter = ',')]
+        nodes: Vec<usize>,
+        #[arg(
+            long,
+            default_value = "round-robin,in-flight,sequential,adaptive",
+            value_delimiter = ','
+        )]
+        strategies: Vec<String>,
+        /// Channel models to run: none (plain loopback), wifi, wifi-degraded.
+        #[arg(long, default_value = "none,wifi,wifi-degraded", value_delimiter = ',')]
+        channels: Vec<String>,
+        /// Also measure the paper's auto-send comparison (Figure 8b) at these transmit rates
+        /// (0: not at all).
+        #[arg(long, default_value = "10,20,30,40,50", value_delimiter = ',')]
+        auto_send_hz: Vec<f64>,
+        /// Measuring window per row, seconds (after detection has found every node, and 1.5 s more).
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// The emulated sensors' output rate, Hz (the JY901's fastest is 200).
+        #[arg(long, default_value_t = 200.0)]
+        sensor_rate: f64,
+    },
+    /// Node reply received -> sample (and skeleton frame) visible to a subscriber.
+    Latency {
+        #[arg(long, default_value_t = 17)]
+        nodes: usize,
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Channel model: none (plain loopback), wifi, wifi-degraded.
+        #[arg(long, default_value = "none")]
+        channel: String,
+        /// Query strategy of the service.
+        #[arg(long, default_value = "adaptive")]
+        strategy: String,
+        /// The emulated sensors' output rate, Hz.
+        #[arg(long, default_value_t = 200.0)]
+        sensor_rate: f64,
+    },
+    /// Both binding methods: the pose procedure and binding from a walk, bound / repeat /
+    /// wrong over held-out virtual subjects per condition, per BVH clip for the walk; then the
+    /// time a decision takes.
+    Calibration {
+        /// Sessions for the decision-time figures.
+        #[arg(long, default_value_t = 200)]
+        sessions: usize,
+        /// Held-out virtual subjects per condition (0: timing only).
+        #[arg(long, default_value_t = 1000)]
+        subjects: usize,
+        /// BVH clips to play through the performer for the walk method (scripts/fetch-clips.sh
+        /// fetches them; skipped when the folder does not exist).
+        #[arg(long, default_value = "target/clips")]
+        clips: PathBuf,
+        /// Sessions per clip.
+        #[arg(long, default_value_t = 20)]
+        per_clip: usize,
+    },
+    /// Query-loop period jitter and service CPU per sample, idle and with a stopped subscriber.
+    Loop {
+        #[arg(long, default_value_t = 17)]
+        nodes: usize,
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+    },
+    /// Offline virtual sessions (no network): segment orientation error after heading drift with
+    /// and without drift correction, root translation from foot contact (error per distance
+    /// walked, foot skate, floor penetration, crouch depth).
+    Motion {
+        /// Subjects (performer seeds); the figures are given per seed and the worst of them.
+        #[arg(long, default_value = "101,202,303,404,505", value_delimiter = ',')]
+        seeds: Vec<u64>,
+        /// Session length, minutes.
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Skeleton frames per second.
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Heading drift per node, deg/min (each node its own sign).
+        #[arg(long, default_value_t = 0.5)]
+        drift: f64,
+        /// Add magnetic disturbance episodes (10-40 deg steps for 10-40 s, one a minute).
+        #[arg(long)]
+        disturbance: bool,
+        /// Length of the walk with turns, metres.
+        #[arg(long, default_value_t = 100.0)]
+        walk: f64,
+        /// Constant mounting error per node left by the calibration, degrees (random axis).
+        #[arg(long, default_value_t = 1.0)]
+        mounting_error: f64,
+        /// White orientation noise per sample, degrees (per axis).
+        #[arg(long, default_value_t = 0.2)]
+        noise: f64,
+        /// Also print each run's mean error per segment at the end, worst first.
+        #[arg(long)]
+        per_segment: bool,
+        /// Without the service's orientation smoothing (to compare).
+        #[arg(long)]
+        no_smoothing: bool,
+    },
+    /// Two prefixes joined by flextrack-bridge export/import over loopback TCP: equality,
+    /// added latency, CPU per 1,000 node samples, recovery after kill -9 of either side.
+    Bridge {
+        #[arg(long, default_value_t = 17)]
+        nodes: usize,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// kill -9 and restarts, alternating exporter and importer.
+        #[arg(long, default_value_t = 4)]
+        kills: usize,
+    },
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn strategy(name: &str) -> anyhow::Result<Strategy> {
+    match name {
+        "round-robin" => Ok(Strategy::RoundRobin),
+        "in-flight" => Ok(Strategy::InFlight),
+        "passive" => Ok(Strategy::Passive),
+        "sequential" => Ok(Strategy::Sequential),
+        "adaptive" => Ok(Strategy::Adaptive),
+        other => anyhow::bail!("unknown strategy {other:?}"),
+    }
+}
+
+fn jain(x: &[f64]) -> f64 {
+    let s: f64 = x.iter().sum();
+    let s2: f64 = x.iter().map(|v| v * v).sum();
+    if s2 == 0.0 {
+        0.0
+    } else {
+        s * s / (x.len() as f64 * s2)
+    }
+}
+
+fn pct(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((p * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
+}
+
+/// The JY901 output rate of `hz`, refused unless it is one the sensor has.
+fn sensor_rate(hz: f64) -> anyhow::Result<OutputRate> {
+    OutputRate::from_hz(hz)
+        .with_context(|| format!("--sensor-rate {hz}: the JY901 outputs at 0.2 .. 200 Hz"))
+}
+
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = s.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let v = match cli.cmd {
+        Cmd::Acquisition {
+            nodes,
+            strategies,
+            channels,
+            auto_send_hz,
+            seconds,
+            sensor_rate,
+        } => acquisition(
+            &nodes,
+            &strategies,
+            &channels,
+            &auto_send_hz,
+            seconds,
+            sensor_rate,
+        )?,
+        Cmd::Latency {
+            nodes,
+            seconds,
+            channel,
+            strategy: strat,
+            sensor_rate,
+        } => latency(nodes, seconds, &channel, strategy(&strat)?, sensor_rate)?,
+        Cmd::Loop { nodes, seconds } => loop_bench(nodes, seconds)?,
+        Cmd::Motion {
+            seeds,
+            minutes,
+            rate,
+            drift,
+            disturbance,
+            walk,
+            mounting_error,
+            noise,
+            per_segment,
+            no_smoothing,
+        } => motion::motion(
+            (&seeds, per_segment, !no_smoothing),
+            minutes,
+            rate,
+            drift,
+            disturbance,
+            walk,
+            (mounting_error, noise),
+        )?,
+        Cmd::Bridge {
+            nodes,
+            seconds,
+            kills,
+        } => bridge::bridge(nodes, seconds, kills)?,
+        Cmd::Calibration {
+            sessions,
+            subjects,
+            clips,
+            per_clip,
+        } => calibration(sessions, subjects, &clips, per_clip)?,
+    };
+    if let Some(path) = cli.json {
+        std::fs::write(&path, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
