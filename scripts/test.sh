@@ -54,6 +54,14 @@ python3 firmware/host/smoke_test.py --addr 127.0.254.200 --port 9399
 # pays for its bookkeeping; set CARGO_INCREMENTAL=1 to keep it.
 export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 
+# Every declared dependency is used (cargo-machete from crates.io; 0.10.1 does not build on
+# this toolchain, 0.9.1 does): an unused one fails here, before anything is compiled.
+if ! command -v cargo-machete >/dev/null 2>&1; then
+    echo "scripts/test.sh: installing cargo-machete 0.9.1 (crates.io) for the unused-dependency check"
+    cargo install -q --locked cargo-machete --version 0.9.1
+fi
+cargo machete
+
 # The end-to-end tests start the binaries as processes: build them first (cargo test only
 # builds the binaries of packages that have integration tests of their own).
 cargo build --workspace --bins --locked

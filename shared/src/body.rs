@@ -90,6 +90,12 @@ impl Segment {
         RightFoot,
     ];
 
+    /// The head, hands and feet: segments often turned on purpose in a neutral pose (a
+    /// heading estimate lets them vote only when too few others do).
+    pub const fn is_extremity(self) -> bool {
+        matches!(self, Head | LeftHand | RightHand | LeftFoot | RightFoot)
+    }
+
     /// The stable id.
     pub const fn id(self) -> u8 {
         self as u8

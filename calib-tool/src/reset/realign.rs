@@ -126,18 +126,6 @@ fn consensus(votes: &[f64]) -> Option<f64> {
     h.is_finite().then_some(h)
 }
 
-/// Segments often turned on purpose in a neutral pose: they vote only when too few others do.
-fn is_extremity(s: Segment) -> bool {
-    matches!(
-        s,
-        Segment::Head
-            | Segment::LeftHand
-            | Segment::RightHand
-            | Segment::LeftFoot
-            | Segment::RightFoot
-    )
-}
-
 /// The pure part of a reset: from the calibration in force and what every node showed over
 /// the hold, the re-aligned calibration (same bindings, new strapping and heading, id
 /// `created_unix_ms`). Refuses (changing nothing) when a bound node has no hold or too few
@@ -220,7 +208,7 @@ pub fn realign(
             .filter_map(|(_, (h, _))| *h)
             .collect()
     };
-    let mut v = votes(&|s| !is_extremity(s));
+    let mut v = votes(&|s| !s.is_extremity());
     if v.len() < 3 {
         v = votes(&|_| true);
     }

@@ -45,7 +45,7 @@ pub(crate) fn consensus_of(
         votes(&|_| true, &mut v, &mut who)
     };
     if n < MIN_CORE_VOTERS {
-        n = votes(&|s| !is_extremity(s), &mut v, &mut who);
+        n = votes(&|s| !s.is_extremity(), &mut v, &mut who);
     }
     if n < MIN_CORE_VOTERS {
         n = votes(&|_| true, &mut v, &mut who);

@@ -157,17 +157,6 @@ const MIN_HORIZONTAL: f64 = 0.5;
 /// The voters' headings must agree at least this much (mean resultant length) to be a posture.
 const MIN_AGREEMENT: f64 = 0.5;
 
-fn is_extremity(s: Segment) -> bool {
-    matches!(
-        s,
-        Segment::Head
-            | Segment::LeftHand
-            | Segment::RightHand
-            | Segment::LeftFoot
-            | Segment::RightFoot
-    )
-}
-
 fn wrap(a: f64) -> f64 {
     let w = wrap_pi(a);
     if w.is_finite() { w } else { 0.0 }
@@ -400,7 +389,7 @@ impl DriftCorrector {
             if !heading[i].is_finite() || !still[i] {
                 continue;
             }
-            let gate = if is_extremity(s) {
+            let gate = if s.is_extremity() {
                 self.cfg.extremity_gate_rad
             } else {
                 self.cfg.gate_rad
@@ -417,7 +406,7 @@ impl DriftCorrector {
                 learned.value()
             };
             let deviation = wrap(heading[i] - pull_to - posture);
-            let a = if is_extremity(s) {
+            let a = if s.is_extremity() {
                 1.0 - (-dt
                     / (self.cfg.extremity_slower.max(1.0) * self.cfg.time_constant_s).max(1e-3))
                 .exp()
@@ -463,7 +452,7 @@ impl DriftCorrector {
             if !heading[i].is_finite() {
                 continue;
             }
-            let (gate, a) = if is_extremity(s) {
+            let (gate, a) = if s.is_extremity() {
                 (
                     self.cfg.extremity_gate_rad,
                     1.0 - (-dt
