@@ -20,7 +20,7 @@
 use crate::ServiceError;
 use crate::calibration::LoopCalibration;
 use flextrack_app::unix_ns;
-use flextrack_estimate::locomotion::SpecificForce;
+use flextrack_estimate::force_world;
 use flextrack_estimate::{EstimatorConfig, FrameInputs, SegmentInput, SkeletonEstimator};
 use flextrack_ipc::Ipc;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT};
@@ -509,7 +509,7 @@ impl Latest {
             world_from_sensor: q,
             force: s
                 .has(sample_flags::HAS_ACCELERATION)
-                .then(|| SpecificForce::of_sensor(&q, s.acc_g)),
+                .then(|| force_world(&q, s.acc_g)),
             at,
             rate_rad_s: if rate_rad_s.is_finite() {
                 rate_rad_s

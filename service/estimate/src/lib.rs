@@ -68,6 +68,12 @@ pub struct SegmentInput {
     pub force_world: Option<Vector3<f64>>,
 }
 
+/// What a JY901 measures, as [`SegmentInput::force_world`] wants it: the specific force in the
+/// world frame, m/s² (`world_from_sensor * acc_g * g`; `acc_g` in the sensor frame, in g).
+pub fn force_world(world_from_sensor: &Rotation, acc_g: [f32; 3]) -> Vector3<f64> {
+    SpecificForce::of_sensor(world_from_sensor, acc_g)
+}
+
 /// One frame's inputs, by [`Segment::index`]; `None`: no node on that segment (or none that
 /// answered yet).
 pub type FrameInputs = [Option<SegmentInput>; SEGMENT_COUNT];

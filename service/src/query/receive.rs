@@ -5,7 +5,7 @@
 use super::{Latest, PROBE_ANSWER_WINDOW, QueryLoop, RATE_BASELINE, Strategy, decode};
 use crate::table::{self, pack};
 use flextrack_app::unix_ns;
-use flextrack_estimate::locomotion::SpecificForce;
+use flextrack_estimate::force_world;
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_shared::payload::{NodeSample, sample_flags};
 use flextrack_shared::wire::OutputRate;
@@ -206,7 +206,7 @@ impl QueryLoop<'_> {
                     rate_from,
                     force_world: sample
                         .has(sample_flags::HAS_ACCELERATION)
-                        .then(|| SpecificForce::of_sensor(&world_from_sensor, sample.acc_g)),
+                        .then(|| force_world(&world_from_sensor, sample.acc_g)),
                     at: now,
                 });
             }
