@@ -7,7 +7,7 @@ use crate::stats::SlotSegments;
 use crate::table::Table;
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::calibration::Calibration;
-use flextrack_shared::payload::{CalibrationRequest, CalibrationResponse};
+use flextrack_shared::payload::{CalibrationRequest, CalibrationResponse, Validate};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};
@@ -48,6 +48,13 @@ impl Control<'_> {
         CalibrationResponse,
         Option<(Arc<LoopCalibration>, Calibration)>,
     ) {
+        if let Err(why) = req.validate() {
+            tracing::warn!("calibration request refused: {why}");
+            return (
+                CalibrationResponse::new(false, 0, &format!("the request was refused: {why}")),
+                None,
+            );
+        }
         let cal = match Calibration::from_request(req) {
             Ok(c) => c,
             Err(e) => {

@@ -12,7 +12,8 @@
 use crate::table::{NodeReply, Table};
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::payload::{
-    MAX_NODES, NodeAddr, NodeCommand, NodeCommandResponse, NodeResult, node_op, node_set, put_text,
+    MAX_NODES, NodeAddr, NodeCommand, NodeCommandResponse, NodeResult, Validate, node_op, node_set,
+    put_text,
 };
 use flextrack_shared::wire::{Baud, CalibrationMode, Command, OutputRate, UartBudget, reg};
 use std::collections::HashMap;
@@ -93,6 +94,9 @@ fn handle(
     table: &Table,
     stop: &AtomicBool,
 ) -> NodeCommandResponse {
+    if let Err(why) = req.validate() {
+        return refused(&format!("the request was refused: {why}"));
+    }
     let targets: Vec<SocketAddrV4> = if req.target == NodeAddr::UNSET {
         table
             .slots()

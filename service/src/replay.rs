@@ -15,7 +15,9 @@
 //! - every wait is sliced ([`WAIT_SLICE`]) and checks `stop`, so SIGINT/SIGTERM end it at once;
 //! - `--speed` is checked ([`SPEED_RANGE`]);
 //! - a calibration record goes through [`Calibration::from_json`] (every check of a file), and
-//!   samples whose quaternion is not a rotation are counted and not published.
+//!   every sample through its validator (`payload::Validate`: finite values in range, unit
+//!   quaternions, flags that agree with the fields, sane times); refused ones are counted per
+//!   reason and not published.
 
 use crate::ServiceError;
 use crate::calibration::LoopCalibration;
@@ -26,7 +28,9 @@ use flextrack_ipc::Ipc;
 use flextrack_shared::body::{BodyModel, SEGMENT_COUNT};
 use flextrack_shared::calibration::Calibration;
 use flextrack_shared::math::{Rotation, angle_between, quat_from_wxyz_f32};
-use flextrack_shared::payload::{NodeAddr, NodeSample, NodeSamples, Topics, sample_flags};
+use flextrack_shared::payload::{
+    NodeAddr, NodeSample, NodeSamples, RefusalCounts, Topics, Validate, sample_flags,
+};
 use flextrack_shared::rawlog::{self, Record, Step};
 use std::collections::HashMap;
 use std::io::Read as _;
@@ -43,9 +47,6 @@ pub const MAX_JUMP_NS: u64 = 10_000_000_000;
 pub const CLAMP_STEP_NS: u64 = 1_000_000;
 /// The longest single sleep: `stop` is checked at least this often.
 pub const WAIT_SLICE: Duration = Duration::from_millis(50);
-/// How far from unit norm a sample's quaternion may be; beyond it the sample is damaged,
-/// counted and not published (the live loop's rule, so recorded and live samples agree).
-pub const QUATERNION_TOLERANCE: f32 = crate::query::decode::NORM_TOLERANCE;
 /// Bytes read from the file at a time.
 const CHUNK: usize = 1 << 20;
 
@@ -65,8 +66,10 @@ pub struct ReplaySummary {
     /// Samples whose receive time was out of line with the one before (placed
     /// [`CLAMP_STEP_NS`] after it).
     pub clamped_times: u64,
-    /// Samples not published: their quaternion is not finite or not of unit norm.
+    /// Samples not published: the validator refused them (`refusals` says why).
     pub malformed_samples: u64,
+    /// Why, per reason.
+    pub refusals: RefusalCounts,
     /// Calibration records refused by [`Calibration::from_json`] (the one before stays).
     pub invalid_calibrations: u64,
     /// The replay was stopped (SIGINT, SIGTERM) before the end of the log.
@@ -104,8 +107,9 @@ impl std::fmt::Display for ReplaySummary {
         }
         if self.malformed_samples > 0 {
             notes.push(format!(
-                "{} samples with a broken quaternion left out",
-                self.malformed_samples
+                "{} invalid samples left out ({})",
+                self.malformed_samples,
+                self.refusals.summary()
             ));
         }
         if self.invalid_calibrations > 0 {
@@ -214,15 +218,6 @@ fn wait_until(due: Instant, stop: &AtomicBool) -> bool {
         }
         std::thread::sleep((due - now).min(WAIT_SLICE));
     }
-}
-
-/// Whether a sample's quaternion (if it has one) is a rotation.
-fn quaternion_ok(s: &NodeSample) -> bool {
-    if !s.has(sample_flags::HAS_QUATERNION) {
-        return true;
-    }
-    let norm = s.quat_wxyz.iter().map(|c| c * c).sum::<f32>().sqrt();
-    (norm - 1.0).abs() <= QUATERNION_TOLERANCE
 }
 
 /// The records of a raw log file, read a piece at a time.
@@ -389,8 +384,11 @@ pub fn run_with(
                 }
             }
             Record::Sample(mut s) => {
-                if !quaternion_ok(&s) {
+                // A log is outside input: every sample goes through the validator the bridge
+                // uses (finite values, unit quaternions, flags that agree with the fields).
+                if let Err(why) = s.validate() {
                     summary.malformed_samples += 1;
+                    summary.refusals.add(why);
                     continue;
                 }
                 let at = pacer.place(s.receive_time_ns);

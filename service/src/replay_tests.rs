@@ -1,5 +1,6 @@
 //! Tests of `replay`.
 use super::*;
+use flextrack_shared::payload::Refusal;
 use flextrack_shared::rawlog::{MAGIC, encode};
 
 const MS: u64 = 1_000_000;
@@ -106,11 +107,12 @@ fn a_hostile_log_plays_quickly_and_says_what_it_skipped() {
     for i in 1..20 {
         let mut t = T + i * MS;
         if i == 10 {
-            t ^= 1 << 63;
+            // Still a time the validator takes (before 2200), but far out of line.
+            t ^= 1 << 62;
         }
         encode(&Record::Sample(sample(i, t)), &mut b);
     }
-    // A damaged record, a broken quaternion, and a cut last record.
+    // A damaged record, a broken quaternion, a record whose flags lie, and a cut last record.
     let at = b.len();
     encode(&Record::Sample(sample(20, T + 20 * MS)), &mut b);
     b[at + 9] ^= 0x01;
@@ -120,6 +122,10 @@ fn a_hostile_log_plays_quickly_and_says_what_it_skipped() {
     let mut zero = sample(22, T + 22 * MS);
     zero.quat_wxyz = [0.0; 4];
     encode(&Record::Sample(zero), &mut b);
+    let mut lying = sample(22, T + 22 * MS);
+    lying.flags = 0x7878_7878;
+    lying.euler_deg = [2e34, 0.0, 0.0];
+    encode(&Record::Sample(lying), &mut b);
     encode(&Record::Sample(sample(23, T + 23 * MS)), &mut b);
     encode(&Record::Sample(sample(24, T + 24 * MS)), &mut b);
     b.truncate(b.len() - 10);
@@ -137,7 +143,10 @@ fn a_hostile_log_plays_quickly_and_says_what_it_skipped() {
     assert_eq!(s.samples, 21, "{s}");
     assert_eq!(s.clamped_times, 2, "{s}");
     assert_eq!(s.damaged_records, 1, "{s}");
-    assert_eq!(s.malformed_samples, 2, "{s}");
+    assert_eq!(s.malformed_samples, 3, "{s}");
+    assert_eq!(s.refusals.get(Refusal::NotFinite), 1, "{s}");
+    assert_eq!(s.refusals.get(Refusal::NotUnit), 1, "{s}");
+    assert_eq!(s.refusals.get(Refusal::Flags), 1, "{s}");
     assert_eq!(s.invalid_calibrations, 1, "{s}");
     assert_eq!(s.truncated_bytes, rawlog::RECORD_HEADER + 96 - 10, "{s}");
     assert_eq!(s.skeletons, 0, "no valid calibration, no skeleton");

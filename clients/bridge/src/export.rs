@@ -196,6 +196,7 @@ fn forward_topics(
     let mut summary = ExportSummary::default();
     let mut peers = 0;
     let mut last_check = Instant::now();
+    let mut log = flextrack_shared::payload::RateLimit::new(5, 1_000_000_000);
     let mut last_report = Instant::now();
     let mut since_report = 0u64;
     while !stops.stopped() {
@@ -209,19 +210,19 @@ fn forward_topics(
         summary.published[4] += current.drain(epoch)?;
         summary.published[5] += rig.drain(epoch)?;
         while let Ok(Some(s)) = prompts_in.try_recv() {
-            match CalibrationPrompt::from_wire(&s.payload().to_bytes()) {
-                Some(p) => {
+            match crate::checked(CalibrationPrompt::from_wire(&s.payload().to_bytes())) {
+                Ok(p) => {
                     let _ = prompts_out.send_copy(p);
                     summary.prompts_in += 1;
                 }
-                None => {
+                Err(why) => {
                     summary.refused += 1;
-                    tracing::warn!(
-                        "refused a prompt of {} bytes from {prompts_key} (a {} is {} bytes)",
-                        s.payload().len(),
-                        Topic::Prompts.type_name(),
-                        std::mem::size_of::<CalibrationPrompt>()
-                    );
+                    if log.allow(flextrack_app::unix_ns()).is_some() {
+                        tracing::warn!(
+                            "refused a prompt of {} bytes from {prompts_key}: {why}",
+                            s.payload().len(),
+                        );
+                    }
                 }
             }
         }
@@ -280,18 +281,17 @@ fn forward_requests(
                 .payload()
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
-            let resp = match CalibrationRequest::from_wire(&bytes) {
-                None => CalibrationResponse::new(
+            let resp = match crate::checked(CalibrationRequest::from_wire(&bytes)) {
+                Err(why) => CalibrationResponse::new(
                     false,
                     0,
                     &format!(
-                        "the bridge refused a request of {} bytes (a {} is {} bytes)",
-                        bytes.len(),
+                        "the bridge refused a {} of {} bytes: {why}",
                         Query::Calibration.request_type(),
-                        std::mem::size_of::<CalibrationRequest>()
+                        bytes.len(),
                     ),
                 ),
-                Some(req) => match ipc.send_calibration(&req, cfg.request_timeout) {
+                Ok(req) => match ipc.send_calibration(&req, cfg.request_timeout) {
                     Ok(Some(r)) => r,
                     Ok(None) => CalibrationResponse::new(
                         false,
@@ -314,14 +314,13 @@ fn forward_requests(
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
             let refused = crate::refused_command;
-            let resp = match NodeCommand::from_wire(&bytes) {
-                None => refused(&format!(
-                    "the bridge refused a request of {} bytes (a {} is {} bytes)",
-                    bytes.len(),
+            let resp = match crate::checked(NodeCommand::from_wire(&bytes)) {
+                Err(why) => refused(&format!(
+                    "the bridge refused a {} of {} bytes: {why}",
                     Query::NodeControl.request_type(),
-                    std::mem::size_of::<NodeCommand>()
+                    bytes.len(),
                 )),
-                Some(req) => match ipc.send_node_command(&req, cfg.request_timeout) {
+                Ok(req) => match ipc.send_node_command(&req, cfg.request_timeout) {
                     Ok(Some(r)) => r,
                     Ok(None) => refused("no flextrack service answered on the capture host"),
                     Err(e) => refused(&e.to_string()),

@@ -7,10 +7,10 @@ use crate::{
 };
 use flextrack_ipc::{Ipc, Publishing};
 use flextrack_shared::payload::{
-    CalibrationRequest, CalibrationResponse, NodeAddr, NodeCommand, NodeCommandResponse,
-    NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Topics,
+    CalibrationRequest, CalibrationResponse, MAX_SEQUENCE_AHEAD, NodeCommand, NodeCommandResponse,
+    NodeSamples, NodeSequences, RateLimit, RefusalCounts, RigFrame, SequenceCheck, SequenceStep,
+    SkeletonFrame, Statistics, TableEvent, Topics, Validate,
 };
-use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -45,8 +45,14 @@ pub struct ImportSummary {
     pub node_samples_lost: u64,
     /// Skeleton frames missing from the frame counter.
     pub frames_lost: u64,
-    /// Samples refused: wrong type name (another layout version), wrong length, unknown key.
+    /// Samples refused: wrong type name (another layout version), wrong length, unknown key,
+    /// or content the validator refused (`invalid`).
     pub refused: u64,
+    /// What the payload validators refused, per reason.
+    pub invalid: RefusalCounts,
+    /// Sequence numbers taken as a reset of their source (behind, or further ahead than the
+    /// source could be): never counted as losses.
+    pub sequence_resets: u64,
     /// Times the exporter restarted (a new epoch).
     pub exporter_restarts: u64,
     /// Gaps reported (a link cut, a restart).
@@ -54,12 +60,25 @@ pub struct ImportSummary {
 }
 
 /// Per-topic continuity.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Continuity {
     epoch: u64,
-    next_seq: u64,
+    seq: SequenceCheck,
     last_arrival: Option<Instant>,
 }
+
+impl Default for Continuity {
+    fn default() -> Continuity {
+        Continuity {
+            epoch: 0,
+            seq: SequenceCheck::new(MAX_SEQUENCE_AHEAD),
+            last_arrival: None,
+        }
+    }
+}
+
+/// Refusal log lines: at most this many per second, the rest counted.
+const REFUSAL_LINES_PER_S: u32 = 5;
 
 struct Outputs {
     samples: Publishing<NodeSamples>,
@@ -74,10 +93,11 @@ struct Importer {
     outputs: Outputs,
     summary: ImportSummary,
     continuity: [Continuity; 6],
-    node_seq: HashMap<NodeAddr, u64>,
-    last_frame: Option<u64>,
+    node_seq: NodeSequences,
+    frames: SequenceCheck,
     last_batch: Option<u64>,
-    warned_types: Vec<String>,
+    /// Refusal lines written, at a bounded rate.
+    log: RateLimit,
     remote: String,
     /// The encoding each [`Topic::FORWARD`] topic must carry (compared without formatting).
     encodings: [zenoh::bytes::Encoding; 6],
@@ -99,14 +119,14 @@ impl Importer {
         else {
             // Our own prompts come back through the subscription: not an error.
             if !k.ends_with(Topic::Prompts.suffix()) {
-                self.refuse(format!("{k}: not a flextrack topic this bridge knows"));
+                self.refuse(format_args!("{k}: not a flextrack topic this bridge knows"));
             }
             return Ok(());
         };
         let i = index(topic);
         if *s.encoding() != self.encodings[i] {
             let schema = schema_of(s.encoding()).unwrap_or_default();
-            self.refuse(format!(
+            self.refuse(format_args!(
                 "{k}: the capture host sends {}, this bridge carries {}: run the same flextrack version on both hosts",
                 if schema.is_empty() { "samples without a type name" } else { &schema },
                 topic.type_name()
@@ -114,34 +134,48 @@ impl Importer {
             return Ok(());
         }
         let bytes = s.payload().to_bytes();
-        let ok = match topic {
-            Topic::NodeSamples => {
-                let v = NodeSamples::from_wire(&bytes);
-                if let Some(b) = &v {
-                    self.check_batch(b);
+        // Decoded, then checked by the payload's validator: nothing a local client could not
+        // get from a local service is republished.
+        let checked = match topic {
+            Topic::NodeSamples => match crate::checked(NodeSamples::from_wire(&bytes)) {
+                Ok(b) => {
+                    self.check_batch(&b);
+                    publish(&self.outputs.samples, b).map(|()| Ok(()))?
                 }
-                publish(&self.outputs.samples, v)?
-            }
-            Topic::Skeleton => {
-                let v = SkeletonFrame::from_wire(&bytes);
-                if let Some(f) = &v {
-                    self.check_frame(f);
+                Err(r) => Err(r),
+            },
+            Topic::Skeleton => match crate::checked(SkeletonFrame::from_wire(&bytes)) {
+                Ok(f) => {
+                    self.check_frame(&f);
+                    publish(&self.outputs.skeleton, f).map(|()| Ok(()))?
                 }
-                publish(&self.outputs.skeleton, v)?
-            }
-            Topic::TableEvents => publish(&self.outputs.events, TableEvent::from_wire(&bytes))?,
-            Topic::Statistics => publish(&self.outputs.stats, Statistics::from_wire(&bytes))?,
+                Err(r) => Err(r),
+            },
+            Topic::TableEvents => match crate::checked(TableEvent::from_wire(&bytes)) {
+                Ok(v) => publish(&self.outputs.events, v).map(|()| Ok(()))?,
+                Err(r) => Err(r),
+            },
+            Topic::Statistics => match crate::checked(Statistics::from_wire(&bytes)) {
+                Ok(v) => publish(&self.outputs.stats, v).map(|()| Ok(()))?,
+                Err(r) => Err(r),
+            },
             Topic::CalibrationCurrent => {
-                publish(&self.outputs.current, CalibrationRequest::from_wire(&bytes))?
+                match crate::checked(CalibrationRequest::from_wire(&bytes)) {
+                    Ok(v) => publish(&self.outputs.current, v).map(|()| Ok(()))?,
+                    Err(r) => Err(r),
+                }
             }
-            Topic::Rig => publish(&self.outputs.rig, RigFrame::from_wire(&bytes))?,
-            Topic::Prompts => true,
+            Topic::Rig => match crate::checked(RigFrame::from_wire(&bytes)) {
+                Ok(v) => publish(&self.outputs.rig, v).map(|()| Ok(()))?,
+                Err(r) => Err(r),
+            },
+            Topic::Prompts => Ok(()),
         };
-        if !ok {
-            self.refuse(format!(
-                "{k}: a sample of {} bytes is not a {}",
-                bytes.len(),
-                topic.type_name()
+        if let Err(r) = checked {
+            self.summary.invalid.add(r);
+            self.refuse(format_args!(
+                "{k}: a sample of {} bytes refused: {r} (not republished)",
+                bytes.len()
             ));
             return Ok(());
         }
@@ -174,11 +208,16 @@ impl Importer {
         }
     }
 
-    fn refuse(&mut self, why: String) {
-        self.summary.refused += 1;
-        if !self.warned_types.contains(&why) {
-            tracing::warn!("refused: {why}");
-            self.warned_types.push(why);
+    /// Counts a refusal; its line is written at most [`REFUSAL_LINES_PER_S`] times a second
+    /// (O(1) memory and time whatever a peer sends).
+    fn refuse(&mut self, why: std::fmt::Arguments<'_>) {
+        self.summary.refused = self.summary.refused.saturating_add(1);
+        if let Some(held_back) = self.log.allow(flextrack_app::unix_ns()) {
+            if held_back > 0 {
+                tracing::warn!("refused: {why} ({held_back} more refusals not shown)");
+            } else {
+                tracing::warn!("refused: {why}");
+            }
         }
     }
 
@@ -204,18 +243,29 @@ impl Importer {
                 c.epoch,
                 a.epoch
             );
-        } else if a.seq > c.next_seq {
-            let lost = a.seq - c.next_seq;
-            self.summary.lost[index(topic)] += lost;
-            self.summary.gaps += 1;
-            tracing::warn!(
-                "{}: {lost} sample(s) lost between the exporter and here ({:.2} s without data); streaming again",
-                topic.suffix(),
-                quiet
-            );
+        }
+        if a.epoch != c.epoch {
+            c.seq.clear();
+        }
+        match c.seq.step(a.seq) {
+            SequenceStep::Gap(lost) => {
+                let lost_total = &mut self.summary.lost[index(topic)];
+                *lost_total = lost_total.saturating_add(lost);
+                self.summary.gaps += 1;
+                if self.log.allow(flextrack_app::unix_ns()).is_some() {
+                    tracing::warn!(
+                        "{}: {lost} sample(s) lost between the exporter and here ({:.2} s without data); streaming again",
+                        topic.suffix(),
+                        quiet
+                    );
+                }
+            }
+            SequenceStep::Reset if c.last_arrival.is_some() => {
+                self.summary.sequence_resets += 1;
+            }
+            _ => {}
         }
         c.epoch = a.epoch;
-        c.next_seq = a.seq + 1;
         c.last_arrival = Some(now);
     }
 
@@ -224,23 +274,23 @@ impl Importer {
         if let Some(last) = self.last_batch
             && b.batch <= last
         {
-            tracing::warn!(
-                "nodes/samples: the capture host's service restarted (batch {last} -> {})",
-                b.batch
-            );
+            if self.log.allow(flextrack_app::unix_ns()).is_some() {
+                tracing::warn!(
+                    "nodes/samples: the capture host's service restarted (batch {last} -> {})",
+                    b.batch
+                );
+            }
             self.node_seq.clear();
         }
         self.last_batch = Some(b.batch);
-        let mut lost = 0;
+        let resets = self.node_seq.resets;
+        let mut lost = 0u64;
         for s in b.as_slice() {
-            if let Some(prev) = self.node_seq.insert(s.addr, s.sequence)
-                && s.sequence > prev + 1
-            {
-                lost += s.sequence - prev - 1;
-            }
+            lost = lost.saturating_add(self.node_seq.missing_before(s));
         }
+        self.summary.sequence_resets += self.node_seq.resets - resets;
         if lost > 0 {
-            self.summary.node_samples_lost += lost;
+            self.summary.node_samples_lost = self.summary.node_samples_lost.saturating_add(lost);
             tracing::warn!(
                 "nodes/samples: {lost} node sample(s) missing before batch {} (per-node sequence numbers; {} in all)",
                 b.batch,
@@ -250,34 +300,30 @@ impl Importer {
     }
 
     fn check_frame(&mut self, f: &SkeletonFrame) {
-        if let Some(last) = self.last_frame
-            && f.frame > last + 1
-        {
-            self.summary.frames_lost += f.frame - last - 1;
-            tracing::warn!(
-                "skeleton: {} frame(s) missing before frame {} ({} in all)",
-                f.frame - last - 1,
-                f.frame,
-                self.summary.frames_lost
-            );
+        match self.frames.step(f.frame) {
+            SequenceStep::Gap(n) => {
+                self.summary.frames_lost = self.summary.frames_lost.saturating_add(n);
+                if self.log.allow(flextrack_app::unix_ns()).is_some() {
+                    tracing::warn!(
+                        "skeleton: {n} frame(s) missing before frame {} ({} in all)",
+                        f.frame,
+                        self.summary.frames_lost
+                    );
+                }
+            }
+            SequenceStep::Reset => self.summary.sequence_resets += 1,
+            SequenceStep::InOrder | SequenceStep::Repeat => {}
         }
-        self.last_frame = Some(f.frame);
     }
 }
 
-/// Publishes `v` when it decoded (listeners are woken once per burst, by
-/// [`Importer::wake`]); false when it did not.
+/// Publishes `v` (listeners are woken once per burst, by [`Importer::wake`]).
 fn publish<T: WireValue + bytemuck::Zeroable + 'static>(
     out: &Publishing<T>,
-    v: Option<T>,
-) -> Result<bool, BridgeError> {
-    match v {
-        Some(v) => {
-            out.send_with_notify(|slot| *slot = v, false)?;
-            Ok(true)
-        }
-        None => Ok(false),
-    }
+    v: T,
+) -> Result<(), BridgeError> {
+    out.send_with_notify(|slot| *slot = v, false)?;
+    Ok(())
 }
 
 /// Runs the importer until `stop`.
@@ -340,10 +386,10 @@ fn import_topics(
         outputs,
         summary: ImportSummary::default(),
         continuity: Default::default(),
-        node_seq: HashMap::new(),
-        last_frame: None,
+        node_seq: NodeSequences::default(),
+        frames: SequenceCheck::new(MAX_SEQUENCE_AHEAD),
         last_batch: None,
-        warned_types: Vec::new(),
+        log: RateLimit::new(REFUSAL_LINES_PER_S, 1_000_000_000),
         remote: key(&cfg.remote_prefix, ""),
         encodings: Topic::FORWARD.map(|t| encoding_of(t.type_name())),
         woken: [0; 6],
@@ -427,18 +473,32 @@ fn serve_requests(
     while !stops.stopped() {
         while let Ok(Some(active)) = cal.receive() {
             let req = *active.payload();
-            let resp =
-                ask::<CalibrationResponse>(cfg, session, Query::Calibration, req.wire_bytes())
-                    .unwrap_or_else(|why| CalibrationResponse::new(false, 0, &why));
+            let resp = match req.validate() {
+                Ok(()) => {
+                    ask::<CalibrationResponse>(cfg, session, Query::Calibration, req.wire_bytes())
+                        .unwrap_or_else(|why| CalibrationResponse::new(false, 0, &why))
+                }
+                Err(why) => CalibrationResponse::new(
+                    false,
+                    0,
+                    &format!("the bridge refused the request: {why}"),
+                ),
+            };
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(resp).send();
             }
         }
         while let Ok(Some(active)) = ctl.receive() {
             let req: NodeCommand = *active.payload();
-            let resp =
-                ask::<NodeCommandResponse>(cfg, session, Query::NodeControl, req.wire_bytes())
-                    .unwrap_or_else(|why| crate::refused_command(&why));
+            let resp = match req.validate() {
+                Ok(()) => {
+                    ask::<NodeCommandResponse>(cfg, session, Query::NodeControl, req.wire_bytes())
+                        .unwrap_or_else(|why| crate::refused_command(&why))
+                }
+                Err(why) => {
+                    crate::refused_command(&format!("the bridge refused the request: {why}"))
+                }
+            };
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(resp).send();
             }
@@ -457,7 +517,7 @@ fn serve_requests(
 }
 
 /// Sends a request to the capture host as a Zenoh query and decodes the first answer.
-fn ask<R: WireValue>(
+fn ask<R: WireValue + Validate>(
     cfg: &ImportConfig,
     session: &zenoh::Session,
     which: Query,
@@ -476,11 +536,10 @@ fn ask<R: WireValue>(
         match replies.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(reply)) => {
                 return match reply.result() {
-                    Ok(s) => R::from_wire(&s.payload().to_bytes()).ok_or_else(|| {
+                    Ok(s) => crate::checked(R::from_wire(&s.payload().to_bytes())).map_err(|why| {
                         format!(
-                            "the capture host answered {k} with {} bytes, not a {}",
+                            "the capture host's answer on {k} ({} bytes) was refused: {why}",
                             s.payload().len(),
-                            which.response_type()
                         )
                     }),
                     Err(e) => Err(format!("the capture host's bridge failed on {k}: {e:?}")),

@@ -151,6 +151,16 @@ impl Query {
     }
 }
 
+/// A payload that decoded (`None`: not its size) and that its validator accepts: what crosses
+/// the bridge in either direction goes through this before any local program sees it.
+pub fn checked<T: flextrack_shared::payload::Validate>(
+    v: Option<T>,
+) -> Result<T, flextrack_shared::payload::Refusal> {
+    let v = v.ok_or(flextrack_shared::payload::Refusal::Length)?;
+    v.validate()?;
+    Ok(v)
+}
+
 /// `flextrack/<prefix>/<suffix>`.
 pub fn key(prefix: &str, suffix: &str) -> String {
     format!("{KEY_ROOT}/{prefix}/{suffix}")

@@ -149,7 +149,7 @@ pub fn run(cfg: &DumpConfig, stop: &AtomicBool, out: &mut impl Write) -> Result<
     let end = cfg.duration.map(|d| Instant::now() + d);
     let limit = cfg.count.unwrap_or(u64::MAX);
     let mut summary = Summary::default();
-    let mut last_seq = std::collections::HashMap::new();
+    let mut last_seq = flextrack_shared::payload::NodeSequences::default();
     if cfg.format == Format::Csv && writeln!(out, "{}", header(cfg.topic)).is_err() {
         return Ok(summary);
     }
@@ -187,11 +187,7 @@ pub fn run(cfg: &DumpConfig, stop: &AtomicBool, out: &mut impl Write) -> Result<
                     if sm.samples >= limit {
                         break;
                     }
-                    if let Some(prev) = last_seq.insert(s.addr, s.sequence)
-                        && s.sequence > prev + 1
-                    {
-                        sm.sequence_gaps += s.sequence - prev - 1;
-                    }
+                    sm.sequence_gaps = sm.sequence_gaps.saturating_add(last_seq.missing_before(s));
                     sm.samples += 1;
                     match cfg.format {
                         Format::Csv => writeln!(o, "{}", rows::node_csv(s))?,

@@ -16,10 +16,11 @@ use flextrack_bvh::{SkeletonBvh, Units, write_motion_line};
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::body::BodyModel;
 use flextrack_shared::calibration::Calibration;
-use flextrack_shared::payload::{CalibrationRequest, NodeAddr, NodeSamples, SkeletonFrame, Topics};
+use flextrack_shared::payload::{
+    CalibrationRequest, MAX_SEQUENCE_AHEAD, NodeSamples, NodeSequences, SkeletonFrame, Topics,
+};
 use flextrack_shared::rawlog::{self, Record};
 use flextrack_shared::rows;
-use std::collections::HashMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -144,7 +145,7 @@ pub fn run(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Summary, RecordError
     let end = cfg.duration.map(|d| start + d);
     let mut last_status = Instant::now();
     let mut last_counts = (0u64, 0u64);
-    let mut last_seq: HashMap<NodeAddr, u64> = HashMap::new();
+    let mut last_seq = NodeSequences::default();
     let (mut restarts, mut restart_gap_ns) = (0u64, 0u64);
     let mut last_receive_ns = 0u64;
     let (mut stale_frames, mut longest_stall_us) = (0u64, 0u32);
@@ -172,23 +173,21 @@ pub fn run(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Summary, RecordError
                 last_seq.clear();
             }
             if let Some(l) = last_batch
-                && b.batch > l + 1
+                && let Some(d) = b
+                    .batch
+                    .checked_sub(l)
+                    .filter(|d| (2..=MAX_SEQUENCE_AHEAD).contains(d))
             {
-                counters
-                    .batch_gaps
-                    .fetch_add(b.batch - l - 1, Ordering::Relaxed);
+                counters.batch_gaps.fetch_add(d - 1, Ordering::Relaxed);
             }
             last_batch = Some(b.batch);
             if let Some(last) = b.as_slice().last() {
                 last_receive_ns = last_receive_ns.max(last.receive_time_ns);
             }
             for s in b.as_slice() {
-                if let Some(prev) = last_seq.insert(s.addr, s.sequence)
-                    && s.sequence > prev + 1
-                {
-                    counters
-                        .sequence_gaps
-                        .fetch_add(s.sequence - prev - 1, Ordering::Relaxed);
+                let missing = last_seq.missing_before(s);
+                if missing > 0 {
+                    counters.sequence_gaps.fetch_add(missing, Ordering::Relaxed);
                 }
             }
             counters
@@ -208,11 +207,12 @@ pub fn run(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Summary, RecordError
                 last_frame = None;
             }
             if let Some(l) = last_frame
-                && f.frame > l + 1
+                && let Some(d) = f
+                    .frame
+                    .checked_sub(l)
+                    .filter(|d| (2..=MAX_SEQUENCE_AHEAD).contains(d))
             {
-                counters
-                    .frame_gaps
-                    .fetch_add(f.frame - l - 1, Ordering::Relaxed);
+                counters.frame_gaps.fetch_add(d - 1, Ordering::Relaxed);
             }
             last_frame = Some(f.frame);
             counters.skeleton_frames.fetch_add(1, Ordering::Relaxed);

@@ -26,9 +26,9 @@ pub struct Decoded {
     pub bad_quaternions: u32,
 }
 
-/// How far from 1 a quaternion's norm may be (the JY901's 16-bit components are within
-/// 1e-4; a frame of all 0x7FFF has norm 2, all zero has 0).
-pub const NORM_TOLERANCE: f32 = 0.05;
+/// How far from 1 a quaternion's norm may be: the payload validators' tolerance (the JY901's
+/// 16-bit components are within 1e-4; a frame of all 0x7FFF has norm 2, all zero has 0).
+pub const NORM_TOLERANCE: f32 = flextrack_shared::payload::QUATERNION_NORM_TOLERANCE;
 
 impl Decoded {
     pub fn samples(&self) -> &[NodeSample] {

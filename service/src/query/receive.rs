@@ -7,6 +7,7 @@ use crate::table::{self, pack};
 use flextrack_app::unix_ns;
 use flextrack_estimate::force_world;
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
+use flextrack_shared::payload::Validate;
 use flextrack_shared::payload::{NodeSample, sample_flags};
 use flextrack_shared::wire::OutputRate;
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
@@ -172,6 +173,12 @@ impl QueryLoop<'_> {
         }
         let mut any_fresh = false;
         for &sample in decoded.samples() {
+            // What the JY901 decoder built passes the same validator as every other way in
+            // (a time frame of hour 200 checksums as well as a real one).
+            if sample.validate().is_err() {
+                self.table.count_malformed();
+                continue;
+            }
             let mut sample = sample;
             sample.sequence = slot.sequence;
             slot.sequence += 1;

@@ -10,7 +10,7 @@
 
 use flextrack_shared::payload::{
     CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, NodeCommandResponse,
-    NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Topics,
+    NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Topics, Validate,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -48,6 +48,9 @@ pub enum IpcErrorKind {
     /// The service has no room for another port or node (too many subscribers, publishers,
     /// clients, nodes).
     TooMany,
+    /// An answer came that its payload's validator refused (`flextrack_shared::payload::
+    /// Validate`): it is not shown to the caller.
+    InvalidAnswer,
     /// Anything else (permissions, shared memory, a sample that could not be sent).
     Other,
 }
@@ -87,6 +90,7 @@ impl IpcErrorKind {
                  another payload layout, or a client that created the service itself): "
             }
             IpcErrorKind::TooMany => "no room for another port or process on this service: ",
+            IpcErrorKind::InvalidAnswer => "the answer was refused: ",
             IpcErrorKind::Other => "",
         }
     }
@@ -382,7 +386,7 @@ impl Ipc {
     ) -> Result<Option<Resp>, IpcError>
     where
         Req: ZeroCopySend + Debug + Copy + 'static,
-        Resp: ZeroCopySend + Debug + Copy + 'static,
+        Resp: ZeroCopySend + Debug + Copy + Validate + 'static,
     {
         let client = self
             .request_response::<Req, Resp>(name)?
@@ -398,7 +402,16 @@ impl Ipc {
                 .receive()
                 .map_err(|e| err("receiving the answer")(&e))?
             {
-                return Ok(Some(*r));
+                let r = *r;
+                // An answer is outside input too: checked before the caller sees it.
+                return match r.validate() {
+                    Ok(()) => Ok(Some(r)),
+                    Err(why) => Err(IpcError {
+                        kind: IpcErrorKind::InvalidAnswer,
+                        what: format!("the answer on {name}"),
+                        detail: why.to_string(),
+                    }),
+                };
             }
             std::thread::sleep(Duration::from_millis(2));
         }

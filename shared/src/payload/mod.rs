@@ -20,11 +20,13 @@ mod nodes;
 mod rig;
 mod samples;
 mod skeleton;
+mod validate;
 pub use calibration::*;
 pub use nodes::*;
 pub use rig::*;
 pub use samples::*;
 pub use skeleton::*;
+pub use validate::*;
 
 /// Most nodes one service tracks, and so the capacity of the per-node arrays.
 pub const MAX_NODES: usize = 32;
