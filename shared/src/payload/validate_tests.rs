@@ -41,9 +41,12 @@ fn a_sample_as_the_service_makes_it_passes() {
     assert_eq!(b.validate(), Ok(()));
 }
 
+/// A way to spoil a sample, and the reason it must be refused for.
+type Spoiled = (Box<dyn Fn(&mut NodeSample)>, Refusal);
+
 #[test]
 fn non_physical_samples_are_refused_for_their_reason() {
-    let cases: Vec<(Box<dyn Fn(&mut NodeSample)>, Refusal)> = vec![
+    let cases: Vec<Spoiled> = vec![
         (Box::new(|s| s.quat_wxyz[0] = f32::NAN), Refusal::NotFinite),
         (
             Box::new(|s| s.quat_wxyz = [2.0, 0.0, 0.0, 0.0]),
