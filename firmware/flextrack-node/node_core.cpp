@@ -115,6 +115,7 @@ NodeCore::NodeCore(const Config& cfg, uint32_t now_ms)
       replied_any_(false),
       fresh_since_query_(0),
       any_frame_(false),
+      frame_since_baud_(false),
       last_frame_ms_(now_ms),
       reg_count_(0),
       reg_peer_(),
@@ -235,6 +236,7 @@ void NodeCore::on_frame(uint32_t now_ms) {
     count(kFramesAccepted);
     any_frame_ = true;
     last_frame_ms_ = now_ms;
+    frame_since_baud_ = true;
     hunting_ = false;
     uint8_t t = buf_[1];
     if (t == kTypeRegister) {
@@ -482,7 +484,11 @@ size_t NodeCore::node_level(const uint8_t* in, size_t n, const Peer& from, uint3
             if (en == 0) {
                 auto_on_ = false;
             } else {
-                Peer target;
+                // The stream goes to whoever configured it: without a target to the sender of
+                // this command, with one only to a port of the sender's own address. Anyone on
+                // the network may send this command; nobody may point a node's stream at a
+                // third host with it (the boot configuration's target is the one exception).
+                Peer target = from;
                 if (n == 14) {
                     target.ip = (static_cast<uint32_t>(in[8]) << 24) |
                                 (static_cast<uint32_t>(in[9]) << 16) |
@@ -490,6 +496,12 @@ size_t NodeCore::node_level(const uint8_t* in, size_t n, const Peer& from, uint3
                     target.port = static_cast<uint16_t>(in[12] | (in[13] << 8));
                     if (target.ip != 0 && target.port == 0) {
                         err = kErrBadValue;
+                        break;
+                    }
+                    if (target.ip == 0) {
+                        target = from;
+                    } else if (target.ip != from.ip) {
+                        err = kErrNotPermitted;
                         break;
                     }
                 }
@@ -611,6 +623,7 @@ void NodeCore::switch_baud(uint32_t baud, uint32_t now_ms) {
     if (baud != baud_) count(kBaudChanges);
     baud_ = baud;
     baud_since_ms_ = now_ms;
+    frame_since_baud_ = false;
     // Bytes from now on are at another rate: whatever was half-assembled is lost.
     uart_reset(now_ms);
 }
@@ -620,8 +633,11 @@ bool NodeCore::poll_uart(uint32_t now_ms, UartWrite* w) {
     w->len = 0;
     w->baud_after = 0;
     if (autobaud_) {
-        uint32_t ref = baud_since_ms_;
-        if (any_frame_ && static_cast<int32_t>(last_frame_ms_ - baud_since_ms_) > 0) ref = last_frame_ms_;
+        // Silence is counted from the later of the last switch and the last valid frame after
+        // it. Which is later is a flag, not a signed difference of two times: that difference
+        // changes sign 2^31 ms (24.9 days) after the last frame, and the node would then switch
+        // at every poll.
+        uint32_t ref = frame_since_baud_ ? last_frame_ms_ : baud_since_ms_;
         uint32_t limit = hunting_ ? cfg_.autobaud_dwell_ms : cfg_.autobaud_after_ms;
         if (elapsed(now_ms, ref) >= limit) {
             size_t i = 0;

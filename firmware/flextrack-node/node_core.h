@@ -151,7 +151,8 @@ enum NodeOp {
     kOpResetCounters = 'Z',
     kOpError = '!'
 };
-enum NodeError { kErrUnknownOp = 1, kErrBadLength = 2, kErrBadValue = 3 };
+// kErrNotPermitted: an auto-send target on another host than the command's sender.
+enum NodeError { kErrUnknownOp = 1, kErrBadLength = 2, kErrBadValue = 3, kErrNotPermitted = 4 };
 enum Capability { kCapIdentify = 1, kCapAutoSend = 2, kCapStatus = 4, kCapBaud = 8 };
 
 // Counters (they only grow, until 'Z').
@@ -346,6 +347,8 @@ class NodeCore {
 
     // Sensor frames seen (for auto-baud and the LED).
     bool any_frame_;
+    // A valid frame came since the last baud switch (auto-baud counts silence from it).
+    bool frame_since_baud_;
     uint32_t last_frame_ms_;
 
     // 0x5F replies.

@@ -475,7 +475,9 @@ int main(int argc, char** argv) {
 
         if (!o.quiet && static_cast<int32_t>(now - next_status) >= 0) {
             uint32_t frames = core.counter(flextrack::kFramesAccepted);
-            double rate = (frames - last_frames) / static_cast<double>(o.status_every);
+            // A counter reset ('Z') starts the count again: the frames since then, never a wrap.
+            uint32_t since = frames >= last_frames ? frames - last_frames : frames;
+            double rate = since / static_cast<double>(o.status_every);
             last_frames = frames;
             std::fprintf(stderr,
                          "%s %s: frames %u (%.0f/s) sets %u bad-sum %u skipped %u queries %u "

@@ -956,11 +956,59 @@ void test_auto_send_command_and_late_loop() {
     r = datagram(core, node_cmd({'A', 0, 0, 0, 0}), 600, kTool);
     CHECK_EQ(r[4], 0);
     CHECK(run_clock(core, 600, 800).empty());
-    // Without a target it goes to the last sender.
+    // Without a target it goes to the sender of the command.
     datagram(core, node_cmd({'A', 1, 100, 0, 0}), 800, kTool);
     s = run_clock(core, 800, 900);
     CHECK(!s.empty());
     CHECK_EQ(s[0].to.port, kTool.port);
+}
+
+void test_autobaud_after_24_days_of_silence() {
+    // The last valid frame 2^31 ms (24.9 days) before: hunting goes on at its dwell, it does
+    // not switch at every poll.
+    Config cfg;
+    cfg.autobaud = true;
+    cfg.uart_baud = 115200;
+    NodeCore core(cfg, 0);
+    feed(core, cycle(kQuatOnly, 0), 1000);
+    std::vector<uint32_t> bauds;
+    uint32_t t = 1000u + 0x80000000u;
+    drain_uart(core, t, &bauds);
+    CHECK_EQ(bauds.size(), 1u);
+    for (uint32_t k = 1; k <= 100; ++k) drain_uart(core, t + k, &bauds);
+    CHECK_EQ(bauds.size(), 1u);
+    drain_uart(core, t + cfg.autobaud_dwell_ms, &bauds);
+    CHECK_EQ(bauds.size(), 2u);
+    // Across the 32-bit wrap of the clock too.
+    NodeCore wrap(cfg, 0xFFFFF000u);
+    feed(wrap, cycle(kQuatOnly, 0), 0xFFFFF000u);
+    bauds.clear();
+    drain_uart(wrap, 0xFFFFF000u + cfg.autobaud_after_ms - 1, &bauds);
+    CHECK(bauds.empty());
+    drain_uart(wrap, 0xFFFFF000u + cfg.autobaud_after_ms, &bauds);
+    CHECK_EQ(bauds.size(), 1u);
+}
+
+void test_auto_send_goes_only_to_whoever_configured_it() {
+    NodeCore core(Config(), 0);
+    feed(core, cycle(kQuatOnly, 0), 0);
+    feed(core, cycle(kQuatOnly, 1), 1);
+    // A target on another host: refused, and nothing is sent anywhere.
+    Bytes r = datagram(core, node_cmd({'A', 1, 50, 0, 0, 10, 0, 0, 9, 0x10, 0x27}), 2, kTool);
+    CHECK(r == node_cmd({'!', 'A', 4}));
+    CHECK(run_clock(core, 2, 200).empty());
+    // Another port of the sender's own address: taken.
+    r = datagram(core, node_cmd({'A', 1, 50, 0, 0, 127, 0, 0, 1, 0x10, 0x27}), 200, kTool);
+    CHECK_EQ(r[3], 'a');
+    std::vector<Sent> s = run_clock(core, 200, 300);
+    CHECK(!s.empty());
+    CHECK_EQ(s[0].to.ip, kTool.ip);
+    CHECK_EQ(s[0].to.port, 10000);
+    // A query from someone else does not take the stream over.
+    query(core, 300);
+    s = run_clock(core, 300, 400);
+    CHECK(!s.empty());
+    for (const Sent& x : s) CHECK_EQ(x.to.port, 10000);
 }
 
 void test_clock_wraps() {
@@ -985,6 +1033,8 @@ void test_clock_wraps() {
 
 int main() {
     run("identity quaternion bytes", test_identity_quaternion_bytes);
+    run("auto-baud after 24.9 days of silence", test_autobaud_after_24_days_of_silence);
+    run("auto-send goes only to whoever configured it", test_auto_send_goes_only_to_whoever_configured_it);
     run("frames split at every byte boundary", test_split_at_every_byte_boundary);
     run("garbage before and between frames", test_garbage_before_and_between_frames);
     run("false header inside garbage", test_false_header_inside_garbage);

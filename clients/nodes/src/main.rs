@@ -31,9 +31,21 @@ impl std::str::FromStr for Target {
         if s == "all" {
             return Ok(Target(None));
         }
-        s.parse::<SocketAddrV4>()
-            .map(|a| Target(Some(a.into())))
-            .map_err(|_| format!("{s:?}: expected a node address such as 127.0.1.3:9250, or all"))
+        let a = s.parse::<SocketAddrV4>().map_err(|_| {
+            format!("{s:?}: expected a node address such as 127.0.1.3:9250, or all")
+        })?;
+        // 0.0.0.0:0 is how the request says "every node": as an address it would be `all`
+        // by accident.
+        if a.ip().is_unspecified()
+            || a.port() == 0
+            || a.ip().is_broadcast()
+            || a.ip().is_multicast()
+        {
+            return Err(format!(
+                "{s:?}: not a node's address (no node has address 0.0.0.0, port 0, or a broadcast or multicast address); `all` means every node"
+            ));
+        }
+        Ok(Target(Some(a.into())))
     }
 }
 

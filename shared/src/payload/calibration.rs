@@ -70,12 +70,7 @@ impl CalibrationResponse {
             accepted: u32::from(accepted),
             ..CalibrationResponse::default()
         };
-        // Cut at a character boundary that fits.
-        let mut n = reason.len().min(r.reason.len());
-        while !reason.is_char_boundary(n) {
-            n -= 1;
-        }
-        r.reason[..n].copy_from_slice(&reason.as_bytes()[..n]);
+        put_text(&mut r.reason, reason);
         r
     }
 

@@ -124,14 +124,25 @@ impl Default for NodeCommandResponse {
     }
 }
 
-/// Copies `text` into a zero-padded byte field, cut at a character boundary that fits.
+/// Writes `text` into a fixed text field, NUL-terminated (the validators refuse a field
+/// without its NUL). A text that does not fit is cut at a character boundary and ends in
+/// "..." so that a reader sees it was cut.
 pub fn put_text(field: &mut [u8], text: &str) {
     field.fill(0);
-    let mut n = text.len().min(field.len());
+    let Some(room) = field.len().checked_sub(1) else {
+        return;
+    };
+    if text.len() <= room {
+        field[..text.len()].copy_from_slice(text.as_bytes());
+        return;
+    }
+    let mut n = room.saturating_sub(3);
     while !text.is_char_boundary(n) {
         n -= 1;
     }
     field[..n].copy_from_slice(&text.as_bytes()[..n]);
+    let dots = (room - n).min(3);
+    field[n..n + dots].fill(b'.');
 }
 
 /// The text of a zero-padded byte field.

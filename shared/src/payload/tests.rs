@@ -52,3 +52,20 @@ fn topics_share_one_prefix() {
     assert_eq!(t.node_samples(), "test-42/nodes/samples");
     assert!(t.skeleton().starts_with("test-42/"));
 }
+
+#[test]
+fn text_fields_keep_their_nul_and_say_when_they_were_cut() {
+    let mut f = [0u8; 10];
+    put_text(&mut f, "short");
+    assert_eq!(get_text(&f), "short");
+    put_text(&mut f, "exactly 9");
+    assert_eq!(get_text(&f), "exactly 9");
+    put_text(&mut f, "a text far longer than the field");
+    assert_eq!(get_text(&f), "a text...");
+    assert_eq!(f[9], 0, "NUL-terminated");
+    put_text(&mut f, "ééééééé");
+    assert!(get_text(&f).ends_with("..."), "{}", get_text(&f));
+    let r = CalibrationResponse::new(false, 0, &"x".repeat(1000));
+    assert!(r.validate().is_ok());
+    assert!(r.reason().ends_with("..."));
+}

@@ -391,35 +391,69 @@ async fn harden(mut r: Response) -> Response {
     r
 }
 
-/// Listening on loopback, a request naming another host is a browser tricked into it.
+/// Listening on loopback, a request naming another host is a browser tricked into it: the
+/// `Host` header (exactly one) and an absolute URI's authority must both name loopback.
 async fn host_guard(State(p): State<HostPolicy>, req: Request, next: Next) -> Response {
     if p.loopback_only {
-        let host = req
-            .headers()
-            .get(header::HOST)
-            .map(|h| h.to_str().unwrap_or("?").to_owned())
-            .or_else(|| req.uri().authority().map(|a| a.as_str().to_owned()));
-        if let Some(host) = host.filter(|h| !is_loopback_host(h)) {
-            return (
+        let refuse = |what: String| {
+            (
                 StatusCode::MISDIRECTED_REQUEST,
                 format!(
                     "flextrack-view listens on loopback and answers to loopback names only \
-                     (localhost, 127.0.0.1, [::1]), not to {:?}\n",
-                    host.chars().take(64).collect::<String>()
+                     (localhost, 127.0.0.1, [::1]), not to {what}\n"
                 ),
             )
-                .into_response();
+                .into_response()
+        };
+        let hosts: Vec<&HeaderValue> = req.headers().get_all(header::HOST).iter().collect();
+        if hosts.len() > 1 {
+            return refuse(format!("{} Host headers", hosts.len()));
+        }
+        let named = hosts
+            .first()
+            .map(|h| h.to_str().unwrap_or("?").to_owned())
+            .into_iter()
+            .chain(req.uri().authority().map(|a| a.as_str().to_owned()));
+        for host in named {
+            if !is_loopback_host(&host) {
+                return refuse(format!("{:?}", host.chars().take(64).collect::<String>()));
+            }
         }
     }
     next.run(req).await
 }
 
-/// `localhost`, `*.localhost` or a loopback address, with or without a port.
+/// `localhost`, `*.localhost` or a loopback address, with or without a port, and nothing else
+/// (no user part, no path, no second name after the port).
 fn is_loopback_host(host: &str) -> bool {
-    let name = match host.strip_prefix('[') {
-        Some(rest) => rest.split(']').next().unwrap_or(""),
-        None => host.rsplit_once(':').map_or(host, |(n, _)| n),
+    let (name, rest, bracketed) = match host.strip_prefix('[') {
+        Some(inner) => match inner.split_once(']') {
+            Some((n, after)) => (n, after, true),
+            None => return false,
+        },
+        None => match host.rsplit_once(':') {
+            Some((n, _)) => (n, &host[n.len()..], false),
+            None => (host, "", false),
+        },
     };
+    let port_ok = rest.is_empty()
+        || rest.strip_prefix(':').is_some_and(|p| {
+            !p.is_empty() && p.len() <= 5 && p.bytes().all(|b| b.is_ascii_digit())
+        });
+    if !port_ok || name.is_empty() {
+        return false;
+    }
+    if bracketed {
+        return name
+            .parse::<std::net::Ipv6Addr>()
+            .is_ok_and(|ip| ip.to_canonical().is_loopback());
+    }
+    if !name
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'-')
+    {
+        return false;
+    }
     let lower = name.to_ascii_lowercase();
     lower == "localhost"
         || lower.ends_with(".localhost")

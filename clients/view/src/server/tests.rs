@@ -438,6 +438,26 @@ fn foreign_host_names_are_refused_on_loopback() {
     assert_eq!(with_host("[::1]:8080"), 200);
     assert!(is_loopback_host("view.localhost") && is_loopback_host("127.9.9.9:1"));
     assert!(!is_loopback_host("localhost.evil.example") && !is_loopback_host("10.0.0.1"));
+    // What a hostile page tried: a user part after the port, a second Host header, an
+    // absolute URI naming another host.
+    assert_eq!(with_host("127.0.0.1:18080@evil.example"), 421);
+    let raw = |req: &str| srv.exchange(req.as_bytes()).0;
+    assert_eq!(
+        raw(
+            "GET /state HTTP/1.1\r\nHost: 127.0.0.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n"
+        ),
+        421
+    );
+    assert_eq!(
+        raw(
+            "GET http://evil.example/state HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+        ),
+        421
+    );
+    assert_eq!(
+        raw("GET http://127.0.0.1/state HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"),
+        200
+    );
 }
 
 #[test]
@@ -454,4 +474,35 @@ fn stop_ends_the_server_with_streams_and_idle_connections_open() {
     eprintln!("stopped in {took:?}");
     // The stream was ended, not left hanging.
     assert!(read_until_closed(&mut stream, Duration::from_secs(2)).is_ok());
+}
+
+#[test]
+fn only_plain_loopback_names_pass_the_host_check() {
+    for ok in [
+        "localhost",
+        "localhost:8080",
+        "127.0.0.1",
+        "127.0.0.1:18080",
+        "127.3.4.5:1",
+        "[::1]",
+        "[::1]:8080",
+        "app.localhost:80",
+    ] {
+        assert!(is_loopback_host(ok), "{ok}");
+    }
+    for bad in [
+        "127.0.0.1:18080@evil.example",
+        "evil.example",
+        "127.0.0.1.evil.example",
+        "localhost:80/x",
+        "localhost:",
+        "127.0.0.1:123456",
+        "[::1]evil",
+        "[::1",
+        "user@127.0.0.1",
+        "",
+        "10.0.0.1:80",
+    ] {
+        assert!(!is_loopback_host(bad), "{bad}");
+    }
 }
