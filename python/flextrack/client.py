@@ -3,6 +3,7 @@
 import ctypes
 import json
 import os
+import random
 import time
 from typing import Iterator, Optional, Type, TypeVar
 
@@ -156,13 +157,21 @@ def send_calibration(req: t.CalibrationRequest, prefix: Optional[str] = None,
     except iox2.RequestResponseOpenError as e:
         raise ServiceNotRunning("no flextrack-service on %s: %s" % (client.prefix, e)) from e
     requester = service.client_builder().create()
+    # The ticket: an id the answer carries back (an answer with another id is a late one
+    # meant for another request), and the deadline after which the service drops the request.
+    req.request_id = (os.getpid() << 32) ^ time.time_ns() ^ random.getrandbits(64)
+    req.request_id &= (1 << 64) - 1
+    req.request_id = req.request_id or 1
+    req.deadline_ns = time.time_ns() + int(timeout * 1e9)
     pending = requester.send_copy(req)
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         response = pending.receive()
-        if response is not None:
+        while response is not None:
             value = t.CalibrationResponse.from_buffer_copy(response.payload().contents)
             response.delete()
-            return value
+            if value.request_id == req.request_id:
+                return value
+            response = pending.receive()
         time.sleep(0.002)
     raise ServiceNotRunning("no answer from a flextrack-service on %s within %.1f s" % (client.prefix, timeout))

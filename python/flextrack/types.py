@@ -203,9 +203,11 @@ class Binding(_Payload):
 
 
 class CalibrationRequest(_Payload):
-    TYPE_NAME = "flextrack.CalibrationRequest.v1"
+    TYPE_NAME = "flextrack.CalibrationRequest.v2"
     _fields_ = [
         ("created_unix_ms", u64),
+        ("request_id", u64),
+        ("deadline_ns", u64),
         ("body_height_m", f32),
         ("heading_deg", f32),
         ("count", u32),
@@ -215,8 +217,13 @@ class CalibrationRequest(_Payload):
 
 
 class CalibrationResponse(_Payload):
-    TYPE_NAME = "flextrack.CalibrationResponse.v1"
-    _fields_ = [("calibration_id", u64), ("accepted", u32), ("reason", u8 * 244)]
+    TYPE_NAME = "flextrack.CalibrationResponse.v2"
+    _fields_ = [
+        ("calibration_id", u64),
+        ("request_id", u64),
+        ("accepted", u32),
+        ("reason", u8 * 244),
+    ]
 
     def reason_text(self) -> str:
         return _text(self.reason)

@@ -7,7 +7,11 @@ use crate::stats::SlotSegments;
 use crate::table::Table;
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::calibration::Calibration;
-use flextrack_shared::payload::{CalibrationRequest, CalibrationResponse, Validate};
+use flextrack_shared::payload::{CalibrationRequest, CalibrationResponse, Ticketed, Validate};
+
+/// The answer to a request taken up after its deadline (its client has given up).
+pub(crate) const EXPIRED: &str =
+    "the request's deadline had passed when the service took it up: nothing was done";
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};
@@ -111,7 +115,15 @@ impl Control<'_> {
         }
         while !stop.load(Ordering::Relaxed) {
             while let Ok(Some(active)) = server.receive() {
-                let (response, applied) = self.apply(active.payload());
+                let req = *active.payload();
+                // A client that gave up must not find its calibration applied later.
+                let (mut response, applied) = if req.expired(flextrack_app::unix_ns()) {
+                    tracing::info!("a calibration request came after its deadline: dropped");
+                    (CalibrationResponse::new(false, 0, EXPIRED), None)
+                } else {
+                    self.apply(&req)
+                };
+                response.request_id = req.request_id;
                 if let Some((lc, cal)) = applied {
                     let _ = announce.send_copy(cal.to_request());
                     current = Some(lc);

@@ -12,8 +12,8 @@
 use crate::table::{NodeReply, Table};
 use flextrack_ipc::{Ipc, IpcError};
 use flextrack_shared::payload::{
-    MAX_NODES, NodeAddr, NodeCommand, NodeCommandResponse, NodeResult, Validate, node_op, node_set,
-    put_text,
+    MAX_NODES, NodeAddr, NodeCommand, NodeCommandResponse, NodeResult, Ticketed, Validate, node_op,
+    node_set, put_text,
 };
 use flextrack_shared::wire::{Baud, CalibrationMode, Command, OutputRate, UartBudget, reg};
 use std::collections::HashMap;
@@ -67,7 +67,14 @@ pub fn run(
     while !stop.load(Ordering::Relaxed) {
         while let Ok(Some(active)) = server.receive() {
             let req = *active.payload();
-            let response = handle(&req, socket, table, stop);
+            // A client that gave up must not find its zero-yaw carried out later.
+            let mut response = if req.expired(flextrack_app::unix_ns()) {
+                tracing::info!("a node-control request came after its deadline: dropped");
+                refused(crate::control::EXPIRED)
+            } else {
+                handle(&req, socket, table, stop)
+            };
+            response.request_id = req.request_id;
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(response).send();
             }

@@ -194,6 +194,8 @@ fn listing() -> String {
         s,
         CalibrationRequest {
             created_unix_ms,
+            request_id,
+            deadline_ns,
             body_height_m,
             heading_deg,
             count,
@@ -205,6 +207,7 @@ fn listing() -> String {
         s,
         CalibrationResponse {
             calibration_id,
+            request_id,
             accepted,
             reason
         }
@@ -239,6 +242,8 @@ fn listing() -> String {
     layout!(
         s,
         NodeCommand {
+            request_id,
+            deadline_ns,
             target,
             op,
             set,
@@ -247,7 +252,8 @@ fn listing() -> String {
             rsw,
             rrate,
             baud,
-            _pad
+            _pad,
+            _reserved
         }
     );
     layout!(
@@ -266,6 +272,7 @@ fn listing() -> String {
     layout!(
         s,
         NodeCommandResponse {
+            request_id,
             count,
             refused,
             message,

@@ -6,6 +6,7 @@ use crate::classify::NodeResult;
 use crate::features::Capture;
 use crate::session::Prompter;
 use flextrack_app::{unix_ns, write_atomic};
+use flextrack_ipc::Outcome;
 use flextrack_ipc::{Ipc, Subscribing};
 use flextrack_shared::calibration::{Calibration, CalibrationError, NodeBinding};
 use flextrack_shared::math::Rotation;
@@ -177,7 +178,7 @@ pub(crate) fn finish(
     let (mut accepted, mut answer) = (None, None);
     if cfg.send {
         match ipc.send_calibration(&calibration.to_request(), Duration::from_secs(3))? {
-            Some(r) => {
+            Outcome::Answered(r) => {
                 accepted = Some(r.accepted == 1);
                 answer = Some(r.reason());
                 let _ = writeln!(
@@ -191,10 +192,17 @@ pub(crate) fn finish(
                     r.reason()
                 );
             }
-            None => {
+            Outcome::NoService => {
                 let _ = writeln!(
                     err,
-                    "flextrack-calib: no service answered; load the file with flextrack-service --calibration {}",
+                    "flextrack-calib: no service runs on these topics; load the file with flextrack-service --calibration {}",
+                    cfg.out.display()
+                );
+            }
+            Outcome::TimedOut => {
+                let _ = writeln!(
+                    err,
+                    "flextrack-calib: the service did not answer in time: it may have taken the calibration (flextrack-dump skeleton --count 1 shows its id); else load the file with flextrack-service --calibration {}",
                     cfg.out.display()
                 );
             }

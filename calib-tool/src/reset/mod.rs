@@ -292,12 +292,18 @@ pub fn reset(cfg: &ResetConfig, stop: &AtomicBool) -> Result<ResetResult, ResetE
     let (mut accepted, mut answer, mut service_id) = (None, None, None);
     if cfg.send {
         match ipc.send_calibration(&cal.to_request(), Duration::from_secs(2)) {
-            Ok(Some(r)) => {
+            Ok(flextrack_ipc::Outcome::Answered(r)) => {
                 accepted = Some(r.accepted == 1);
                 answer = Some(r.reason());
                 service_id = (r.accepted == 1).then_some(r.calibration_id);
             }
-            Ok(None) => {}
+            Ok(flextrack_ipc::Outcome::NoService) => {}
+            Ok(flextrack_ipc::Outcome::TimedOut) => {
+                answer = Some(
+                    "the service did not answer in time: it may have taken the new alignment (flextrack-dump skeleton --count 1 shows the calibration id)"
+                        .into(),
+                );
+            }
             Err(e) => {
                 prompter.send(pose, prompt_state::FAILED, 0, 1, 0.0, true);
                 return Err(e.into());

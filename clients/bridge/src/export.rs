@@ -4,6 +4,7 @@ use crate::{
     Attachment, BridgeError, Query, Topic, WireValue, check_endpoint, check_prefix, encoding_of,
     key, peer_count, zenoh_config, zerr,
 };
+use flextrack_ipc::Outcome;
 use flextrack_ipc::{Ipc, Publishing, Subscribing};
 use flextrack_shared::payload::{
     CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, Topics,
@@ -281,7 +282,8 @@ fn forward_requests(
                 .payload()
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
-            let resp = match crate::checked(CalibrationRequest::from_wire(&bytes)) {
+            let far = CalibrationRequest::from_wire(&bytes);
+            let mut resp = match crate::checked(far) {
                 Err(why) => CalibrationResponse::new(
                     false,
                     0,
@@ -291,19 +293,27 @@ fn forward_requests(
                         bytes.len(),
                     ),
                 ),
-                Ok(req) => match ipc.send_calibration(&req, cfg.request_timeout) {
-                    Ok(Some(r)) => r,
-                    Ok(None) => CalibrationResponse::new(
-                        false,
-                        0,
-                        &format!(
-                            "no flextrack service answered on {} of the capture host",
-                            cfg.topics.calibration()
+                Ok(req) => match crate::time_left(&req, cfg.request_timeout) {
+                    None => CalibrationResponse::new(false, 0, crate::EXPIRED),
+                    Some(wait) => match ipc.send_calibration(&req, wait) {
+                        Ok(Outcome::Answered(r)) => r,
+                        Ok(Outcome::NoService) => CalibrationResponse::new(
+                            false,
+                            0,
+                            &format!(
+                                "no flextrack service runs on {} of the capture host",
+                                cfg.topics.calibration()
+                            ),
                         ),
-                    ),
-                    Err(e) => CalibrationResponse::new(false, 0, &e.to_string()),
+                        Ok(Outcome::TimedOut) => {
+                            CalibrationResponse::new(false, 0, crate::TIMED_OUT)
+                        }
+                        Err(e) => CalibrationResponse::new(false, 0, &e.to_string()),
+                    },
                 },
             };
+            // The answer goes back under the far client's id (the local request had its own).
+            resp.request_id = far.map_or(0, |r| r.request_id);
             reply(&q, &cal_key, Query::Calibration, resp.wire_bytes());
         }
         while let Ok(Some(q)) = ctl.try_recv() {
@@ -314,18 +324,26 @@ fn forward_requests(
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
             let refused = crate::refused_command;
-            let resp = match crate::checked(NodeCommand::from_wire(&bytes)) {
+            let far = NodeCommand::from_wire(&bytes);
+            let mut resp = match crate::checked(far) {
                 Err(why) => refused(&format!(
                     "the bridge refused a {} of {} bytes: {why}",
                     Query::NodeControl.request_type(),
                     bytes.len(),
                 )),
-                Ok(req) => match ipc.send_node_command(&req, cfg.request_timeout) {
-                    Ok(Some(r)) => r,
-                    Ok(None) => refused("no flextrack service answered on the capture host"),
-                    Err(e) => refused(&e.to_string()),
+                Ok(req) => match crate::time_left(&req, cfg.request_timeout) {
+                    None => refused(crate::EXPIRED),
+                    Some(wait) => match ipc.send_node_command(&req, wait) {
+                        Ok(Outcome::Answered(r)) => r,
+                        Ok(Outcome::NoService) => {
+                            refused("no flextrack service runs on the capture host")
+                        }
+                        Ok(Outcome::TimedOut) => refused(crate::TIMED_OUT),
+                        Err(e) => refused(&e.to_string()),
+                    },
                 },
             };
+            resp.request_id = far.map_or(0, |r| r.request_id);
             reply(&q, &ctl_key, Query::NodeControl, resp.wire_bytes());
         }
         if idle {

@@ -473,32 +473,45 @@ fn serve_requests(
     while !stops.stopped() {
         while let Ok(Some(active)) = cal.receive() {
             let req = *active.payload();
-            let resp = match req.validate() {
-                Ok(()) => {
-                    ask::<CalibrationResponse>(cfg, session, Query::Calibration, req.wire_bytes())
-                        .unwrap_or_else(|why| CalibrationResponse::new(false, 0, &why))
-                }
-                Err(why) => CalibrationResponse::new(
+            let mut resp = match (req.validate(), crate::time_left(&req, cfg.request_timeout)) {
+                (Err(why), _) => CalibrationResponse::new(
                     false,
                     0,
                     &format!("the bridge refused the request: {why}"),
                 ),
+                // The client gave up already: nothing is forwarded.
+                (Ok(()), None) => CalibrationResponse::new(false, 0, crate::EXPIRED),
+                (Ok(()), Some(wait)) => ask::<CalibrationResponse>(
+                    session,
+                    &cfg.remote_prefix,
+                    Query::Calibration,
+                    req.wire_bytes(),
+                    wait,
+                )
+                .unwrap_or_else(|why| CalibrationResponse::new(false, 0, &why)),
             };
+            resp.request_id = req.request_id;
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(resp).send();
             }
         }
         while let Ok(Some(active)) = ctl.receive() {
             let req: NodeCommand = *active.payload();
-            let resp = match req.validate() {
-                Ok(()) => {
-                    ask::<NodeCommandResponse>(cfg, session, Query::NodeControl, req.wire_bytes())
-                        .unwrap_or_else(|why| crate::refused_command(&why))
-                }
-                Err(why) => {
+            let mut resp = match (req.validate(), crate::time_left(&req, cfg.request_timeout)) {
+                (Err(why), _) => {
                     crate::refused_command(&format!("the bridge refused the request: {why}"))
                 }
+                (Ok(()), None) => crate::refused_command(crate::EXPIRED),
+                (Ok(()), Some(wait)) => ask::<NodeCommandResponse>(
+                    session,
+                    &cfg.remote_prefix,
+                    Query::NodeControl,
+                    req.wire_bytes(),
+                    wait,
+                )
+                .unwrap_or_else(|why| crate::refused_command(&why)),
             };
+            resp.request_id = req.request_id;
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(resp).send();
             }
@@ -518,20 +531,21 @@ fn serve_requests(
 
 /// Sends a request to the capture host as a Zenoh query and decodes the first answer.
 fn ask<R: WireValue + Validate>(
-    cfg: &ImportConfig,
     session: &zenoh::Session,
+    remote_prefix: &str,
     which: Query,
     req: &[u8],
+    timeout: Duration,
 ) -> Result<R, String> {
-    let k = key(&cfg.remote_prefix, which.suffix());
+    let k = key(remote_prefix, which.suffix());
     let replies = session
         .get(k.clone())
         .payload(req.to_vec())
         .encoding(encoding_of(which.request_type()))
-        .timeout(cfg.request_timeout)
+        .timeout(timeout)
         .wait()
         .map_err(|e| format!("the bridge could not ask {k}: {e}"))?;
-    let deadline = Instant::now() + cfg.request_timeout + Duration::from_millis(500);
+    let deadline = Instant::now() + timeout + Duration::from_millis(500);
     while Instant::now() < deadline {
         match replies.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(reply)) => {
@@ -550,7 +564,7 @@ fn ask<R: WireValue + Validate>(
         }
     }
     Err(format!(
-        "no answer on {k} within {:.0} s: is the capture host's `flextrack-bridge export` connected?",
-        cfg.request_timeout.as_secs_f64()
+        "no answer on {k} within {:.1} s: is the capture host's `flextrack-bridge export` connected? (the action may have happened: read it back)",
+        timeout.as_secs_f64()
     ))
 }

@@ -161,6 +161,28 @@ pub fn checked<T: flextrack_shared::payload::Validate>(
     Ok(v)
 }
 
+/// The answer to a request whose client had already given up when the bridge took it.
+pub const EXPIRED: &str =
+    "the request's deadline had passed when the capture host's bridge took it: nothing was done";
+/// The answer when the capture host's service did not answer in time.
+pub const TIMED_OUT: &str =
+    "the capture host's service did not answer in time: the action may have happened, read it back";
+
+/// How long the bridge may wait for the local service on behalf of a far client: its own
+/// `limit`, and no longer than the client's deadline (on the far host's clock: the hosts'
+/// clocks should agree, NTP; otherwise `limit` alone bounds it). `None`: already expired.
+pub fn time_left<R: flextrack_shared::payload::Ticketed>(
+    req: &R,
+    limit: std::time::Duration,
+) -> Option<std::time::Duration> {
+    let (_, deadline) = req.ticket();
+    if deadline == 0 {
+        return Some(limit);
+    }
+    let left = deadline.checked_sub(flextrack_app::unix_ns())?;
+    Some(limit.min(std::time::Duration::from_nanos(left)))
+}
+
 /// `flextrack/<prefix>/<suffix>`.
 pub fn key(prefix: &str, suffix: &str) -> String {
     format!("{KEY_ROOT}/{prefix}/{suffix}")

@@ -5,7 +5,7 @@
 //! node-control service (only the service talks to nodes), which writes the registers and
 //! confirms each by reading it back; a node that does not confirm is named with the reason.
 
-use flextrack_ipc::{Ipc, IpcError};
+use flextrack_ipc::{Ipc, IpcError, IpcErrorKind, Outcome};
 use flextrack_shared::body::Segment;
 use flextrack_shared::payload::{
     NodeAddr, NodeCommand, NodeCommandResponse, NodeResult, Statistics, Topics, node_op, node_set,
@@ -25,6 +25,12 @@ pub enum NodesError {
     NoService(String),
     #[error("refused by the service: {0}")]
     Refused(String),
+    #[error("the service is busy (too many requests at once), try again: {0}")]
+    Busy(String),
+    #[error(
+        "timed out: the service did not answer within 6 s; the action may have happened, read it back (flextrack-nodes read)"
+    )]
+    TimedOut,
     #[error("refused before anything was written: {0}")]
     Budget(String),
     #[error("{failed} of {total} nodes did not confirm (see above)")]
@@ -94,9 +100,13 @@ pub fn config_command(target: Option<NodeAddr>, s: &Settings) -> Result<NodeComm
 pub fn send(topics: &Topics, cmd: &NodeCommand) -> Result<NodeCommandResponse, NodesError> {
     let ipc = Ipc::new(topics, "flextrack-nodes")?;
     // Three register exchanges of up to three tries each, plus the settling time.
-    let r = ipc
-        .send_node_command(cmd, Duration::from_secs(6))?
-        .ok_or_else(|| NodesError::NoService(topics.prefix().to_owned()))?;
+    let r = match ipc.send_node_command(cmd, Duration::from_secs(6)) {
+        Ok(Outcome::Answered(r)) => r,
+        Ok(Outcome::NoService) => return Err(NodesError::NoService(topics.prefix().to_owned())),
+        Ok(Outcome::TimedOut) => return Err(NodesError::TimedOut),
+        Err(e) if e.kind == IpcErrorKind::TooMany => return Err(NodesError::Busy(e.to_string())),
+        Err(e) => return Err(e.into()),
+    };
     if r.refused != 0 {
         return Err(NodesError::Refused(r.message()));
     }

@@ -9,8 +9,9 @@
 //! process can stop cleanly on SIGINT/SIGTERM whatever it is waiting on.
 
 use flextrack_shared::payload::{
-    CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand, NodeCommandResponse,
-    NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Topics, Validate,
+    Answers, CalibrationPrompt, CalibrationRequest, CalibrationResponse, NodeCommand,
+    NodeCommandResponse, NodeSamples, RigFrame, SkeletonFrame, Statistics, TableEvent, Ticketed,
+    Topics, Validate,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -34,6 +35,10 @@ pub type Events = event_factory::PortFactory<Service>;
 pub type ReqResp =
     request_response::PortFactory<Service, CalibrationRequest, (), CalibrationResponse, ()>;
 pub type Server<Req, Resp> = iceoryx2::port::server::Server<Service, Req, (), Resp, ()>;
+
+/// Clients one request-response service takes at once (a hundred `flextrack-nodes` started
+/// together each get a client; beyond it a client is told the service is busy).
+pub const MAX_CLIENTS: usize = 128;
 
 /// What kind of iceoryx2 failure an [`IpcError`] is, so that a caller (and a user reading the
 /// message) can tell them apart.
@@ -359,7 +364,7 @@ impl Ipc {
             .service_builder(&Self::service_name(name)?)
             .request_response::<Req, Resp>()
             .max_servers(2)
-            .max_clients(8)
+            .max_clients(MAX_CLIENTS)
             .max_nodes(MAX_NODES_PER_SERVICE)
             .open_or_create()
             .map_err(|e| err(format!("opening {name}"))(&e))
@@ -376,36 +381,48 @@ impl Ipc {
             .map_err(|e| err(format!("server on {name}"))(&e))
     }
 
-    /// Sends `req` on `name` and waits up to `timeout` for the answer; `Ok(None)` when no
-    /// server answered.
+    /// Sends `req` on `name` with a ticket of its own (a fresh id, the deadline `timeout` from
+    /// now) and waits until the deadline for the answer that carries that id: an answer to
+    /// another request (a late one meant for a client that gave up) is dropped, and the
+    /// service drops the request itself once its deadline has passed.
     fn request<Req, Resp>(
         &self,
         name: &str,
         req: &Req,
         timeout: Duration,
-    ) -> Result<Option<Resp>, IpcError>
+    ) -> Result<Outcome<Resp>, IpcError>
     where
-        Req: ZeroCopySend + Debug + Copy + 'static,
-        Resp: ZeroCopySend + Debug + Copy + Validate + 'static,
+        Req: ZeroCopySend + Debug + Copy + Ticketed + 'static,
+        Resp: ZeroCopySend + Debug + Copy + Validate + Answers + 'static,
     {
         let client = self
             .request_response::<Req, Resp>(name)?
             .client_builder()
             .create()
             .map_err(|e| err(format!("client on {name}"))(&e))?;
+        let id = fresh_request_id();
+        let deadline_ns = flextrack_shared_now_ns().saturating_add(timeout.as_nanos() as u64);
+        let mut ticketed = *req;
+        ticketed.set_ticket(id, deadline_ns);
         let pending = client
-            .send_copy(*req)
+            .send_copy(ticketed)
             .map_err(|e| err(format!("sending on {name}"))(&e))?;
         let end = std::time::Instant::now() + timeout;
+        let mut ever_connected = false;
         while std::time::Instant::now() < end {
-            if let Some(r) = pending
+            ever_connected |= pending.number_of_server_connections() > 0;
+            while let Some(r) = pending
                 .receive()
                 .map_err(|e| err("receiving the answer")(&e))?
             {
                 let r = *r;
+                if r.request_id() != id {
+                    // Not ours: an answer that came too late for another request.
+                    continue;
+                }
                 // An answer is outside input too: checked before the caller sees it.
                 return match r.validate() {
-                    Ok(()) => Ok(Some(r)),
+                    Ok(()) => Ok(Outcome::Answered(r)),
                     Err(why) => Err(IpcError {
                         kind: IpcErrorKind::InvalidAnswer,
                         what: format!("the answer on {name}"),
@@ -413,9 +430,17 @@ impl Ipc {
                     }),
                 };
             }
+            if !ever_connected && pending.number_of_server_connections() == 0 {
+                // Nobody serves the topic: nothing will be carried out.
+                return Ok(Outcome::NoService);
+            }
             std::thread::sleep(Duration::from_millis(2));
         }
-        Ok(None)
+        Ok(if ever_connected {
+            Outcome::TimedOut
+        } else {
+            Outcome::NoService
+        })
     }
 
     /// The service side of the calibration request-response.
@@ -431,7 +456,7 @@ impl Ipc {
         &self,
         req: &CalibrationRequest,
         timeout: Duration,
-    ) -> Result<Option<CalibrationResponse>, IpcError> {
+    ) -> Result<Outcome<CalibrationResponse>, IpcError> {
         self.request(&self.topics.calibration(), req, timeout)
     }
 
@@ -448,9 +473,51 @@ impl Ipc {
         &self,
         req: &NodeCommand,
         timeout: Duration,
-    ) -> Result<Option<NodeCommandResponse>, IpcError> {
+    ) -> Result<Outcome<NodeCommandResponse>, IpcError> {
         self.request(&self.topics.node_control(), req, timeout)
     }
+}
+
+/// What became of a request to a request-response service.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Outcome<R> {
+    /// The service answered, and its answer passed its validator.
+    Answered(R),
+    /// No service serves the topic: nothing was carried out.
+    NoService,
+    /// A service took the request but did not answer before the deadline: the action may have
+    /// happened (read it back); the service drops a request whose deadline has passed.
+    TimedOut,
+}
+
+impl<R> Outcome<R> {
+    /// The answer, if there was one.
+    pub fn answered(self) -> Option<R> {
+        match self {
+            Outcome::Answered(r) => Some(r),
+            _ => None,
+        }
+    }
+}
+
+/// A request id no other request on this host is likely to have: the process id, the clock
+/// and a counter, mixed (splitmix64).
+fn fresh_request_id() -> u64 {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let mut z = (u64::from(std::process::id()) << 32)
+        ^ flextrack_shared_now_ns()
+        ^ n.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (z ^ (z >> 31)).max(1)
+}
+
+/// ns since the Unix epoch (the clock request deadlines are on).
+fn flextrack_shared_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// Names of the iceoryx2 nodes on this machine whose name ends with `@prefix`, and whether
@@ -568,6 +635,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Subscribing<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::sync::atomic::{AtomicBool, Ordering};
 
     #[test]
     fn a_program_built_against_another_layout_is_told_which_type_and_version() {
@@ -600,5 +668,98 @@ mod tests {
         }
         let e = err("opening x")(&"Open(IncompatibleTypes)");
         assert!(e.to_string().contains("another type"), "{e}");
+    }
+
+    fn addr() -> flextrack_shared::payload::NodeAddr {
+        std::net::SocketAddrV4::new(std::net::Ipv4Addr::new(127, 0, 1, 1), 9250).into()
+    }
+
+    /// A server that answers each request first with a stale answer (another id), then, after
+    /// `delay`, with the right one.
+    fn serve(topics: &Topics, delay: Duration, stop: &AtomicBool) {
+        let ipc = Ipc::new(topics, "test-server").expect("node");
+        let server = ipc.node_control_server().expect("server");
+        while !stop.load(Ordering::Relaxed) {
+            while let Ok(Some(active)) = server.receive() {
+                let req = *active.payload();
+                let mut stale = NodeCommandResponse {
+                    request_id: req.request_id ^ 0xDEAD,
+                    count: 1,
+                    ..NodeCommandResponse::default()
+                };
+                stale.results[0].addr = addr();
+                if let Ok(r) = active.loan_uninit() {
+                    let _ = r.write_payload(stale).send();
+                }
+                std::thread::sleep(delay);
+                let right = NodeCommandResponse {
+                    request_id: req.request_id,
+                    ..NodeCommandResponse::default()
+                };
+                if let Ok(r) = active.loan_uninit() {
+                    let _ = r.write_payload(right).send();
+                }
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    #[test]
+    fn a_client_takes_only_the_answer_to_its_own_request() {
+        let topics = Topics::new(&format!("ipc-ticket-{}", std::process::id()));
+        let stop = AtomicBool::new(false);
+        std::thread::scope(|s| {
+            s.spawn(|| serve(&topics, Duration::from_millis(20), &stop));
+            std::thread::sleep(Duration::from_millis(200));
+            let ipc = Ipc::new(&topics, "test-client").expect("node");
+            let cmd = NodeCommand {
+                op: flextrack_shared::payload::node_op::READ,
+                ..NodeCommand::default()
+            };
+            for _ in 0..3 {
+                match ipc.send_node_command(&cmd, Duration::from_secs(3)) {
+                    Ok(Outcome::Answered(r)) => {
+                        assert_eq!(r.count, 0, "the stale answer was taken")
+                    }
+                    other => panic!("{other:?}"),
+                }
+            }
+            // Answers slower than the deadline: timed out, not "no service".
+            stop.store(true, Ordering::Relaxed);
+        });
+        let stop = AtomicBool::new(false);
+        std::thread::scope(|s| {
+            s.spawn(|| serve(&topics, Duration::from_millis(800), &stop));
+            std::thread::sleep(Duration::from_millis(200));
+            let ipc = Ipc::new(&topics, "test-client2").expect("node");
+            let r = ipc.send_node_command(
+                &NodeCommand {
+                    op: 4,
+                    ..NodeCommand::default()
+                },
+                Duration::from_millis(300),
+            );
+            assert!(matches!(r, Ok(Outcome::TimedOut)), "{r:?}");
+            stop.store(true, Ordering::Relaxed);
+        });
+    }
+
+    #[test]
+    fn without_a_server_the_answer_is_no_service() {
+        let topics = Topics::new(&format!("ipc-none-{}", std::process::id()));
+        let ipc = Ipc::new(&topics, "test-lonely").expect("node");
+        let t = std::time::Instant::now();
+        let r = ipc.send_node_command(
+            &NodeCommand {
+                op: 4,
+                ..NodeCommand::default()
+            },
+            Duration::from_secs(5),
+        );
+        assert!(matches!(r, Ok(Outcome::NoService)), "{r:?}");
+        assert!(
+            t.elapsed() < Duration::from_secs(5),
+            "told at once, not at the deadline"
+        );
     }
 }

@@ -22,10 +22,16 @@ pub struct Binding {
 /// A calibration sent to the running service (request-response).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.CalibrationRequest.v1")]
+#[type_name("flextrack.CalibrationRequest.v2")]
 pub struct CalibrationRequest {
     /// When the calibration was made (ms since the Unix epoch); the service answers with the id it got.
     pub created_unix_ms: u64,
+    /// Unique per request (`Ticket`): the answer carries it back, and a client takes only
+    /// the answer with its own id.
+    pub request_id: u64,
+    /// When the client stops waiting (ns since the Unix epoch; 0: it did not say): a request
+    /// the service takes up after it is dropped, not carried out.
+    pub deadline_ns: u64,
     /// The subject's body height, metres (segment lengths scale with it).
     pub body_height_m: f32,
     /// Direction the subject faced in the T-pose, degrees counter-clockwise from north.
@@ -47,10 +53,12 @@ impl Default for CalibrationRequest {
 /// The service's answer to a [`CalibrationRequest`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.CalibrationResponse.v1")]
+#[type_name("flextrack.CalibrationResponse.v2")]
 pub struct CalibrationResponse {
     /// Id the calibration got when accepted, 0 when rejected.
     pub calibration_id: u64,
+    /// The [`CalibrationRequest::request_id`] this answers.
+    pub request_id: u64,
     /// 1 accepted, 0 rejected.
     pub accepted: u32,
     /// Reason of a rejection (or a note), UTF-8, zero padded.

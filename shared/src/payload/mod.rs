@@ -147,5 +147,61 @@ impl Topics {
     }
 }
 
+/// A request of a request-response service: it carries its client's ticket (an id unique
+/// among the requests on this host, and the time the client stops waiting).
+pub trait Ticketed {
+    fn ticket(&self) -> (u64, u64);
+    fn set_ticket(&mut self, request_id: u64, deadline_ns: u64);
+    /// Whether the client has stopped waiting at `now_ns` (no deadline: never).
+    fn expired(&self, now_ns: u64) -> bool {
+        let (_, deadline) = self.ticket();
+        deadline != 0 && now_ns > deadline
+    }
+}
+
+/// An answer of a request-response service: the id of the request it answers.
+pub trait Answers {
+    fn request_id(&self) -> u64;
+    fn set_request_id(&mut self, request_id: u64);
+}
+
+impl Ticketed for NodeCommand {
+    fn ticket(&self) -> (u64, u64) {
+        (self.request_id, self.deadline_ns)
+    }
+    fn set_ticket(&mut self, request_id: u64, deadline_ns: u64) {
+        self.request_id = request_id;
+        self.deadline_ns = deadline_ns;
+    }
+}
+
+impl Ticketed for CalibrationRequest {
+    fn ticket(&self) -> (u64, u64) {
+        (self.request_id, self.deadline_ns)
+    }
+    fn set_ticket(&mut self, request_id: u64, deadline_ns: u64) {
+        self.request_id = request_id;
+        self.deadline_ns = deadline_ns;
+    }
+}
+
+impl Answers for NodeCommandResponse {
+    fn request_id(&self) -> u64 {
+        self.request_id
+    }
+    fn set_request_id(&mut self, request_id: u64) {
+        self.request_id = request_id;
+    }
+}
+
+impl Answers for CalibrationResponse {
+    fn request_id(&self) -> u64 {
+        self.request_id
+    }
+    fn set_request_id(&mut self, request_id: u64) {
+        self.request_id = request_id;
+    }
+}
+
 #[cfg(test)]
 mod tests;

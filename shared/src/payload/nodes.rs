@@ -55,8 +55,14 @@ pub mod node_set {
 /// service talks to nodes, so a tool asks it to.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.NodeCommand.v1")]
+#[type_name("flextrack.NodeCommand.v2")]
 pub struct NodeCommand {
+    /// Unique per request (`Ticket`): the answer carries it back, and a client takes only
+    /// the answer with its own id.
+    pub request_id: u64,
+    /// When the client stops waiting (ns since the Unix epoch; 0: it did not say): a request
+    /// the service takes up after it is dropped, not carried out.
+    pub deadline_ns: u64,
     /// The node, or [`NodeAddr::UNSET`] for every node in the table.
     pub target: NodeAddr,
     /// [`node_op`].
@@ -74,12 +80,13 @@ pub struct NodeCommand {
     /// BAUD code (6: 115200).
     pub baud: u16,
     pub _pad: u16,
+    pub _reserved: u32,
 }
 
 /// What one node made of a [`NodeCommand`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.NodeResult.v1")]
+#[type_name("flextrack.NodeResult.v2")]
 pub struct NodeResult {
     /// The node.
     pub addr: NodeAddr,
@@ -94,7 +101,7 @@ pub struct NodeResult {
     pub baud: u16,
     pub _pad2: u16,
     /// Why it failed, or a note; UTF-8, zero padded.
-    pub reason: [u8; 100],
+    pub reason: [u8; 220],
 }
 
 impl Default for NodeResult {
@@ -106,8 +113,10 @@ impl Default for NodeResult {
 /// The service's answer to a [`NodeCommand`]: one result per node concerned.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.NodeCommandResponse.v1")]
+#[type_name("flextrack.NodeCommandResponse.v2")]
 pub struct NodeCommandResponse {
+    /// The [`NodeCommand::request_id`] this answers.
+    pub request_id: u64,
     /// Results in use at the front of `results`.
     pub count: u32,
     /// 1: the request itself was refused (`message` says why), nothing was sent.

@@ -100,6 +100,7 @@ pub fn bridge(nodes: usize, seconds: f64, kills: usize) -> anyhow::Result<serde_
         &emu.truth.calibration().to_request(),
         Duration::from_secs(2),
     )?
+    .answered()
     .context("the service did not answer the calibration")?;
     let exporter = spawn_export(&near, &ep);
     let log = std::env::temp_dir().join(format!("ft-bench-bridge-{}.log", std::process::id()));

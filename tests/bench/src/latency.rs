@@ -53,6 +53,7 @@ pub(crate) fn latency(
         }));
         let cal = emu.truth.calibration();
         ipc.send_calibration(&cal.to_request(), Duration::from_secs(2))?
+            .answered()
             .context("the service did not answer the calibration")?;
         let sub = ipc.node_samples_subscriber()?;
         let skel = ipc.skeleton_subscriber()?;

@@ -107,6 +107,7 @@ fn the_far_side_sees_what_the_near_side_sees() {
     let r = far_ipc
         .send_calibration(&cal, Duration::from_secs(10))
         .unwrap()
+        .answered()
         .expect("an answer through the bridge");
     assert_eq!(r.accepted, 1, "{}", r.reason());
 

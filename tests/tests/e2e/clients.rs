@@ -49,6 +49,7 @@ fn calibrate(rig: &Rig) -> Ipc {
             Duration::from_secs(2),
         )
         .unwrap()
+        .answered()
         .expect("answer");
     assert_eq!(r.accepted, 1, "{}", r.reason());
     ipc

@@ -38,6 +38,7 @@ fn calibrated(tag: &str, motion: Motion) -> (Rig, Ipc) {
             Duration::from_secs(2),
         )
         .unwrap()
+        .answered()
         .expect("an answer");
     assert_eq!(r.accepted, 1, "{}", r.reason());
     (rig, ipc)

@@ -101,6 +101,7 @@ fn rig(tag: &str, motion: Motion, seed: u64) -> (Rig, Ipc) {
     let r = ipc
         .send_calibration(&wrong.to_request(), Duration::from_secs(2))
         .unwrap()
+        .answered()
         .expect("the service answers");
     assert_eq!(r.accepted, 1, "{}", r.reason());
     (rig, ipc)

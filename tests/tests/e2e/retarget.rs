@@ -371,6 +371,7 @@ fn live_mode_streams_the_rig() {
     let a = ipc
         .send_calibration(&cal.to_request(), std::time::Duration::from_secs(2))
         .unwrap()
+        .answered()
         .unwrap();
     assert_eq!(a.accepted, 1);
     let sub = ipc.rig_subscriber().unwrap();

@@ -282,6 +282,7 @@ fn calibration_over_request_response_drives_the_skeleton() {
     let answer = eventually(Duration::from_secs(3), || {
         ipc.send_calibration(&req, Duration::from_millis(500))
             .unwrap()
+            .answered()
     })
     .expect("the service answers");
     assert_eq!(answer.accepted, 0);
@@ -294,6 +295,7 @@ fn calibration_over_request_response_drives_the_skeleton() {
     let answer = ipc
         .send_calibration(&good.to_request(), Duration::from_secs(2))
         .unwrap()
+        .answered()
         .expect("answer");
     assert_eq!(answer.accepted, 1, "{}", answer.reason());
     assert!(answer.calibration_id > 0);
