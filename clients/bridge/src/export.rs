@@ -27,6 +27,8 @@ pub struct ExportConfig {
     pub request_timeout: Duration,
     /// Progress line every this long (zero: none).
     pub report_every: Duration,
+    /// Authentication of the Zenoh link (required off loopback, or `insecure`).
+    pub security: crate::LinkSecurity,
 }
 
 /// What an export run carried.
@@ -105,7 +107,7 @@ pub fn export(cfg: &ExportConfig, stop: &AtomicBool) -> Result<ExportSummary, Br
     for e in cfg.listen.iter().chain(&cfg.connect) {
         check_endpoint(e)?;
     }
-    let session = zenoh::open(zenoh_config(&cfg.listen, &cfg.connect)?)
+    let session = zenoh::open(zenoh_config(&cfg.listen, &cfg.connect, &cfg.security)?)
         .wait()
         .map_err(zerr(format!("listening on {}", cfg.listen.join(", "))))?;
     let epoch = flextrack_app::unix_ns();

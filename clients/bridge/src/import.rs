@@ -30,6 +30,8 @@ pub struct ImportConfig {
     pub request_timeout: Duration,
     /// Progress line every this long (zero: none).
     pub report_every: Duration,
+    /// Authentication of the Zenoh link (required off loopback, or `insecure`).
+    pub security: crate::LinkSecurity,
 }
 
 /// What an import run carried and lost.
@@ -339,7 +341,7 @@ pub fn import(cfg: &ImportConfig, stop: &AtomicBool) -> Result<ImportSummary, Br
         key(&cfg.remote_prefix, "").trim_end_matches('/'),
         cfg.topics.prefix()
     );
-    let session = zenoh::open(zenoh_config(&[], &cfg.connect)?)
+    let session = zenoh::open(zenoh_config(&[], &cfg.connect, &cfg.security)?)
         .wait()
         .map_err(zerr(format!("connecting to {where_to}")))?;
 

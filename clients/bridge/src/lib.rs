@@ -53,6 +53,94 @@ pub enum BridgeError {
         "{0:?} is not a Zenoh TCP endpoint of the form tcp/ADDR:PORT (e.g. tcp/127.0.0.1:7447)"
     )]
     BadEndpoint(String),
+    #[error(
+        "{0} is not a loopback address: on a real network the bridge requires Zenoh's user/password authentication (--credentials FILE, the same file on both hosts), or --insecure to carry the topics to anyone who connects (docs/security.md)"
+    )]
+    Insecure(String),
+    #[error("credentials file {path}: {why}")]
+    Credentials { path: String, why: String },
+}
+
+/// How the bridge's Zenoh link is protected: Zenoh's own user/password authentication
+/// (`auth_usrpwd`), or nothing.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct LinkSecurity {
+    /// A file of `user:password` lines: the listening side accepts any of them (Zenoh's
+    /// `dictionary_file`); both sides present the first.
+    pub credentials: Option<std::path::PathBuf>,
+    /// Carry the topics without authentication even off loopback.
+    pub insecure: bool,
+}
+
+impl LinkSecurity {
+    /// Refuses endpoints off loopback without credentials or `insecure`.
+    pub fn check(&self, endpoints: &[String]) -> Result<(), BridgeError> {
+        if self.credentials.is_some() || self.insecure {
+            return Ok(());
+        }
+        for e in endpoints {
+            let host = e
+                .strip_prefix("tcp/")
+                .and_then(|r| r.rsplit_once(':'))
+                .map_or("", |(h, _)| h.trim_start_matches('[').trim_end_matches(']'));
+            let loopback = host == "localhost"
+                || host
+                    .parse::<std::net::IpAddr>()
+                    .is_ok_and(|ip| ip.to_canonical().is_loopback());
+            if !loopback {
+                return Err(BridgeError::Insecure(e.clone()));
+            }
+        }
+        Ok(())
+    }
+
+    /// The first `user:password` of the credentials file (checked: a readable regular file,
+    /// not readable by others, at least one line with a user and a password of 8 or more).
+    fn first_pair(&self) -> Result<Option<(String, String)>, BridgeError> {
+        let Some(path) = &self.credentials else {
+            return Ok(None);
+        };
+        let bad = |why: String| BridgeError::Credentials {
+            path: path.display().to_string(),
+            why,
+        };
+        let text =
+            flextrack_app::read_input_to_string(path, 64 * 1024).map_err(|e| bad(e.to_string()))?;
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(path)
+                .map_err(|e| bad(e.to_string()))?
+                .permissions()
+                .mode();
+            if mode & 0o077 != 0 {
+                return Err(bad(format!(
+                    "readable by others (mode {:o}): chmod 600 it",
+                    mode & 0o777
+                )));
+            }
+        }
+        let line = text
+            .lines()
+            .map(str::trim)
+            .find(|l| !l.is_empty() && !l.starts_with('#'))
+            .ok_or_else(|| bad("no user:password line".into()))?;
+        let (user, password) = line
+            .split_once(':')
+            .ok_or_else(|| bad("a line is user:password".into()))?;
+        if user.is_empty() || password.len() < 8 {
+            return Err(bad("a user, and a password of at least 8 characters".into()));
+        }
+        if !(user.chars().chain(password.chars()))
+            .all(|c| c.is_ascii_graphic() && c != '"' && c != '\\' && c != ':')
+        {
+            return Err(bad(
+                "user and password are printable ASCII without quotes, backslashes or colons"
+                    .into(),
+            ));
+        }
+        Ok(Some((user.to_owned(), password.to_owned())))
+    }
 }
 
 pub(crate) fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> BridgeError {
@@ -313,7 +401,10 @@ impl WireValue for NodeSamples {
 pub(crate) fn zenoh_config(
     listen: &[String],
     connect: &[String],
+    security: &LinkSecurity,
 ) -> Result<zenoh::Config, BridgeError> {
+    security.check(listen)?;
+    security.check(connect)?;
     fn list(v: &[String]) -> String {
         let items: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
         format!("[{}]", items.join(","))
@@ -334,6 +425,22 @@ pub(crate) fn zenoh_config(
     ] {
         c.insert_json5(k, &v)
             .map_err(zerr(format!("config {k} = {v}")))?;
+    }
+    if let (Some((user, password)), Some(path)) = (security.first_pair()?, &security.credentials) {
+        // Checked to need no escaping.
+        let json = |s: &str| format!("\"{s}\"");
+        for (k, v) in [
+            ("transport/auth/usrpwd/user", json(&user)),
+            ("transport/auth/usrpwd/password", json(&password)),
+            (
+                "transport/auth/usrpwd/dictionary_file",
+                json(&path.display().to_string()),
+            ),
+        ] {
+            // The values are secret: not in the error.
+            c.insert_json5(k, &v)
+                .map_err(zerr(format!("config {k} (from the credentials file)")))?;
+        }
     }
     Ok(c)
 }
@@ -449,5 +556,63 @@ mod tests {
             e.to_string(),
             "application/octet-stream;flextrack.NodeSamples.v2"
         );
+    }
+
+    #[test]
+    fn off_loopback_the_link_needs_credentials_or_insecure() {
+        let open = LinkSecurity::default();
+        let lo = vec!["tcp/127.0.0.1:7447".to_owned(), "tcp/[::1]:7447".to_owned()];
+        assert!(open.check(&lo).is_ok());
+        assert!(open.check(&["tcp/localhost:7447".to_owned()]).is_ok());
+        for far in [
+            "tcp/0.0.0.0:7447",
+            "tcp/192.0.2.1:7447",
+            "tcp/capture-host:7447",
+        ] {
+            let e = open.check(&[far.to_owned()]).expect_err(far);
+            assert!(e.to_string().contains("--credentials"), "{e}");
+        }
+        let insecure = LinkSecurity {
+            insecure: true,
+            ..LinkSecurity::default()
+        };
+        assert!(insecure.check(&["tcp/0.0.0.0:7447".to_owned()]).is_ok());
+    }
+
+    #[test]
+    fn a_credentials_file_is_checked_before_zenoh_sees_it() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("ft-bridge-cred-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, text: &str, mode: u32| {
+            let p = dir.join(name);
+            std::fs::write(&p, text).unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+            LinkSecurity {
+                credentials: Some(p),
+                insecure: false,
+            }
+        };
+        let good = write("good", "# studio\nstage:correct-horse-battery\n", 0o600);
+        assert_eq!(
+            good.first_pair().unwrap(),
+            Some(("stage".into(), "correct-horse-battery".into()))
+        );
+        assert!(zenoh_config(&["tcp/0.0.0.0:7447".into()], &[], &good).is_ok());
+        for (name, text, mode, why) in [
+            (
+                "open",
+                "stage:correct-horse-battery\n",
+                0o644,
+                "readable by others",
+            ),
+            ("short", "stage:short\n", 0o600, "at least 8"),
+            ("empty", "# nothing\n", 0o600, "no user:password"),
+            ("quote", "stage:pass\"word123\n", 0o600, "printable ASCII"),
+        ] {
+            let e = write(name, text, mode).first_pair().expect_err(name);
+            assert!(e.to_string().contains(why), "{name}: {e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

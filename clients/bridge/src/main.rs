@@ -2,7 +2,9 @@
 
 use clap::{Parser, Subcommand};
 use flextrack_app::{StopFlag, TopicsArg, parse_duration};
-use flextrack_bridge::{BridgeError, ExportConfig, ImportConfig, Topic, export, import};
+use flextrack_bridge::{
+    BridgeError, ExportConfig, ImportConfig, LinkSecurity, Topic, export, import,
+};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -37,6 +39,8 @@ enum Command {
         #[arg(long, default_value = "10s", value_parser = parse_duration)]
         report_every: Duration,
         #[command(flatten)]
+        security: SecurityArgs,
+        #[command(flatten)]
         topics: TopicsArg,
     },
     /// Republish an exporter's topics into this host's iceoryx2.
@@ -53,10 +57,34 @@ enum Command {
         /// A progress line every this long.
         #[arg(long, default_value = "10s", value_parser = parse_duration)]
         report_every: Duration,
+        #[command(flatten)]
+        security: SecurityArgs,
         /// Prefix to publish under on this host.
         #[command(flatten)]
         topics: TopicsArg,
     },
+}
+
+/// How the Zenoh link is protected (docs/security.md).
+#[derive(clap::Args, Debug)]
+struct SecurityArgs {
+    /// A file of user:password lines (mode 600), the same on both hosts: Zenoh's user/password
+    /// authentication. Required when an endpoint is not on loopback, unless --insecure.
+    #[arg(long, value_name = "FILE")]
+    credentials: Option<std::path::PathBuf>,
+    /// Carry the topics off loopback without authentication: anyone who reaches the port can
+    /// read every topic and send calibrations and node commands.
+    #[arg(long)]
+    insecure: bool,
+}
+
+impl SecurityArgs {
+    fn link(self) -> LinkSecurity {
+        LinkSecurity {
+            credentials: self.credentials,
+            insecure: self.insecure,
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -71,6 +99,7 @@ fn bridge(cli: Cli, stop: StopFlag) -> Result<(), BridgeError> {
             connect,
             request_timeout,
             report_every,
+            security,
             topics,
         } => {
             let s = export(
@@ -80,6 +109,7 @@ fn bridge(cli: Cli, stop: StopFlag) -> Result<(), BridgeError> {
                     connect,
                     request_timeout,
                     report_every,
+                    security: security.link(),
                 },
                 &stop,
             )?;
@@ -93,6 +123,7 @@ fn bridge(cli: Cli, stop: StopFlag) -> Result<(), BridgeError> {
             remote_topics,
             request_timeout,
             report_every,
+            security,
             topics,
         } => {
             let s = import(
@@ -102,6 +133,7 @@ fn bridge(cli: Cli, stop: StopFlag) -> Result<(), BridgeError> {
                     topics: topics.topics(),
                     request_timeout,
                     report_every,
+                    security: security.link(),
                 },
                 &stop,
             )?;
@@ -112,7 +144,7 @@ fn bridge(cli: Cli, stop: StopFlag) -> Result<(), BridgeError> {
                 .map(|(t, n)| format!("{n} on {}", t.suffix()))
                 .collect();
             eprintln!(
-                "flextrack-bridge: imported {} node-sample batches, {} skeleton frames; missing: {} node samples, {} skeleton frames{}; {} refused; {} exporter restart(s)",
+                "flextrack-bridge: imported {} node-sample batches, {} skeleton frames; missing: {} node samples, {} skeleton frames{}; {} refused{}; {} sequence reset(s); {} exporter restart(s)",
                 s.received[0],
                 s.received[1],
                 s.node_samples_lost,
@@ -123,6 +155,12 @@ fn bridge(cli: Cli, stop: StopFlag) -> Result<(), BridgeError> {
                     format!(" (lost in transit: {})", lost.join(", "))
                 },
                 s.refused,
+                if s.invalid.total() > 0 {
+                    format!(" ({})", s.invalid.summary())
+                } else {
+                    String::new()
+                },
+                s.sequence_resets,
                 s.exporter_restarts
             );
         }

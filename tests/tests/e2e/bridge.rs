@@ -30,9 +30,14 @@ fn temp_file(tag: &str) -> PathBuf {
 }
 
 fn export(topics: &Topics, endpoint: &str, log: &Path) -> ChildGuard {
+    export_with(topics, endpoint, log, &[])
+}
+
+fn export_with(topics: &Topics, endpoint: &str, log: &Path, extra: &[&str]) -> ChildGuard {
     ChildGuard::spawn(
         Command::new(bin("flextrack-bridge"))
             .args(["export", "--topics", topics.prefix(), "--listen", endpoint])
+            .args(extra)
             .args(["--report-every", "60min"])
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(log).unwrap()),
@@ -40,9 +45,20 @@ fn export(topics: &Topics, endpoint: &str, log: &Path) -> ChildGuard {
 }
 
 fn import(remote: &Topics, local: &Topics, endpoint: &str, log: &Path) -> ChildGuard {
+    import_with(remote, local, endpoint, log, &[])
+}
+
+fn import_with(
+    remote: &Topics,
+    local: &Topics,
+    endpoint: &str,
+    log: &Path,
+    extra: &[&str],
+) -> ChildGuard {
     ChildGuard::spawn(
         Command::new(bin("flextrack-bridge"))
             .args(["import", "--connect", endpoint])
+            .args(extra)
             .args([
                 "--remote-topics",
                 remote.prefix(),
@@ -251,6 +267,83 @@ fn either_bridge_killed_the_stream_resumes_and_the_gap_is_reported() {
     let _importer = import(&near, &far, &ep, &ilog2);
     streams(&far_ipc, Duration::from_secs(15)).expect("streaming after the importer restarted");
     for p in [&elog, &ilog, &elog2, &ilog2] {
+        let _ = std::fs::remove_file(p);
+    }
+}
+
+#[test]
+fn with_credentials_only_an_importer_that_has_them_gets_the_topics() {
+    use std::os::unix::fs::PermissionsExt;
+    let rig = calibrated_rig("bridge-auth", 2);
+    let near = rig.unique.topics.clone();
+    let ep = endpoint(rig.unique.service_addr);
+    let cred = |name: &str, text: &str| {
+        let p = temp_file(name);
+        std::fs::write(&p, text).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+        p
+    };
+    let good = cred("cred-good", "stage:correct-horse-battery\n");
+    let wrong = cred("cred-wrong", "stage:not-the-password\n");
+    let elog = temp_file("auth-export");
+    let _exporter = export_with(
+        &near,
+        &ep,
+        &elog,
+        &["--credentials", good.to_str().unwrap()],
+    );
+    let (far_ok, far_bad, far_none) = (
+        Topics::new(&format!("{}-ok", near.prefix())),
+        Topics::new(&format!("{}-bad", near.prefix())),
+        Topics::new(&format!("{}-none", near.prefix())),
+    );
+    let logs = [
+        temp_file("auth-ok"),
+        temp_file("auth-bad"),
+        temp_file("auth-none"),
+    ];
+    let _i_ok = import_with(
+        &near,
+        &far_ok,
+        &ep,
+        &logs[0],
+        &["--credentials", good.to_str().unwrap()],
+    );
+    let _i_bad = import_with(
+        &near,
+        &far_bad,
+        &ep,
+        &logs[1],
+        &["--credentials", wrong.to_str().unwrap()],
+    );
+    let _i_none = import(&near, &far_none, &ep, &logs[2]);
+    let ok = Ipc::new(&far_ok, "test-far-ok").unwrap();
+    streams(&ok, Duration::from_secs(15)).expect("the importer with the credentials streams");
+    for (far, what) in [
+        (&far_bad, "a wrong password"),
+        (&far_none, "no credentials"),
+    ] {
+        let ipc = Ipc::new(far, "test-far-refused").unwrap();
+        assert!(
+            streams(&ipc, Duration::from_secs(3)).is_none(),
+            "an importer with {what} got node samples"
+        );
+    }
+    // Off loopback without credentials or --insecure, the bridge refuses to start.
+    let out = Command::new(bin("flextrack-bridge"))
+        .args([
+            "export",
+            "--topics",
+            near.prefix(),
+            "--listen",
+            "tcp/0.0.0.0:1",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(text.contains("--credentials"), "{text}");
+    for p in [&good, &wrong, &elog].into_iter().chain(&logs) {
         let _ = std::fs::remove_file(p);
     }
 }
