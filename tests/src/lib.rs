@@ -6,6 +6,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+pub mod hostile;
+
 use flextrack_service::ServiceConfig;
 use flextrack_service::{ServiceError, Subnet};
 use flextrack_shared::payload::Topics;

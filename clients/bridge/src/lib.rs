@@ -398,7 +398,7 @@ impl WireValue for NodeSamples {
 
 /// The Zenoh configuration both sides use: a peer that talks only to the endpoints given
 /// (multicast and gossip scouting off), retrying lost connections every 100-500 ms.
-pub(crate) fn zenoh_config(
+pub fn zenoh_config(
     listen: &[String],
     connect: &[String],
     security: &LinkSecurity,

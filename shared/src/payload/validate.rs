@@ -9,7 +9,7 @@
 //!   for body height and heading;
 //! - quaternions of unit norm within [`QUATERNION_NORM_TOLERANCE`] (the JY901's 16-bit components
 //!   are within 1e-4; all-0x7FFF has norm 2, all-zero 0);
-//! - counts within the payload's capacity;
+//! - counts within the payload's capacity (and a node-sample batch not empty);
 //! - enum values known, flag bits known, and flags that agree with the fields: a field whose
 //!   flag is off is all zero;
 //! - times after the Unix epoch and before [`LATEST_TIME_NS`], a sensor clock within one day,
@@ -279,6 +279,10 @@ impl Validate for NodeSamples {
     fn validate(&self) -> Result<(), Refusal> {
         time(self.publish_time_ns)?;
         let n = count(self.count, MAX_NODES)?;
+        // The service never publishes an empty batch.
+        if n == 0 {
+            return Err(Refusal::Count);
+        }
         self.samples[..n].iter().try_for_each(Validate::validate)
     }
 }

@@ -96,9 +96,9 @@ fn a_batch_with_a_count_beyond_its_capacity_or_one_bad_sample_is_refused() {
     b.count = 2;
     // The second sample is all zero: no address.
     assert_eq!(b.validate(), Err(Refusal::Address));
-    // An empty batch is valid (the service does not send one, but it carries nothing).
+    // The service never sends an empty batch.
     b.count = 0;
-    assert_eq!(b.validate(), Ok(()));
+    assert_eq!(b.validate(), Err(Refusal::Count));
 }
 
 fn frame() -> SkeletonFrame {

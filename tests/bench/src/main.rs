@@ -145,6 +145,18 @@ enum Cmd {
         #[arg(long, default_value_t = 4)]
         kills: usize,
     },
+    /// A hostile Zenoh peer against flextrack-bridge import: every payload type with
+    /// non-physical content, wrong counts and lengths, stale and future sequence numbers and
+    /// many distinct bad keys between honest batches; what reached the far side, the
+    /// importer's memory, and the latency of the honest batches.
+    Hostile {
+        /// Honest batches (one round of hostile payloads before each).
+        #[arg(long, default_value_t = 2000)]
+        batches: u64,
+        /// Samples on distinct keys nobody knows.
+        #[arg(long, default_value_t = 100_000)]
+        bad_keys: u64,
+    },
 }
 
 fn now_ns() -> u64 {
@@ -245,6 +257,52 @@ fn main() -> anyhow::Result<()> {
             seconds,
             kills,
         } => bridge::bridge(nodes, seconds, kills)?,
+        Cmd::Hostile { batches, bad_keys } => {
+            let r = flextrack_tests::hostile::hostile_peer("bench-hostile", batches, bad_keys);
+            let (p50, p99, max) = (
+                pct(&r.latency_us, 0.5),
+                pct(&r.latency_us, 0.99),
+                r.latency_us.last().copied().unwrap_or(f64::NAN),
+            );
+            println!("hostile peer against flextrack-bridge import (loopback)");
+            println!(
+                "{:>8} {:>8} {:>9} {:>9} {:>8} {:>10} {:>10} {:>10} {:>9} {:>9} {:>9} {:>6}",
+                "honest",
+                "arrived",
+                "hostile",
+                "bad_keys",
+                "invalid",
+                "unexpected",
+                "rss0_kB",
+                "rss1_kB",
+                "p50_us",
+                "p99_us",
+                "max_us",
+                "log"
+            );
+            println!(
+                "{:>8} {:>8} {:>9} {:>9} {:>8} {:>10} {:>10} {:>10} {:>9.0} {:>9.0} {:>9.0} {:>6}",
+                r.honest_sent,
+                r.honest_received,
+                r.hostile_sent,
+                r.bad_keys_sent,
+                r.invalid_seen,
+                r.unexpected_seen,
+                r.rss_before_kb,
+                r.rss_after_kb,
+                p50,
+                p99,
+                max,
+                r.log_lines
+            );
+            serde_json::json!({"hostile": {
+                "honest_sent": r.honest_sent, "honest_received": r.honest_received,
+                "hostile_sent": r.hostile_sent, "bad_keys": r.bad_keys_sent,
+                "invalid_seen": r.invalid_seen, "unexpected_seen": r.unexpected_seen,
+                "rss_before_kb": r.rss_before_kb, "rss_after_kb": r.rss_after_kb,
+                "latency_p50_us": p50, "latency_p99_us": p99, "latency_max_us": max,
+                "log_lines": r.log_lines}})
+        }
         Cmd::Calibration {
             sessions,
             subjects,

@@ -386,3 +386,33 @@ fn a_bridge_pointed_at_nothing_retries_and_says_where() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("tcp/ADDR:PORT"), "{err}");
 }
+
+#[test]
+fn a_hostile_peer_gets_nothing_invalid_to_the_far_side_and_honest_data_through() {
+    let r = flextrack_tests::hostile::hostile_peer("hostile", 200, 5_000);
+    eprintln!(
+        "hostile peer: {} honest batches sent, {} received; {} hostile payloads and {} bad keys sent; \
+         invalid seen {}, unexpected {}; importer RSS {} -> {} kB; {} log lines",
+        r.honest_sent,
+        r.honest_received,
+        r.hostile_sent,
+        r.bad_keys_sent,
+        r.invalid_seen,
+        r.unexpected_seen,
+        r.rss_before_kb,
+        r.rss_after_kb,
+        r.log_lines
+    );
+    assert_eq!(r.invalid_seen, 0, "the far side saw invalid payloads");
+    assert_eq!(r.unexpected_seen, 0, "the far side saw hostile payloads");
+    assert_eq!(r.honest_received, r.honest_sent, "honest batches were lost");
+    // Refusals are counted, not kept: memory grows by the allocator's slack, not per refusal,
+    // and the log by at most a few lines a second.
+    assert!(
+        r.rss_after_kb < r.rss_before_kb + 8 * 1024,
+        "{} -> {} kB",
+        r.rss_before_kb,
+        r.rss_after_kb
+    );
+    assert!(r.log_lines < 200, "{} log lines", r.log_lines);
+}
