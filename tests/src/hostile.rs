@@ -146,8 +146,12 @@ pub fn hostile_peer(tag: &str, honest_batches: u64, bad_keys: u64) -> HostileRun
     let far = Topics::new(&format!("{}-far", u.topics.prefix()));
     let endpoint = format!("tcp/{}", u.service_addr);
     let peer = zenoh::open(
-        flextrack_bridge::zenoh_config(&[endpoint.clone()], &[], &LinkSecurity::default())
-            .expect("peer config"),
+        flextrack_bridge::zenoh_config(
+            std::slice::from_ref(&endpoint),
+            &[],
+            &LinkSecurity::default(),
+        )
+        .expect("peer config"),
     )
     .wait()
     .expect("the hostile peer listens");
