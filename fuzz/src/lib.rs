@@ -13,7 +13,7 @@
 
 use flextrack_bvh::{Bvh, MAX_DEPTH, MAX_JOINTS, MAX_VALUE};
 use flextrack_shared::calibration::{Calibration, HEADING_RANGE_DEG, HEIGHT_RANGE_M};
-use flextrack_shared::payload::{NodeAddr, NodeSample, sample_flags};
+use flextrack_shared::payload::{self, NodeAddr, NodeSample, Validate, sample_flags};
 use flextrack_shared::rawlog;
 use flextrack_shared::wire::{self, FRAME_LEN};
 
@@ -299,5 +299,117 @@ pub fn calibration_json(data: &[u8]) {
     for (a, b) in back.bindings().iter().zip(c.bindings()) {
         assert_eq!((a.node, a.segment), (b.node, b.segment));
         assert!(a.segment_from_sensor.angle_to(&b.segment_from_sensor) < 1e-6);
+    }
+}
+
+/// The bytes as a `T` (zero-extended or cut to its size, as a peer's payload of the right
+/// length could be any of them), through its validator: never a panic; what it accepts
+/// passes again after a byte-for-byte copy, and holds the properties of [`valid_properties`].
+fn validate_as<T: bytemuck::Pod + flextrack_shared::payload::Validate>(data: &[u8]) -> Option<T> {
+    let mut bytes = vec![0u8; std::mem::size_of::<T>()];
+    let n = data.len().min(bytes.len());
+    bytes[..n].copy_from_slice(&data[..n]);
+    let v: T = bytemuck::try_pod_read_unaligned(&bytes).ok()?;
+    let verdict = v.validate();
+    let copy: T = bytemuck::pod_read_unaligned(bytemuck::bytes_of(&v));
+    assert_eq!(verdict, copy.validate(), "the same bytes, another verdict");
+    verdict.ok().map(|()| v)
+}
+
+fn finite_unit(q: &[f32; 4]) -> bool {
+    let n = q.iter().map(|c| c * c).sum::<f32>().sqrt();
+    q.iter().all(|c| c.is_finite())
+        && (n - 1.0).abs() <= flextrack_shared::payload::QUATERNION_NORM_TOLERANCE
+}
+
+/// [`payload::NodeSamples`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_node_samples(data: &[u8]) {
+    if let Some(b) = validate_as::<payload::NodeSamples>(data) {
+        assert!(b.count as usize <= payload::MAX_NODES && b.count > 0);
+        for s in b.as_slice() {
+            assert!(s.validate().is_ok());
+            if s.has(sample_flags::HAS_QUATERNION) {
+                assert!(finite_unit(&s.quat_wxyz));
+            }
+            assert!(
+                s.acc_g
+                    .iter()
+                    .chain(&s.gyro_dps)
+                    .chain(&s.euler_deg)
+                    .all(|v| v.is_finite())
+            );
+        }
+    }
+}
+
+/// [`payload::SkeletonFrame`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_skeleton_frame(data: &[u8]) {
+    if let Some(f) = validate_as::<payload::SkeletonFrame>(data) {
+        assert!(f.segments.iter().all(|s| finite_unit(&s.orientation_wxyz)));
+        assert!(
+            f.segments
+                .iter()
+                .all(|s| s.position_m.iter().all(|p| p.is_finite()))
+        );
+    }
+}
+
+/// [`payload::Statistics`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_statistics(data: &[u8]) {
+    if let Some(st) = validate_as::<payload::Statistics>(data) {
+        assert!(st.count as usize <= payload::MAX_NODES);
+        assert!(
+            st.nodes()
+                .iter()
+                .all(|n| n.fresh_hz.is_finite() && n.loss.is_finite())
+        );
+    }
+}
+
+/// [`payload::TableEvent`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_table_event(data: &[u8]) {
+    let _ = validate_as::<payload::TableEvent>(data);
+}
+
+/// [`payload::CalibrationRequest`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_calibration_request(data: &[u8]) {
+    if let Some(r) = validate_as::<payload::CalibrationRequest>(data) {
+        assert!(r.count as usize <= payload::MAX_NODES && r.body_height_m.is_finite());
+        assert!(
+            r.bindings[..r.count as usize]
+                .iter()
+                .all(|b| finite_unit(&b.segment_from_sensor_wxyz))
+        );
+    }
+}
+
+/// [`payload::CalibrationResponse`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_calibration_response(data: &[u8]) {
+    let _ = validate_as::<payload::CalibrationResponse>(data);
+}
+
+/// [`payload::CalibrationPrompt`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_calibration_prompt(data: &[u8]) {
+    let _ = validate_as::<payload::CalibrationPrompt>(data);
+}
+
+/// [`payload::NodeCommand`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_node_command(data: &[u8]) {
+    let _ = validate_as::<payload::NodeCommand>(data);
+}
+
+/// [`payload::NodeCommandResponse`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_node_command_response(data: &[u8]) {
+    if let Some(r) = validate_as::<payload::NodeCommandResponse>(data) {
+        assert!(r.count as usize <= payload::MAX_NODES);
+        assert!(r.results().len() == r.count as usize);
+    }
+}
+
+/// [`payload::RigFrame`]'s validator (`shared/src/payload/validate.rs`).
+pub fn validate_rig_frame(data: &[u8]) {
+    if let Some(r) = validate_as::<payload::RigFrame>(data) {
+        assert!(r.count as usize <= payload::MAX_RIG_JOINTS);
+        assert!(r.local_wxyz[..r.count as usize].iter().all(finite_unit));
     }
 }

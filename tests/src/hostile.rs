@@ -169,8 +169,10 @@ pub fn hostile_peer(tag: &str, honest_batches: u64, bad_keys: u64) -> HostileRun
     );
     let far_ipc = Ipc::new(&far, "hostile-far").expect("far node");
     let publisher = |t: Topic| {
+        // As the real exporter publishes: nothing dropped at the source.
         peer.declare_publisher(key(&remote, t.suffix()))
             .encoding(encoding_of(t.type_name()))
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .wait()
             .expect("publisher")
     };
@@ -261,14 +263,19 @@ pub fn hostile_peer(tag: &str, honest_batches: u64, bad_keys: u64) -> HostileRun
             }
             let _ = peer
                 .put(format!("flextrack/{remote}/junk/{bad_sent}"), vec![1u8; 16])
+                .congestion_control(zenoh::qos::CongestionControl::Block)
                 .wait();
             bad_sent += 1;
         }
         // The honest batch, with a sequence number in line.
         send(Topic::NodeSamples, honest(k + round).wire_bytes(), None);
         run.honest_sent += 1;
-        std::thread::sleep(Duration::from_millis(2));
-        drain(&mut run);
+        // Polled for 2 ms (not slept through): an arrival is stamped when it arrives.
+        let until = Instant::now() + Duration::from_millis(2);
+        while Instant::now() < until {
+            drain(&mut run);
+            std::thread::yield_now();
+        }
     }
     run.bad_keys_sent = bad_sent;
     let end = Instant::now() + Duration::from_secs(3);

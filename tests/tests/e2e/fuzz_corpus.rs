@@ -71,3 +71,215 @@ fn chunking_covers_every_byte() {
         assert_eq!(total, bytes.len());
     }
 }
+
+#[test]
+fn validate_node_samples_corpus() {
+    replay("validate_node_samples", checks::validate_node_samples);
+}
+
+#[test]
+fn validate_skeleton_frame_corpus() {
+    replay("validate_skeleton_frame", checks::validate_skeleton_frame);
+}
+
+#[test]
+fn validate_statistics_corpus() {
+    replay("validate_statistics", checks::validate_statistics);
+}
+
+#[test]
+fn validate_table_event_corpus() {
+    replay("validate_table_event", checks::validate_table_event);
+}
+
+#[test]
+fn validate_calibration_request_corpus() {
+    replay(
+        "validate_calibration_request",
+        checks::validate_calibration_request,
+    );
+}
+
+#[test]
+fn validate_calibration_response_corpus() {
+    replay(
+        "validate_calibration_response",
+        checks::validate_calibration_response,
+    );
+}
+
+#[test]
+fn validate_calibration_prompt_corpus() {
+    replay(
+        "validate_calibration_prompt",
+        checks::validate_calibration_prompt,
+    );
+}
+
+#[test]
+fn validate_node_command_corpus() {
+    replay("validate_node_command", checks::validate_node_command);
+}
+
+#[test]
+fn validate_node_command_response_corpus() {
+    replay(
+        "validate_node_command_response",
+        checks::validate_node_command_response,
+    );
+}
+
+#[test]
+fn validate_rig_frame_corpus() {
+    replay("validate_rig_frame", checks::validate_rig_frame);
+}
+
+/// `FLEXTRACK_WRITE_SEEDS=1 cargo test -p flextrack-tests --test e2e fuzz_corpus::seeds`:
+/// writes a valid and an all-zero payload of every validated type into its corpus folder
+/// (where cargo-fuzz starts from). Without the variable it checks that the valid ones pass.
+#[test]
+fn seeds() {
+    use flextrack_shared::payload::*;
+    use std::net::{Ipv4Addr, SocketAddrV4};
+    const T: u64 = 1_765_627_200_000_000_000;
+    let addr = NodeAddr::from(SocketAddrV4::new(Ipv4Addr::new(127, 0, 1, 1), 9250));
+    let unit = [1.0, 0.0, 0.0, 0.0];
+    let mut samples = NodeSamples {
+        publish_time_ns: T,
+        ..NodeSamples::default()
+    };
+    samples
+        .push(NodeSample {
+            addr,
+            receive_time_ns: T,
+            quat_wxyz: unit,
+            acc_g: [0.0, 0.0, 1.0],
+            flags: sample_flags::HAS_QUATERNION | sample_flags::HAS_ACCELERATION,
+            ..NodeSample::default()
+        })
+        .unwrap();
+    let mut frame = SkeletonFrame {
+        time_ns: T,
+        body_height_m: 1.75,
+        root_phase: root_phase::STANDING,
+        ..SkeletonFrame::default()
+    };
+    for s in frame.segments.iter_mut() {
+        s.orientation_wxyz = unit;
+        s.valid = 1;
+        s.source = addr;
+    }
+    let mut stats = Statistics {
+        time_ns: T,
+        count: 1,
+        ..Statistics::default()
+    };
+    stats.nodes[0].addr = addr;
+    stats.nodes[0].segment = 255;
+    let event = TableEvent {
+        time_ns: T,
+        addr,
+        kind: table_event::ADDED,
+        table_size: 1,
+        ..TableEvent::default()
+    };
+    let mut request = CalibrationRequest {
+        body_height_m: 1.75,
+        count: 1,
+        ..CalibrationRequest::default()
+    };
+    request.bindings[0] = Binding {
+        addr,
+        segment_from_sensor_wxyz: unit,
+        segment: 0,
+        _pad: [0; 3],
+    };
+    let prompt = CalibrationPrompt {
+        time_ns: T,
+        state: prompt_state::WAITING,
+        pose: WALK_PROMPT_POSE,
+        ..CalibrationPrompt::default()
+    };
+    let command = NodeCommand {
+        op: node_op::READ,
+        ..NodeCommand::default()
+    };
+    let mut answer = NodeCommandResponse {
+        count: 1,
+        ..NodeCommandResponse::default()
+    };
+    answer.results[0].addr = addr;
+    answer.results[0].ok = 1;
+    let mut rig = RigFrame {
+        time_ns: T,
+        count: 2,
+        ..RigFrame::default()
+    };
+    rig.local_wxyz[0] = unit;
+    rig.local_wxyz[1] = unit;
+    let response = CalibrationResponse::new(true, 7, "accepted");
+    let seeds: Vec<(&str, Vec<u8>, Result<(), Refusal>)> = vec![
+        (
+            "node_samples",
+            bytemuck::bytes_of(&samples).to_vec(),
+            samples.validate(),
+        ),
+        (
+            "skeleton_frame",
+            bytemuck::bytes_of(&frame).to_vec(),
+            frame.validate(),
+        ),
+        (
+            "statistics",
+            bytemuck::bytes_of(&stats).to_vec(),
+            stats.validate(),
+        ),
+        (
+            "table_event",
+            bytemuck::bytes_of(&event).to_vec(),
+            event.validate(),
+        ),
+        (
+            "calibration_request",
+            bytemuck::bytes_of(&request).to_vec(),
+            request.validate(),
+        ),
+        (
+            "calibration_response",
+            bytemuck::bytes_of(&response).to_vec(),
+            response.validate(),
+        ),
+        (
+            "calibration_prompt",
+            bytemuck::bytes_of(&prompt).to_vec(),
+            prompt.validate(),
+        ),
+        (
+            "node_command",
+            bytemuck::bytes_of(&command).to_vec(),
+            command.validate(),
+        ),
+        (
+            "node_command_response",
+            bytemuck::bytes_of(&answer).to_vec(),
+            answer.validate(),
+        ),
+        (
+            "rig_frame",
+            bytemuck::bytes_of(&rig).to_vec(),
+            rig.validate(),
+        ),
+    ];
+    let write = std::env::var_os("FLEXTRACK_WRITE_SEEDS").is_some();
+    for (name, bytes, verdict) in seeds {
+        assert_eq!(verdict, Ok(()), "{name}: the valid seed is refused");
+        if write {
+            let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../fuzz/corpus")
+                .join(format!("validate_{name}"));
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(dir.join("seed-valid"), &bytes).unwrap();
+            std::fs::write(dir.join("seed-zero"), vec![0u8; bytes.len()]).unwrap();
+        }
+    }
+}
