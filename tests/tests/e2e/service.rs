@@ -572,3 +572,76 @@ fn a_sender_that_only_sends_unprompted_never_joins_and_bad_quaternions_are_not_p
         }
     }
 }
+
+/// Issue 32: a hundred `flextrack-nodes read` started at once, each for one node. Every CLI
+/// prints the answer to its own request (the node it named, and no other) or an honest
+/// timeout or busy line; none says that no service runs while it does.
+#[test]
+fn a_hundred_concurrent_node_requests_each_get_their_own_answer() {
+    const NODES: usize = 4;
+    const CLIS: usize = 100;
+    let rig = Rig::start("nodes-100", NODES, |_| {});
+    let ipc = Ipc::new(&rig.unique.topics, "test-100").unwrap();
+    let stats = ipc.statistics_subscriber().unwrap();
+    eventually(Duration::from_secs(10), || {
+        let mut s = Vec::new();
+        stats
+            .receive_all(Duration::from_millis(200), &mut s)
+            .unwrap();
+        s.last().filter(|s| s.count as usize == NODES).map(|_| ())
+    })
+    .expect("every node joined");
+    let addrs: Vec<SocketAddrV4> = rig.emulator.nodes.iter().map(|n| n.spec.addr).collect();
+    let children: Vec<(SocketAddrV4, std::process::Child)> = (0..CLIS)
+        .map(|k| {
+            let a = addrs[k % NODES];
+            let c = Command::new(bin("flextrack-nodes"))
+                .args([
+                    "--topics",
+                    rig.unique.topics.prefix(),
+                    "read",
+                    &a.to_string(),
+                ])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap();
+            (a, c)
+        })
+        .collect();
+    let (mut answered, mut timed_out, mut busy) = (0, 0, 0);
+    for (a, c) in children {
+        let out = c.wait_with_output().unwrap();
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            !text.contains("no flextrack-service"),
+            "a CLI said no service runs while it did: {text}"
+        );
+        if out.status.success() {
+            answered += 1;
+            assert!(
+                text.contains(&a.to_string()),
+                "not the answer for {a}: {text}"
+            );
+            for other in addrs.iter().filter(|o| **o != a) {
+                assert!(
+                    !text.contains(&other.to_string()),
+                    "the answer for {a} names {other}: {text}"
+                );
+            }
+        } else if text.contains("timed out") {
+            timed_out += 1;
+        } else if text.contains("busy") {
+            busy += 1;
+        } else {
+            panic!("neither an answer nor an honest timeout: {text}");
+        }
+    }
+    eprintln!("{CLIS} concurrent reads: {answered} answered, {timed_out} timed out, {busy} busy");
+    assert_eq!(answered + timed_out + busy, CLIS);
+    assert!(answered > 0);
+}
