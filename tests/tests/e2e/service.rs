@@ -578,9 +578,44 @@ fn a_sender_that_only_sends_unprompted_never_joins_and_bad_quaternions_are_not_p
 /// timeout or busy line; none says that no service runs while it does.
 #[test]
 fn a_hundred_concurrent_node_requests_each_get_their_own_answer() {
+    hundred_node_requests("nodes-100", None);
+}
+
+/// The same against slow nodes (every reply 15 ms late, a tenth lost): most CLIs time out,
+/// and once the last has given up no request of theirs is carried out.
+#[test]
+fn against_slow_nodes_no_request_is_carried_out_after_its_client_gave_up() {
+    let slow = flextrack_sim::channel::ChannelParams {
+        air_time_us: 89.0,
+        loss: 0.1,
+        proc_delay_us: 15_000.0,
+        proc_jitter_us: 2_000.0,
+    };
+    let rig = hundred_node_requests("nodes-slow", Some(slow));
+    let commands = || -> u64 {
+        rig.emulator
+            .nodes
+            .iter()
+            .map(|n| {
+                n.counters
+                    .commands
+                    .load(std::sync::atomic::Ordering::Relaxed)
+            })
+            .sum()
+    };
+    let at_exit = commands();
+    std::thread::sleep(Duration::from_secs(8));
+    assert_eq!(
+        commands(),
+        at_exit,
+        "the service went on sending the register reads of clients that had given up"
+    );
+}
+
+fn hundred_node_requests(tag: &str, channel: Option<flextrack_sim::channel::ChannelParams>) -> Rig {
     const NODES: usize = 4;
     const CLIS: usize = 100;
-    let rig = Rig::start("nodes-100", NODES, |_| {});
+    let rig = Rig::start(tag, NODES, |c| c.channel = channel);
     let ipc = Ipc::new(&rig.unique.topics, "test-100").unwrap();
     let stats = ipc.statistics_subscriber().unwrap();
     eventually(Duration::from_secs(10), || {
@@ -641,7 +676,10 @@ fn a_hundred_concurrent_node_requests_each_get_their_own_answer() {
             panic!("neither an answer nor an honest timeout: {text}");
         }
     }
-    eprintln!("{CLIS} concurrent reads: {answered} answered, {timed_out} timed out, {busy} busy");
+    eprintln!(
+        "{tag}: {CLIS} concurrent reads: {answered} answered, {timed_out} timed out, {busy} busy"
+    );
     assert_eq!(answered + timed_out + busy, CLIS);
     assert!(answered > 0);
+    rig
 }
