@@ -35,6 +35,9 @@ pub struct HostileRun {
     pub latency_us: Vec<f64>,
     /// The importer's log lines.
     pub log_lines: usize,
+    /// `flextrack-nodes read all` on the far side, answered by the hostile peer with a
+    /// node-control response of count 1000: its exit status and what it printed.
+    pub crafted_answer: Option<(bool, String)>,
 }
 
 fn rss_kb(pid: u32) -> u64 {
@@ -286,6 +289,37 @@ pub fn hostile_peer(tag: &str, honest_batches: u64, bad_keys: u64) -> HostileRun
     std::thread::sleep(Duration::from_millis(300));
     drain(&mut run);
     run.rss_after_kb = rss_kb(importer.pid());
+
+    // A crafted answer to a forwarded node-control request: count 1000, every byte 0x41.
+    let crafted = {
+        let mut r = flextrack_shared::payload::NodeCommandResponse::default();
+        bytemuck::bytes_of_mut(&mut r).fill(0x41);
+        r.count = 1000;
+        r
+    };
+    let ctl_key = key(&remote, flextrack_bridge::Query::NodeControl.suffix());
+    let reply_key = ctl_key.clone();
+    let _queryable = peer
+        .declare_queryable(ctl_key)
+        .callback(move |q| {
+            let _ = q
+                .reply(reply_key.clone(), crafted.wire_bytes().to_vec())
+                .wait();
+        })
+        .wait()
+        .expect("queryable");
+    let out = Command::new(bin("flextrack-nodes"))
+        .args(["--topics", far.prefix(), "read", "all"])
+        .output()
+        .expect("flextrack-nodes");
+    run.crafted_answer = Some((
+        out.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+    ));
     drop(importer);
     run.log_lines = std::fs::read_to_string(&log)
         .map(|t| t.lines().count())

@@ -415,4 +415,9 @@ fn a_hostile_peer_gets_nothing_invalid_to_the_far_side_and_honest_data_through()
         r.rss_after_kb
     );
     assert!(r.log_lines < 200, "{} log lines", r.log_lines);
+    // A crafted node-control answer (count 1000) through the bridge: refused, never rows.
+    let (ok, text) = r.crafted_answer.expect("the request was made");
+    eprintln!("flextrack-nodes read all, answered by the hostile peer: {text}");
+    assert!(!ok, "flextrack-nodes took a crafted answer: {text}");
+    assert!(text.contains("refused"), "{text}");
 }
