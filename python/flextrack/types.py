@@ -259,8 +259,10 @@ class RigFrame(_Payload):
 
 
 class NodeCommand(_Payload):
-    TYPE_NAME = "flextrack.NodeCommand.v1"
+    TYPE_NAME = "flextrack.NodeCommand.v2"
     _fields_ = [
+        ("request_id", u64),
+        ("deadline_ns", u64),
         ("target", NodeAddr),
         ("op", u8),
         ("set", u8),
@@ -270,11 +272,12 @@ class NodeCommand(_Payload):
         ("rrate", u16),
         ("baud", u16),
         ("_pad", u16),
+        ("_reserved", u32),
     ]
 
 
 class NodeResult(_Payload):
-    TYPE_NAME = "flextrack.NodeResult.v1"
+    TYPE_NAME = "flextrack.NodeResult.v2"
     _fields_ = [
         ("addr", NodeAddr),
         ("ok", u8),
@@ -283,13 +286,14 @@ class NodeResult(_Payload):
         ("rrate", u16),
         ("baud", u16),
         ("_pad2", u16),
-        ("reason", u8 * 100),
+        ("reason", u8 * 220),
     ]
 
 
 class NodeCommandResponse(_Payload):
-    TYPE_NAME = "flextrack.NodeCommandResponse.v1"
+    TYPE_NAME = "flextrack.NodeCommandResponse.v2"
     _fields_ = [
+        ("request_id", u64),
         ("count", u32),
         ("refused", u32),
         ("message", u8 * 120),
