@@ -656,7 +656,10 @@ fn hundred_node_requests(tag: &str, channel: Option<flextrack_sim::channel::Chan
             !text.contains("no flextrack-service"),
             "a CLI said no service runs while it did: {text}"
         );
-        if out.status.success() {
+        // An answer: the node's registers, or the service's word that this node did not
+        // confirm (a register read lost three times on a lossy channel): either way about the
+        // node this CLI named, and no other.
+        if out.status.success() || text.contains("did not confirm") {
             answered += 1;
             assert!(
                 text.contains(&a.to_string()),
