@@ -48,6 +48,19 @@ fi
 make -s -C firmware/host all
 make -s -C firmware/host test
 make -s -C firmware/host sketch-check
+# The same core for the node's own CPU: the ESP8266's compiler (Debian's gcc-xtensa-lx106),
+# its code size and static RAM.
+if ! command -v xtensa-lx106-elf-g++ >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "scripts/test.sh: installing gcc-xtensa-lx106 (Debian package): the ESP8266's compiler"
+        apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc-xtensa-lx106 >/dev/null
+    else
+        echo "scripts/test.sh: xtensa-lx106-elf-g++ is needed (apt-get install gcc-xtensa-lx106)" >&2
+        exit 1
+    fi
+fi
+make -s -C firmware/host xtensa
 python3 firmware/host/smoke_test.py --addr 127.0.254.200 --port 9399
 
 # A clean build (CI starts from a clean clone) gains nothing from incremental compilation and

@@ -200,6 +200,8 @@ void setup() {
     cfg.auto_hz = FLEXTRACK_AUTO_SEND_HZ > 0 ? FLEXTRACK_AUTO_SEND_HZ : 100;
     cfg.auto_jitter_ms = FLEXTRACK_AUTO_JITTER_MS;
     cfg.seed = ESP.getChipId() ^ micros();
+    // A new id at every boot (the hardware RNG): the service tells a reboot by it.
+    cfg.boot_id = static_cast<uint16_t>(ESP.random());
     cfg.platform = "esp8266";
     static flextrack::NodeCore node(cfg, millis());
     g_core = &node;

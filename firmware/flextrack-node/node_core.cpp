@@ -21,6 +21,15 @@ inline void put_u32(uint8_t* p, uint32_t v) {
     p[3] = static_cast<uint8_t>(v >> 24);
 }
 
+inline void put_u16(uint8_t* p, uint16_t v) {
+    p[0] = static_cast<uint8_t>(v);
+    p[1] = static_cast<uint8_t>(v >> 8);
+}
+
+inline uint16_t get_u16(const uint8_t* p) {
+    return static_cast<uint16_t>(p[0] | (p[1] << 8));
+}
+
 inline uint32_t get_u32(const uint8_t* p) {
     return static_cast<uint32_t>(p[0]) | (static_cast<uint32_t>(p[1]) << 8) |
            (static_cast<uint32_t>(p[2]) << 16) | (static_cast<uint32_t>(p[3]) << 24);
@@ -72,6 +81,7 @@ Config::Config()
       auto_jitter_ms(2),
       auto_target(),
       seed(1),
+      boot_id(0),
       platform("host") {}
 
 uint8_t NodeCore::checksum(const uint8_t* p, size_t n) {
@@ -114,6 +124,11 @@ NodeCore::NodeCore(const Config& cfg, uint32_t now_ms)
       replied_seq_(0),
       replied_any_(false),
       fresh_since_query_(0),
+      ring_newest_(0),
+      boot_id_(0),
+      ring_queries_(0),
+      ring_sent_(0),
+      ring_lost_(0),
       any_frame_(false),
       frame_since_baud_(false),
       last_frame_ms_(now_ms),
@@ -150,6 +165,20 @@ NodeCore::NodeCore(const Config& cfg, uint32_t now_ms)
     memset(reg_, 0, sizeof reg_);
     memset(queue_, 0, sizeof queue_);
     memset(uart_out_, 0, sizeof uart_out_);
+    memset(ring_, 0, sizeof ring_);
+    // The boot id tells the service that the counter started again. Drawn from its own
+    // xorshift of the seed, so that it does not shift the auto-send delays; never 0.
+    boot_id_ = cfg.boot_id;
+    if (boot_id_ == 0) {
+        uint32_t x = (cfg.seed ? cfg.seed : 0x9E3779B9u) ^ 0xB007B007u;
+        for (int i = 0; i < 3; ++i) {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+        }
+        boot_id_ = static_cast<uint16_t>(x ^ (x >> 16));
+        if (boot_id_ == 0) boot_id_ = 1;
+    }
     if (cfg.auto_send) {
         uint16_t hz = cfg.auto_hz < 1 ? 1 : (cfg.auto_hz > 1000 ? 1000 : cfg.auto_hz);
         enable_auto(true, hz, cfg.auto_jitter_ms, cfg.auto_target, now_ms);
@@ -350,12 +379,24 @@ void NodeCore::publish(uint32_t now_ms) {
     latest_len_ = k;
     latest_mask_ = cur_mask_;
     latest_ms_ = now_ms;
+    // A cycle republished with a later type replaces its own ring entry.
+    ring_push(now_ms, cur_published_);
     if (!cur_published_) {
         cur_published_ = true;
         ++set_seq_;
         ++fresh_since_query_;
         count(kSetsCompleted);
     }
+}
+
+// The latest set into the ring: a new counter, or (replace) the newest entry again.
+void NodeCore::ring_push(uint32_t now_ms, bool replace) {
+    if (!replace || ring_newest_ == 0) ++ring_newest_;
+    RingEntry& e = ring_[ring_newest_ % kRingCycles];
+    e.counter = ring_newest_;
+    e.done_ms = now_ms;
+    e.frames = static_cast<uint8_t>(latest_len_ / kFrameLen);
+    memcpy(e.bytes, latest_, latest_len_);
 }
 
 bool NodeCore::set_servable(uint32_t now_ms) const {
@@ -406,6 +447,12 @@ DatagramResult NodeCore::handle_datagram(const uint8_t* in, size_t n, const Peer
         return r;
     }
 
+    if (n >= 2 && in[0] == kRingQuery[0] && in[1] == kRingQuery[1]) {
+        r.kind = DatagramResult::kRingQuery;
+        r.reply_len = ring_reply(in, n, now_ms, out, cap);
+        return r;
+    }
+
     if (n >= 3 && in[0] == kNodePrefix[0] && in[1] == kNodePrefix[1] && in[2] == kNodePrefix[2]) {
         r.kind = DatagramResult::kNodeLevel;
         r.reply_len = node_level(in, n, from, now_ms, out, cap);
@@ -426,11 +473,64 @@ DatagramResult NodeCore::handle_datagram(const uint8_t* in, size_t n, const Peer
     return r;
 }
 
+// A ring query: every cycle after the one the service holds, oldest first, as many as fit.
+size_t NodeCore::ring_reply(const uint8_t* in, size_t n, uint32_t now_ms, uint8_t* out,
+                            size_t cap) {
+    count(kQueries);
+    fresh_since_query_ = 0;
+    // A malformed ring query (wrong length or version) is answered as if it held no ACK: the
+    // service then gets what the ring has, never less.
+    bool well_formed = n == kRingQueryLen && in[2] == kRingVersion;
+    bool have_ack = well_formed && (in[3] & 1) != 0 && get_u16(in + 4) == boot_id_;
+    uint32_t ack = have_ack ? get_u32(in + 6) : 0;
+    if (cap > kMaxBatchReply) cap = kMaxBatchReply;
+    if (cap < kRingHeader) return 0;
+    ++ring_queries_;
+    uint32_t oldest = ring_newest_ > kRingCycles ? ring_newest_ - kRingCycles + 1 : 1;
+    uint32_t first = ring_newest_ + 1;
+    uint32_t lost = 0;
+    if (ring_newest_ != 0) {
+        if (!have_ack || ack < oldest - 1 || ack > ring_newest_) {
+            // No usable ACK (a new service, another boot, or a counter this node never had):
+            // everything the ring holds. Only a valid ACK can tell what is lost.
+            if (have_ack && ack < oldest - 1) lost = oldest - 1 - ack;
+            first = oldest;
+        } else {
+            first = ack + 1;
+        }
+    }
+    ring_lost_ += lost;
+    size_t pos = kRingHeader;
+    uint8_t count_out = 0;
+    for (uint32_t c = first; c <= ring_newest_ && ring_newest_ != 0; ++c) {
+        const RingEntry& e = ring_[c % kRingCycles];
+        size_t len = kRingCycleHeader + static_cast<size_t>(e.frames) * kFrameLen;
+        if (pos + len > cap) break;
+        uint32_t age = elapsed(now_ms, e.done_ms);
+        out[pos] = e.frames;
+        put_u16(out + pos + 1, static_cast<uint16_t>(age > 0xFFFFu ? 0xFFFFu : age));
+        memcpy(out + pos + kRingCycleHeader, e.bytes, static_cast<size_t>(e.frames) * kFrameLen);
+        pos += len;
+        ++count_out;
+    }
+    ring_sent_ += count_out;
+    out[0] = kRingReply[0];
+    out[1] = kRingReply[1];
+    out[2] = kRingVersion;
+    out[3] = count_out;
+    put_u16(out + 4, boot_id_);
+    put_u32(out + 6, first);
+    put_u32(out + 10, ring_newest_);
+    put_u32(out + 14, lost);
+    put_u32(out + 18, now_ms);
+    return pos;
+}
+
 size_t NodeCore::node_level(const uint8_t* in, size_t n, const Peer& from, uint32_t now_ms,
                             uint8_t* out, size_t cap) {
     (void)from;
     count(kNodeCommands);
-    if (cap < kMaxReply) return 0;
+    if (cap < kMaxNodeReply) return 0;
     memcpy(out, kNodePrefix, 3);
     uint8_t op = n >= 4 ? in[3] : 0;
     uint8_t err = 0;
@@ -452,7 +552,7 @@ size_t NodeCore::node_level(const uint8_t* in, size_t n, const Peer& from, uint3
             out[5] = kFirmwareMajor;
             out[6] = kFirmwareMinor;
             out[7] = kFirmwarePatch;
-            out[8] = kCapIdentify | kCapAutoSend | kCapStatus | kCapBaud;
+            out[8] = kCapIdentify | kCapAutoSend | kCapStatus | kCapBaud | kCapRing;
             size_t p = 9;
             p = append_text(out, p, cap, "flextrack-node ");
             p = append_uint(out, p, cap, kFirmwareMajor);
@@ -537,6 +637,9 @@ size_t NodeCore::node_level(const uint8_t* in, size_t n, const Peer& from, uint3
         }
         case kOpResetCounters:
             memset(counters_, 0, sizeof counters_);
+            ring_queries_ = 0;
+            ring_sent_ = 0;
+            ring_lost_ = 0;
             out[3] = 'z';
             return 4;
         default:
@@ -563,6 +666,16 @@ uint32_t NodeCore::status_field(StatusField f, uint32_t now_ms) const {
             return fresh_since_query_;
         case kStatusUptimeMs:
             return elapsed(now_ms, start_ms_);
+        case kStatusRingNewest:
+            return ring_newest_;
+        case kStatusRingQueries:
+            return ring_queries_;
+        case kStatusRingCyclesSent:
+            return ring_sent_;
+        case kStatusRingLost:
+            return ring_lost_;
+        case kStatusBootId:
+            return boot_id_;
         default:
             return 0;
     }

@@ -12,7 +12,7 @@
 // Sensor frames are the JY901's own, forwarded byte for byte (see
 // /work/shared/reference/jy901-protocol.md): 11 bytes `55 TYPE D0..D7 SUM`, SUM = low byte of
 // the sum of the first ten bytes. Every incoming datagram is one of three kinds, decided by
-// its first bytes:
+// its first bytes (the kinds are numbered as in the code):
 //
 // 1. COMMAND datagram: starts with `FF AA`.
 //    One or several JY901 commands, 5 bytes each: `FF AA REG DATAL DATAH`. Every whole 5-byte
@@ -42,13 +42,15 @@
 //      FE 46 54 49 N          'I'       FE 46 54 69 N            identify: blink the LED fast
 //                                                                for N seconds (N = 0 stops)
 //      FE 46 54 56            'V'       FE 46 54 76 PROTO MAJ MIN PAT CAPS TEXT...
-//                                       PROTO = kProtocolVersion (1), firmware MAJ.MIN.PAT,
+//                                       PROTO = kProtocolVersion (2), firmware MAJ.MIN.PAT,
 //                                       CAPS bits: 1 identify, 2 auto-send, 4 status,
-//                                       8 baud control; TEXT = ASCII, no terminator,
+//                                       8 baud control, 16 ring query (protocol 2);
+//                                       TEXT = ASCII, no terminator,
 //                                       e.g. "flextrack-node 0.1.0 esp8266"
 //      FE 46 54 53            'S'       FE 46 54 73 PROTO COUNT then COUNT x u32 LE in the
 //                                       order of enum StatusField below (COUNT = 27 in
-//                                       protocol 1; new fields are only ever appended)
+//                                       protocol 1, 32 in protocol 2; new fields are only
+//                                       ever appended)
 //      FE 46 54 41 EN RL RH J [A B C D PL PH]   'A' auto-send
 //                                       FE 46 54 61 EN RL RH J A B C D PL PH (14 bytes, the
 //                                       settings now in force)
@@ -70,7 +72,36 @@
 //                                       (00 if missing), CODE 1 = unknown opcode, 2 = bad
 //                                       length, 3 = bad value
 //
-// 3. QUERY: every other datagram (the service sends one byte, 00; an empty datagram is a
+// 3. RING QUERY (protocol 2): starts with the two bytes `FE 52` ("\xFE" "R"). The node keeps a
+//    ring of its last kRingCycles complete sensor cycles (32: 160 ms at 200 Hz), each numbered
+//    by the node's cycle counter (1 for the first complete cycle after boot, +1 per cycle; the
+//    ring holds counters newest-31 .. newest) and stamped with the node's millisecond clock when
+//    its last byte arrived. The service says which cycle it holds; the node returns every later
+//    cycle it still has, oldest first, as many as fit in one datagram (kMaxBatchReply bytes).
+//    Numbers are little-endian.
+//
+//      query (10 bytes)   FE 52 VER FLAGS BOOT(u16) ACK(u32)
+//                         VER = 1; FLAGS bit 0 = ACK is valid (the service holds cycle ACK of
+//                         boot BOOT). Without it, or when BOOT is not this boot's id, the reply
+//                         starts at the oldest cycle in the ring (a node that rebooted hands
+//                         over all it has, and nothing is counted lost).
+//      reply              FE 72 VER N BOOT(u16) FIRST(u32) NEWEST(u32) LOST(u32) NOW(u32)
+//                         then N cycles: K AGE(u16) and K frames of 11 bytes
+//                         VER = 1; N = cycles in this reply (0..kRingCycles); BOOT = this boot's
+//                         id (never 0); FIRST = counter of the first cycle in the reply (then
+//                         FIRST+1, ...; NEWEST+1 when N = 0); NEWEST = the newest complete
+//                         cycle's counter (0 = none yet); LOST = cycles after ACK that the ring
+//                         overwrote before they were asked for (0 without a valid ACK); NOW =
+//                         the node's clock, ms; K = frames of the cycle (1..11), in TYPE order
+//                         exactly as the sensor sent them; AGE = NOW minus the time the cycle
+//                         completed, ms (65535 = that or older). 22 bytes of header, 3 + 11 K
+//                         per cycle. When NEWEST > FIRST + N - 1 there is more: ask again.
+//    The reply always goes back, even with N = 0 (the service learns the node is ring-capable);
+//    Config::stale_after_ms does not apply (every cycle carries its age). An old node (protocol
+//    1) answers this datagram as a QUERY (below) with its latest cycle: a service tells the
+//    two apart by the first bytes of the answer (55 ... or FE 72).
+//
+// 4. QUERY: every other datagram (the service sends one byte, 00; an empty datagram is a
 //    query too, as in the emulator). The reply is ONE datagram: the frames of the latest
 //    complete sensor cycle, 11 bytes each, concatenated in increasing TYPE order, exactly as
 //    the sensor sent them (at most 11 frames, 121 bytes). All frames of a reply come from one
@@ -116,10 +147,12 @@ namespace flextrack {
 
 // Firmware version (reported by 'V').
 const uint8_t kFirmwareMajor = 0;
-const uint8_t kFirmwareMinor = 1;
+const uint8_t kFirmwareMinor = 2;
 const uint8_t kFirmwarePatch = 0;
-// Version of the node-level protocol above.
-const uint8_t kProtocolVersion = 1;
+// Version of the node-level protocol above (2: the ring query).
+const uint8_t kProtocolVersion = 2;
+// Version of the ring query and reply format.
+const uint8_t kRingVersion = 1;
 
 const uint16_t kDefaultPort = 9250;
 const size_t kFrameLen = 11;
@@ -132,8 +165,17 @@ const uint8_t kTypeLast = 0x5A;
 const uint8_t kTypeRegister = 0x5F;
 // Largest query reply: one frame of every streamed type.
 const size_t kMaxSetBytes = kStreamTypes * kFrameLen;
+// Cycles the ring keeps (160 ms at 200 Hz).
+const size_t kRingCycles = 32;
+// Ring replies stay within one datagram of this many bytes (well inside a 1500-byte MTU).
+const size_t kMaxBatchReply = 1200;
+const size_t kRingHeader = 22;
+const size_t kRingCycleHeader = 3;
+const size_t kRingQueryLen = 10;
+// Node-level replies need this much room.
+const size_t kMaxNodeReply = 160;
 // Output buffers handed to the core should hold this many bytes (every reply fits).
-const size_t kMaxReply = 160;
+const size_t kMaxReply = kMaxBatchReply;
 // 0x5F replies held until sent.
 const size_t kMaxRegisterReplies = 4;
 // Commands queued for the UART.
@@ -153,7 +195,10 @@ enum NodeOp {
 };
 // kErrNotPermitted: an auto-send target on another host than the command's sender.
 enum NodeError { kErrUnknownOp = 1, kErrBadLength = 2, kErrBadValue = 3, kErrNotPermitted = 4 };
-enum Capability { kCapIdentify = 1, kCapAutoSend = 2, kCapStatus = 4, kCapBaud = 8 };
+enum Capability { kCapIdentify = 1, kCapAutoSend = 2, kCapStatus = 4, kCapBaud = 8, kCapRing = 16 };
+// First bytes of a ring query and of its reply.
+const uint8_t kRingQuery[2] = {0xFE, 'R'};
+const uint8_t kRingReply[2] = {0xFE, 'r'};
 
 // Counters (they only grow, until 'Z').
 enum Counter {
@@ -189,6 +234,12 @@ enum StatusField {
     kStatusSetAgeMs,                  // ms since the latest set completed; FFFFFFFF = none
     kStatusFreshSinceQuery,           // sets completed since the latest query
     kStatusUptimeMs,                  // ms since the core started
+    // Protocol 2.
+    kStatusRingNewest,                // counter of the newest cycle in the ring (0 = none)
+    kStatusRingQueries,               // ring queries answered
+    kStatusRingCyclesSent,            // cycles sent in ring replies (repeats included)
+    kStatusRingLost,                  // cycles reported lost (overwritten before asked for)
+    kStatusBootId,                    // this boot's id
     kStatusFieldCount
 };
 
@@ -217,6 +268,7 @@ struct Config {
     uint8_t auto_jitter_ms;        // (2, as the emulator's default)
     Peer auto_target;              // invalid = last sender
     uint32_t seed;                 // PRNG seed (1)
+    uint16_t boot_id;              // this boot's id in ring replies; 0 = drawn from the seed (0)
     const char* platform;          // word in the 'V' text ("host")
     Config();
 };
@@ -231,7 +283,7 @@ struct UartWrite {
 
 // What handle_datagram did.
 struct DatagramResult {
-    enum Kind { kQuery, kCommands, kNodeLevel };
+    enum Kind { kQuery, kCommands, kNodeLevel, kRingQuery };
     Kind kind;
     size_t reply_len;       // bytes written to `out` to send back to the sender; 0 = none
     size_t commands_queued; // commands queued for the UART (they leave through poll_uart)
@@ -275,6 +327,9 @@ class NodeCore {
     size_t latest_set(uint8_t* out, size_t cap) const;
     // Types in the latest set: bit n = type 0x50 + n (the RSW layout).
     uint16_t latest_types() const { return latest_mask_; }
+    // Counter of the newest cycle in the ring (0 = none yet), and this boot's id.
+    uint32_t ring_newest() const { return ring_newest_; }
+    uint16_t boot_id() const { return boot_id_; }
 
     // Helpers shared with the tests.
     static uint8_t checksum(const uint8_t* p, size_t n);
@@ -304,6 +359,8 @@ class NodeCore {
     size_t status_reply(uint32_t now_ms, uint8_t* out, size_t cap) const;
     size_t auto_reply(uint8_t* out, size_t cap) const;
     size_t baud_reply(uint8_t* out, size_t cap) const;
+    size_t ring_reply(const uint8_t* in, size_t n, uint32_t now_ms, uint8_t* out, size_t cap);
+    void ring_push(uint32_t now_ms, bool replace);
     void enable_auto(bool on, uint16_t hz, uint8_t jitter, const Peer& target, uint32_t now_ms);
     void schedule_next_auto(bool first);
     bool queue_push(const uint8_t* bytes, uint32_t baud_switch);
@@ -344,6 +401,20 @@ class NodeCore {
     uint32_t replied_seq_;
     bool replied_any_;
     uint32_t fresh_since_query_;
+
+    // The ring of recent complete cycles: the cycle with counter c is at ring_[c % kRingCycles].
+    struct RingEntry {
+        uint32_t counter;
+        uint32_t done_ms;
+        uint8_t frames;
+        uint8_t bytes[kMaxSetBytes];
+    };
+    RingEntry ring_[kRingCycles];
+    uint32_t ring_newest_;
+    uint16_t boot_id_;
+    uint32_t ring_queries_;
+    uint32_t ring_sent_;
+    uint32_t ring_lost_;
 
     // Sensor frames seen (for auto-baud and the LED).
     bool any_frame_;

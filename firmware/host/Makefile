@@ -6,6 +6,8 @@
 #                                         stand-ins for the ESP8266 core's headers, and the core
 #                                         as C++11 without exceptions or RTTI
 #   make -C firmware/host smoke           end-to-end: python3 smoke_test.py (loopback only)
+#   make -C firmware/host xtensa          the core built for the ESP8266's CPU (Debian's
+#                                         gcc-xtensa-lx106), its code size and static RAM
 #   make -C firmware/host clean
 
 CXX      ?= g++
@@ -19,7 +21,7 @@ SMOKE_ADDR ?= 127.0.1.200
 CORE_SRC := $(SKETCH)/node_core.cpp
 CORE_HDR := $(SKETCH)/node_core.h
 
-.PHONY: all test sketch-check smoke clean
+.PHONY: all test sketch-check smoke xtensa clean
 
 all: $(BUILD)/flextrack-node-host $(BUILD)/test_node_core
 
@@ -70,6 +72,24 @@ sketch-check: | $(BUILD)
 	    cat $(BUILD)/sketch-noconfig/log; echo "sketch-check: unexpected failure without config.h"; exit 1; \
 	  fi
 	@echo "sketch-check: ok"
+
+# The ESP8266's compiler (xtensa-lx106, as the ESP8266 Arduino core builds with: -Os,
+# -mlongcalls, -mtext-section-literals, no exceptions, no RTTI). Debian's package has no C
+# library, so the core is compiled freestanding with xtensa/string.h declaring the four
+# functions it calls; nothing is linked. The size of a static NodeCore is its RAM (.bss; the
+# ESP-12S has about 80 KB for the user program).
+XTENSA_CXX   ?= xtensa-lx106-elf-g++
+XTENSA_SIZE  ?= xtensa-lx106-elf-size
+XTENSA_FLAGS := -std=c++11 -Os -ffreestanding -fno-exceptions -fno-rtti -mlongcalls \
+                -mtext-section-literals -ffunction-sections -fdata-sections $(WARN) \
+                -Ixtensa -I$(SKETCH)
+
+xtensa: | $(BUILD)
+	$(XTENSA_CXX) $(XTENSA_FLAGS) -c $(CORE_SRC) -o $(BUILD)/node_core.xtensa.o
+	$(XTENSA_CXX) $(XTENSA_FLAGS) -c xtensa/static_node.cpp -o $(BUILD)/static_node.xtensa.o
+	@$(XTENSA_SIZE) $(BUILD)/node_core.xtensa.o $(BUILD)/static_node.xtensa.o
+	@$(XTENSA_SIZE) $(BUILD)/node_core.xtensa.o | awk 'NR==2 { printf "xtensa: node core code %d bytes, constant data %d bytes\n", $$1, $$2 }'
+	@$(XTENSA_SIZE) $(BUILD)/static_node.xtensa.o | awk 'NR==2 { printf "xtensa: static RAM of one NodeCore %d bytes (%.1f%% of 80 KB)\n", $$3, 100 * $$3 / 81920 }'
 
 smoke: $(BUILD)/flextrack-node-host
 	python3 smoke_test.py --binary $(BUILD)/flextrack-node-host --addr $(SMOKE_ADDR)

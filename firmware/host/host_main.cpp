@@ -423,6 +423,8 @@ int main(int argc, char** argv) {
     cfg.auto_jitter_ms = static_cast<uint8_t>(o.jitter_ms);
     cfg.seed = o.have_seed ? static_cast<uint32_t>(o.seed)
                            : static_cast<uint32_t>(now_ms() ^ (static_cast<uint32_t>(getpid()) << 16));
+    // A new boot id at every start, whatever --seed says (the service tells a restart by it).
+    cfg.boot_id = static_cast<uint16_t>(now_ms() ^ (static_cast<uint32_t>(getpid()) * 2654435761u));
     if (o.auto_hz) {
         cfg.auto_send = true;
         cfg.auto_hz = static_cast<uint16_t>(o.auto_hz);

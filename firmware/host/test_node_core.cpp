@@ -740,9 +740,9 @@ void test_version() {
     CHECK_EQ(v[5], flextrack::kFirmwareMajor);
     CHECK_EQ(v[6], flextrack::kFirmwareMinor);
     CHECK_EQ(v[7], flextrack::kFirmwarePatch);
-    CHECK_EQ(v[8], 15);
+    CHECK_EQ(v[8], 31);
     std::string text(v.begin() + 9, v.end());
-    CHECK(text == "flextrack-node 0.1.0 test");
+    CHECK(text == "flextrack-node 0.2.0 test");
     CHECK(drain_uart(core, 0).empty());  // never sent to the sensor
 }
 
@@ -789,7 +789,7 @@ void test_status_reply() {
     CHECK_EQ(r.size(), 6u + 4u * flextrack::kStatusFieldCount);
     CHECK(Bytes(r.begin(), r.begin() + 4) == node_cmd({'s'}));
     CHECK_EQ(r[4], flextrack::kProtocolVersion);
-    CHECK_EQ(r[5], 27);
+    CHECK_EQ(r[5], 32);
     CHECK_EQ(u32_at(r, 6 + 4 * flextrack::kFramesAccepted), 6u);
     CHECK_EQ(u32_at(r, 6 + 4 * flextrack::kUartBytes), 66u);
     CHECK_EQ(u32_at(r, 6 + 4 * flextrack::kQueries), 2u);
@@ -1031,6 +1031,209 @@ void test_clock_wraps() {
 
 }  // namespace
 
+// ------------------------------------------------------------------------------------------------
+// Ring queries (protocol 2).
+
+struct RingReply {
+    bool ok = false;
+    unsigned n = 0;
+    uint16_t boot = 0;
+    uint32_t first = 0, newest = 0, lost = 0, now = 0;
+    std::vector<int> samples;  // per cycle: the sample number its frames carry
+    std::vector<unsigned> ages;
+    size_t size = 0;
+};
+
+uint32_t le32(const Bytes& b, size_t at) {
+    return static_cast<uint32_t>(b[at]) | (static_cast<uint32_t>(b[at + 1]) << 8) |
+           (static_cast<uint32_t>(b[at + 2]) << 16) | (static_cast<uint32_t>(b[at + 3]) << 24);
+}
+
+RingReply parse_ring(const Bytes& r) {
+    RingReply out;
+    out.size = r.size();
+    if (r.size() < flextrack::kRingHeader || r[0] != 0xFE || r[1] != 'r' || r[2] != 1) return out;
+    out.n = r[3];
+    out.boot = static_cast<uint16_t>(r[4] | (r[5] << 8));
+    out.first = le32(r, 6);
+    out.newest = le32(r, 10);
+    out.lost = le32(r, 14);
+    out.now = le32(r, 18);
+    size_t pos = flextrack::kRingHeader;
+    for (unsigned i = 0; i < out.n; ++i) {
+        if (pos + 3 > r.size()) return out;
+        size_t k = r[pos];
+        unsigned age = static_cast<unsigned>(r[pos + 1] | (r[pos + 2] << 8));
+        size_t len = 3 + 11 * k;
+        if (k == 0 || pos + len > r.size()) return out;
+        out.samples.push_back(reply_sample(Bytes(r.begin() + pos + 3, r.begin() + pos + len)));
+        out.ages.push_back(age);
+        pos += len;
+    }
+    out.ok = pos == r.size();
+    return out;
+}
+
+Bytes ring_query(bool have_ack, uint16_t boot, uint32_t ack) {
+    Bytes q = {0xFE, 'R', 1, static_cast<uint8_t>(have_ack ? 1 : 0),
+               static_cast<uint8_t>(boot), static_cast<uint8_t>(boot >> 8),
+               static_cast<uint8_t>(ack), static_cast<uint8_t>(ack >> 8),
+               static_cast<uint8_t>(ack >> 16), static_cast<uint8_t>(ack >> 24)};
+    return q;
+}
+
+RingReply ask(NodeCore& core, bool have_ack, uint32_t ack, uint32_t now = 0) {
+    DatagramResult res;
+    Bytes r = datagram(core, ring_query(have_ack, core.boot_id(), ack), now, kService, &res);
+    RingReply p = parse_ring(r);
+    if (res.kind != DatagramResult::kRingQuery) p.ok = false;
+    return p;
+}
+
+// Feeds samples first..last (inclusive) of `types`, one every 5 ms from t0.
+void feed_samples(NodeCore& core, const std::vector<uint8_t>& types, int first, int last,
+                  uint32_t t0 = 0) {
+    for (int s = first; s <= last; ++s) feed(core, cycle(types, s), t0 + 5u * static_cast<uint32_t>(s - first));
+}
+
+void test_ring_returns_every_cycle_not_acknowledged() {
+    NodeCore core(Config(), 0);
+    // Sample 0 is dropped (it may have begun before the node listened); 1..9 are counters 1..9
+    // (the last one completes when its last type arrives, the shape being known by then).
+    feed_samples(core, kTimeQuat, 0, 9);
+    CHECK_EQ(core.ring_newest(), 9u);
+    RingReply r = ask(core, false, 0, 100);
+    CHECK(r.ok);
+    CHECK_EQ(r.n, 9u);
+    CHECK_EQ(r.first, 1u);
+    CHECK_EQ(r.newest, 9u);
+    CHECK_EQ(r.lost, 0u);
+    CHECK_EQ(r.now, 100u);
+    CHECK_EQ(r.boot, core.boot_id());
+    for (unsigned i = 0; i < r.n; ++i) CHECK_EQ(r.samples[i], static_cast<int>(i + 1));
+    // Ages: sample s completed at 5 (s) ms, so its age at 100 ms is 100 - 5 s.
+    CHECK_EQ(r.ages[0], 95u);
+    CHECK_EQ(r.ages[8], 55u);
+    // Acknowledged up to 4: 5..9, and the reply is 22 + 5 x (3 + 22) bytes.
+    r = ask(core, true, 4, 100);
+    CHECK(r.ok);
+    CHECK_EQ(r.n, 5u);
+    CHECK_EQ(r.first, 5u);
+    CHECK_EQ(r.samples[0], 5);
+    CHECK_EQ(r.size, 22u + 5u * 25u);
+    // All of it held: an empty reply that still says where the node stands.
+    r = ask(core, true, 9, 100);
+    CHECK(r.ok);
+    CHECK_EQ(r.n, 0u);
+    CHECK_EQ(r.first, 10u);
+    CHECK_EQ(r.newest, 9u);
+    // The one-byte query still gets the latest cycle, exactly as before.
+    CHECK_EQ(reply_sample(query(core, 100)), 9);
+    CHECK_EQ(core.counter(flextrack::kQueries), 4u);
+    CHECK_EQ(core.status_field(flextrack::kStatusRingQueries, 0), 3u);
+}
+
+void test_ring_counts_exactly_what_it_overwrote() {
+    NodeCore core(Config(), 0);
+    feed_samples(core, kTimeQuat, 0, 100);  // counters 1..100; the ring keeps 69..100
+    RingReply r = ask(core, true, 10, 600);
+    CHECK(r.ok);
+    CHECK_EQ(r.lost, 58u);  // 11..68
+    CHECK_EQ(r.first, 69u);
+    CHECK_EQ(r.n, 32u);
+    CHECK_EQ(r.samples[0], 69);
+    CHECK_EQ(r.samples[31], 100);
+    CHECK_EQ(core.status_field(flextrack::kStatusRingLost, 0), 58u);
+    // Just inside: ack 68 loses nothing.
+    r = ask(core, true, 68, 600);
+    CHECK_EQ(r.lost, 0u);
+    CHECK_EQ(r.n, 32u);
+}
+
+void test_ring_reply_stays_one_datagram() {
+    NodeCore core(Config(), 0);
+    std::vector<uint8_t> all;
+    for (uint8_t t = 0x50; t <= 0x5A; ++t) all.push_back(t);
+    feed_samples(core, all, 0, 40);  // 124 bytes per cycle
+    RingReply r = ask(core, false, 0, 300);
+    CHECK(r.ok);
+    CHECK(r.size <= flextrack::kMaxBatchReply);
+    CHECK_EQ(r.n, 9u);  // 22 + 9 x 124 = 1138; a tenth would be 1262
+    CHECK_EQ(r.first, 9u);
+    CHECK_EQ(r.newest, 40u);
+    // Asking again from what it got walks through the rest in order.
+    uint32_t held = r.first + r.n - 1;
+    int replies = 1;
+    while (held < 40 && replies < 10) {
+        r = ask(core, true, held, 300);
+        CHECK(r.ok && r.first == held + 1 && r.lost == 0);
+        CHECK_EQ(r.samples[0], static_cast<int>(held + 1));
+        held += r.n;
+        ++replies;
+    }
+    CHECK_EQ(held, 40u);
+    CHECK_EQ(replies, 4);
+    // A buffer too small for the header gets nothing, never a cut reply.
+    uint8_t small[10];
+    Bytes q = ring_query(false, 0, 0);
+    DatagramResult res = core.handle_datagram(q.data(), q.size(), kService, 0, small, sizeof small);
+    CHECK_EQ(res.reply_len, 0u);
+}
+
+void test_ring_after_a_reboot_or_with_a_foreign_ack() {
+    Config a;
+    a.boot_id = 0x1234;
+    NodeCore core(a, 0);
+    feed_samples(core, kTimeQuat, 0, 20);
+    // The service holds cycle 500 of another boot: the node gives all it has, counts no loss.
+    DatagramResult res;
+    RingReply r = parse_ring(datagram(core, ring_query(true, 0x9999, 500), 200, kService, &res));
+    CHECK(r.ok);
+    CHECK_EQ(r.boot, 0x1234);
+    CHECK_EQ(r.first, 1u);
+    CHECK_EQ(r.n, 20u);
+    CHECK_EQ(r.lost, 0u);
+    // This boot's id but a counter it never had (ahead of the newest): all it has, no loss.
+    r = ask(core, true, 5000, 200);
+    CHECK(r.ok && r.first == 1 && r.n == 20 && r.lost == 0);
+    // A malformed ring query (wrong length, wrong version) is answered without its ACK.
+    Bytes q = ring_query(true, 0x1234, 19);
+    q.push_back(0);
+    r = parse_ring(datagram(core, q, 200, kService, &res));
+    CHECK(r.ok && r.first == 1 && r.n == 20);
+    q = ring_query(true, 0x1234, 19);
+    q[2] = 7;
+    r = parse_ring(datagram(core, q, 200, kService, &res));
+    CHECK(r.ok && r.first == 1);
+    // Boot ids differ between boots drawn from different seeds, and are never 0.
+    Config b;
+    b.seed = 2;
+    Config c;
+    c.seed = 3;
+    NodeCore nb(b, 0), nc(c, 0);
+    CHECK(nb.boot_id() != 0 && nc.boot_id() != 0 && nb.boot_id() != nc.boot_id());
+}
+
+void test_ring_before_any_cycle_and_a_cycle_extended() {
+    NodeCore core(Config(), 0);
+    RingReply r = ask(core, false, 0, 0);
+    CHECK(r.ok);
+    CHECK_EQ(r.n, 0u);
+    CHECK_EQ(r.newest, 0u);
+    CHECK_EQ(r.first, 1u);
+    // Quaternion-only cycles; then the acceleration type appears: the shape is re-learnt, and no
+    // cycle is numbered twice.
+    feed_samples(core, kQuatOnly, 0, 5);
+    uint32_t before = core.ring_newest();
+    feed_samples(core, {0x51, 0x59}, 6, 12, 100);
+    r = ask(core, true, before, 200);
+    CHECK(r.ok);
+    CHECK(r.n >= 1);
+    for (unsigned i = 1; i < r.n; ++i) CHECK(r.samples[i] > r.samples[i - 1]);
+    CHECK_EQ(r.samples[r.n - 1], 12);
+    CHECK_EQ(r.first + r.n - 1, core.ring_newest());
+}
+
 int main() {
     run("identity quaternion bytes", test_identity_quaternion_bytes);
     run("auto-baud after 24.9 days of silence", test_autobaud_after_24_days_of_silence);
@@ -1068,6 +1271,11 @@ int main() {
     run("auto-send jitter bounded and seeded", test_auto_send_jitter_is_bounded_and_seeded);
     run("auto-send command, skipped periods, late loop", test_auto_send_command_and_late_loop);
     run("clock wrap", test_clock_wraps);
+    run("ring: every cycle not acknowledged, in order", test_ring_returns_every_cycle_not_acknowledged);
+    run("ring: exactly the overwritten cycles are lost", test_ring_counts_exactly_what_it_overwrote);
+    run("ring: a reply stays one datagram", test_ring_reply_stays_one_datagram);
+    run("ring: reboot, foreign or malformed ack", test_ring_after_a_reboot_or_with_a_foreign_ack);
+    run("ring: before any cycle; a cycle extended", test_ring_before_any_cycle_and_a_cycle_extended);
     std::printf("%d passed, %d failed\n", g_passed, g_failed);
     return g_failed == 0 ? 0 : 1;
 }

@@ -59,6 +59,7 @@ extern HardwareSerial Serial1;
 class EspClass {
   public:
     uint32_t getChipId();
+    uint32_t random() const;  // the hardware RNG (RANDOM_REG32)
     uint32_t getFreeHeap();
     void restart();
 };
