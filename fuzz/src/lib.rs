@@ -135,6 +135,7 @@ pub fn datagram_decode(data: &[u8]) {
         let template = NodeSample {
             addr,
             receive_time_ns: 1_000 + k as u64,
+            sample_time_ns: 1_000 + k as u64,
             rtt_us: 300,
             flags: if k % 2 == 0 {
                 0

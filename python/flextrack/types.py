@@ -10,7 +10,7 @@ Unix epoch unless named otherwise (see docs/topics.md).
 
 import ctypes
 
-MAX_NODES = 32
+MAX_NODES = 64
 SEGMENT_COUNT = 17
 MAX_RIG_JOINTS = 128
 
@@ -65,7 +65,7 @@ class NodeAddr(_Payload):
 
 
 class NodeSample(_Payload):
-    TYPE_NAME = "flextrack.NodeSample.v2"
+    TYPE_NAME = "flextrack.NodeSample.v3"
     _fields_ = [
         ("addr", NodeAddr),
         ("sequence", u64),
@@ -79,7 +79,8 @@ class NodeSample(_Payload):
         ("slot", u16),
         ("_pad", u16),
         ("sensor_time_ms", u32),
-        ("_reserved", u32),
+        ("cycle", u32),
+        ("sample_time_ns", u64),
     ]
 
     def has(self, flag: int) -> bool:
@@ -87,7 +88,7 @@ class NodeSample(_Payload):
 
 
 class NodeSamples(_Payload):
-    TYPE_NAME = "flextrack.NodeSamples.v2"
+    TYPE_NAME = "flextrack.NodeSamples.v3"
     _fields_ = [
         ("batch", u64),
         ("publish_time_ns", u64),
@@ -146,12 +147,16 @@ class TableEvent(_Payload):
 
 
 class NodeStats(_Payload):
-    TYPE_NAME = "flextrack.NodeStats.v2"
+    TYPE_NAME = "flextrack.NodeStats.v3"
     _fields_ = [
         ("addr", NodeAddr),
         ("queries", u64),
         ("replies", u64),
         ("rejected_frames", u64),
+        ("cycles_lost", u64),
+        ("cycles_recovered", u64),
+        ("duplicates", u64),
+        ("ring_refused", u64),
         ("rate_hz", f32),
         ("fresh_hz", f32),
         ("repeat_ratio", f32),
@@ -163,12 +168,12 @@ class NodeStats(_Payload):
         ("silent_ms", f32),
         ("slot", u16),
         ("segment", u8),
-        ("_pad", u8),
+        ("protocol", u8),
     ]
 
 
 class Statistics(_Payload):
-    TYPE_NAME = "flextrack.Statistics.v3"
+    TYPE_NAME = "flextrack.Statistics.v4"
     _fields_ = [
         ("time_ns", u64),
         ("period_ns", u64),
@@ -203,7 +208,7 @@ class Binding(_Payload):
 
 
 class CalibrationRequest(_Payload):
-    TYPE_NAME = "flextrack.CalibrationRequest.v2"
+    TYPE_NAME = "flextrack.CalibrationRequest.v3"
     _fields_ = [
         ("created_unix_ms", u64),
         ("request_id", u64),
@@ -291,7 +296,7 @@ class NodeResult(_Payload):
 
 
 class NodeCommandResponse(_Payload):
-    TYPE_NAME = "flextrack.NodeCommandResponse.v2"
+    TYPE_NAME = "flextrack.NodeCommandResponse.v3"
     _fields_ = [
         ("request_id", u64),
         ("count", u32),

@@ -158,6 +158,8 @@ pub struct ServiceConfig {
     /// Smooth the segments' orientations (`shared::smooth`, a One Euro filter);
     /// `--no-smoothing` to compare.
     pub smoothing: bool,
+    /// Ask for real-time scheduling of the query loop (`SCHED_FIFO`; `--no-realtime` not).
+    pub realtime: bool,
 }
 
 impl Default for ServiceConfig {
@@ -180,6 +182,7 @@ impl Default for ServiceConfig {
             log_every_s: 10,
             drift_correction: true,
             smoothing: true,
+            realtime: true,
         }
     }
 }
@@ -291,8 +294,22 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
             min_query_gap: cfg.min_query_gap,
             drift_correction: cfg.drift_correction,
             smoothing: cfg.smoothing,
+            ring: cfg.strategy == Strategy::Ring,
         };
+        let rt = cfg.realtime;
         threads.push(spawn("query loop", &stop, move || {
+            if rt {
+                use flextrack_app::realtime;
+                match realtime::request(realtime::QUERY_LOOP_PRIORITY) {
+                    realtime::Outcome::Granted => tracing::info!(
+                        "query loop: real-time scheduling (SCHED_FIFO, priority {})",
+                        realtime::QUERY_LOOP_PRIORITY
+                    ),
+                    realtime::Outcome::Refused(e) => tracing::warn!(
+                        "query loop: real-time scheduling refused ({e}): it runs at normal priority and a busy machine can stall it (grant CAP_SYS_NICE or an rtprio limit, or pass --no-realtime to silence this)"
+                    ),
+                }
+            }
             let ipc = Ipc::new(&topics, "flextrack-service-loop")?;
             let outputs = query::Outputs {
                 samples: ipc.node_samples_publisher()?,
@@ -319,7 +336,7 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
             probe_every: Duration::from_secs(1),
             probe_via_loop: matches!(
                 cfg.strategy,
-                Strategy::Sequential | Strategy::RoundRobin | Strategy::Adaptive
+                Strategy::Sequential | Strategy::RoundRobin | Strategy::Adaptive | Strategy::Ring
             ),
             unprompted_ok: cfg.strategy == Strategy::Passive,
         };

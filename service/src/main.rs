@@ -62,6 +62,10 @@ struct Cli {
     /// Euro filter, strong while a segment is still, little lag while it turns fast).
     #[arg(long)]
     no_smoothing: bool,
+    /// Do not ask for real-time scheduling of the query loop (by default it asks for
+    /// SCHED_FIFO, priority 20, and says once when the system refuses).
+    #[arg(long)]
+    no_realtime: bool,
     /// Publish a raw log (flextrack-record --raw) as if it were live, instead of querying nodes.
     #[arg(long)]
     replay: Option<PathBuf>,
@@ -90,6 +94,7 @@ fn main_with(cli: Cli, stop: StopFlag) -> Result<(), ServiceError> {
         log_every_s: cli.log_every,
         drift_correction: !cli.no_drift_correction,
         smoothing: !cli.no_smoothing,
+        realtime: !cli.no_realtime,
     };
     if let Some(path) = &cli.replay {
         let cal = match &cfg.calibration {

@@ -75,6 +75,7 @@ fn sample(seq: u64, t: u64) -> NodeSample {
         addr: NodeAddr::from("127.0.1.3:9250".parse::<std::net::SocketAddrV4>().unwrap()),
         sequence: seq,
         receive_time_ns: t,
+        sample_time_ns: t,
         quat_wxyz: [1.0, 0.0, 0.0, 0.0],
         flags: sample_flags::HAS_QUATERNION,
         ..NodeSample::default()
@@ -148,7 +149,11 @@ fn a_hostile_log_plays_quickly_and_says_what_it_skipped() {
     assert_eq!(s.refusals.get(Refusal::NotUnit), 1, "{s}");
     assert_eq!(s.refusals.get(Refusal::Flags), 1, "{s}");
     assert_eq!(s.invalid_calibrations, 1, "{s}");
-    assert_eq!(s.truncated_bytes, rawlog::RECORD_HEADER + 96 - 10, "{s}");
+    assert_eq!(
+        s.truncated_bytes,
+        rawlog::RECORD_HEADER + std::mem::size_of::<NodeSample>() - 10,
+        "{s}"
+    );
     assert_eq!(s.skeletons, 0, "no valid calibration, no skeleton");
     let text = s.to_string();
     assert!(text.contains("1 damaged records skipped"), "{text}");

@@ -31,6 +31,7 @@ struct Prev {
     queries: u64,
     replies: u64,
     fresh: u64,
+    answered: u64,
 }
 
 pub fn run(
@@ -90,6 +91,9 @@ pub fn run(
             let queries = slot.queries();
             let replies = slot.replies();
             let fresh = slot.fresh();
+            let ring = slot.ring();
+            let answered = ring.answered.load(Ordering::Relaxed);
+            let protocol = slot.protocol();
             let p = if prev[i].generation == generation {
                 prev[i]
             } else {
@@ -103,7 +107,9 @@ pub fn run(
                 queries,
                 replies,
                 fresh,
+                answered,
             };
+            let da = answered.saturating_sub(p.answered);
             let df = fresh.saturating_sub(p.fresh);
             let dq = queries.saturating_sub(p.queries);
             let dr = replies.saturating_sub(p.replies);
@@ -123,6 +129,10 @@ pub fn run(
                 queries,
                 replies,
                 rejected_frames: slot.rejected_frames(),
+                cycles_lost: ring.lost.load(Ordering::Relaxed),
+                cycles_recovered: ring.recovered.load(Ordering::Relaxed),
+                duplicates: ring.duplicates.load(Ordering::Relaxed),
+                ring_refused: ring.refused.load(Ordering::Relaxed),
                 rate_hz: (dr as f64 / dt) as f32,
                 fresh_hz: (df as f64 / dt) as f32,
                 repeat_ratio: if dr > 0 {
@@ -132,17 +142,19 @@ pub fn run(
                 },
                 sensor_hz: slot.sensor_hz() as f32,
                 query_hz: (dq as f64 / dt) as f32,
-                loss: if dq > 0 {
-                    (1.0 - dr as f64 / dq as f64).max(0.0) as f32
-                } else {
-                    0.0
+                // Exchanges that got no answer: a ring reply carries many samples, so for
+                // protocol-2 nodes the answers are counted, not the samples.
+                loss: match (dq, protocol) {
+                    (0, _) => 0.0,
+                    (_, 2) => (1.0 - da as f64 / dq as f64).max(0.0) as f32,
+                    _ => (1.0 - dr as f64 / dq as f64).max(0.0) as f32,
                 },
                 rtt_p50_us: pick(0.5),
                 rtt_p99_us: pick(0.99),
                 silent_ms: now_ns.saturating_sub(slot.last_seen_ns()) as f32 / 1e6,
                 slot: i as u16,
                 segment: segments[i].load(Ordering::Relaxed),
-                _pad: 0,
+                protocol,
             };
             n += 1;
         }

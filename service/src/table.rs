@@ -57,6 +57,27 @@ pub struct Slot {
     last_seen_ns: AtomicU64,
     rtt_us: [AtomicU32; RTT_RING],
     rtt_count: AtomicUsize,
+    /// What the node answered ring queries with: 0 not known, 1 plain (protocol 1), 2 ring.
+    protocol: AtomicU8,
+    ring: RingCounters,
+}
+
+/// Ring counters of one slot (protocol-2 nodes), since the node joined.
+#[derive(Default)]
+pub struct RingCounters {
+    /// Cycles the node's ring overwrote before they were asked for: lost for good.
+    pub lost: AtomicU64,
+    /// Cycles that came back only because the ring kept them (completed before an exchange
+    /// that was lost).
+    pub recovered: AtomicU64,
+    /// Cycles received again and dropped.
+    pub duplicates: AtomicU64,
+    /// Replies refused whole (malformed, or counters that could not be the node's).
+    pub refused: AtomicU64,
+    /// Times the node was heard with a new boot id (restarts) after the first.
+    pub resyncs: AtomicU64,
+    /// Ring replies that parsed (exchanges answered).
+    pub answered: AtomicU64,
 }
 
 impl Default for Slot {
@@ -74,6 +95,8 @@ impl Default for Slot {
             last_seen_ns: AtomicU64::new(0),
             rtt_us: std::array::from_fn(|_| AtomicU32::new(0)),
             rtt_count: AtomicUsize::new(0),
+            protocol: AtomicU8::new(0),
+            ring: RingCounters::default(),
         }
     }
 }
@@ -178,6 +201,21 @@ impl Slot {
     /// Query loop: the node was heard at `now_ns` (the table's clock).
     pub fn seen(&self, now_ns: u64) {
         self.last_seen_ns.store(now_ns, Ordering::Relaxed);
+    }
+
+    /// 0 not known, 1 protocol 1 (the latest cycle), 2 the ring.
+    pub fn protocol(&self) -> u8 {
+        self.protocol.load(Ordering::Relaxed)
+    }
+
+    /// Query loop: what the node answered ring queries with.
+    pub fn set_protocol(&self, p: u8) {
+        self.protocol.store(p, Ordering::Relaxed);
+    }
+
+    /// The ring counters (the loop adds, the statistics read).
+    pub fn ring(&self) -> &RingCounters {
+        &self.ring
     }
 
     /// Query loop: record a round-trip time.
@@ -396,6 +434,17 @@ impl Table {
         s.sensor_mhz.store(0, Ordering::Relaxed);
         s.rejected_frames.store(0, Ordering::Relaxed);
         s.rtt_count.store(0, Ordering::Relaxed);
+        s.protocol.store(0, Ordering::Relaxed);
+        for c in [
+            &s.ring.lost,
+            &s.ring.recovered,
+            &s.ring.duplicates,
+            &s.ring.refused,
+            &s.ring.resyncs,
+            &s.ring.answered,
+        ] {
+            c.store(0, Ordering::Relaxed);
+        }
         s.last_seen_ns.store(self.now_ns(), Ordering::Relaxed);
         s.generation.fetch_add(1, Ordering::AcqRel);
         s.state.store(ACTIVE, Ordering::Release);

@@ -50,6 +50,8 @@ pub const MAX_RECORD: usize = 1 << 20;
 /// The payload of a version 1 sample record (`NodeSample.v1`: today's layout up to
 /// `sensor_time_ms`, which such samples do not have and read as 0).
 pub const SAMPLE_V1_BYTES: usize = 88;
+/// The payload of a sample record written before `NodeSample.v3` (no `sample_time_ns`).
+pub const SAMPLE_V2_BYTES: usize = 96;
 const SAMPLE_BYTES: usize = std::mem::size_of::<NodeSample>();
 
 /// The CRC-32 (IEEE 802.3, the zlib one) of the concatenation of `parts`.
@@ -187,15 +189,22 @@ fn check_v2(buf: &[u8]) -> Check {
     Check::Valid { len }
 }
 
-/// A sample record's payload: today's layout, or version 1's (read with `sensor_time_ms` 0).
+/// A sample record's payload: today's layout (`NodeSample.v3`), or an older one, each a prefix
+/// of today's: `NodeSample.v2` (96 bytes: no sample time; its reserved word is now `cycle`,
+/// always 0 there) or v1 (88 bytes: no `sensor_time_ms` either). An older sample's sample time
+/// is its receive time.
 fn sample_of(payload: &[u8]) -> Option<NodeSample> {
     if payload.len() == SAMPLE_BYTES {
         return bytemuck::try_pod_read_unaligned(payload).ok();
     }
-    if payload.len() == SAMPLE_V1_BYTES && SAMPLE_V1_BYTES < SAMPLE_BYTES {
+    if (payload.len() == SAMPLE_V1_BYTES || payload.len() == SAMPLE_V2_BYTES)
+        && payload.len() < SAMPLE_BYTES
+    {
         let mut b = [0u8; SAMPLE_BYTES];
-        b[..SAMPLE_V1_BYTES].copy_from_slice(payload);
-        return bytemuck::try_pod_read_unaligned(&b).ok();
+        b[..payload.len()].copy_from_slice(payload);
+        let mut s: NodeSample = bytemuck::try_pod_read_unaligned(&b).ok()?;
+        s.sample_time_ns = s.receive_time_ns;
+        return Some(s);
     }
     None
 }
@@ -419,6 +428,7 @@ mod tests {
         NodeSample {
             sequence: i,
             receive_time_ns: 1_000 + i,
+            sample_time_ns: 1_000 + i,
             quat_wxyz: [1.0, 0.0, 0.0, 0.0],
             ..NodeSample::default()
         }
@@ -613,6 +623,32 @@ mod tests {
         assert_eq!(sequences(&log), [0, 1]);
         assert_eq!(log.damaged_records, 1);
         assert_eq!(log.skipped_bytes, bytes.len() - third);
+    }
+
+    #[test]
+    fn samples_written_before_the_sample_time_still_read() {
+        assert_eq!(
+            std::mem::offset_of!(NodeSample, sample_time_ns),
+            SAMPLE_V2_BYTES,
+            "NodeSample.v2 is today's layout up to sample_time_ns"
+        );
+        let mut bytes = MAGIC.to_vec();
+        for i in 0..3 {
+            let mut s = sample(i);
+            s.sample_time_ns = 0;
+            let payload = &bytemuck::bytes_of(&s)[..SAMPLE_V2_BYTES];
+            let mut head = [0u8; 8];
+            head[0] = KIND_SAMPLE;
+            head[4..8].copy_from_slice(&(payload.len() as u32).to_le_bytes());
+            bytes.extend_from_slice(&SYNC);
+            bytes.extend_from_slice(&head);
+            bytes.extend_from_slice(&crc32(&[&head, payload]).to_le_bytes());
+            bytes.extend_from_slice(payload);
+        }
+        let log = decode(&bytes).expect("v2 samples");
+        assert_eq!(log.samples().count(), 3);
+        // Their sample time is their receive time.
+        assert_eq!(log.samples().nth(1), Some(&sample(1)));
     }
 
     #[test]

@@ -5,7 +5,9 @@ use crate::body::Segment;
 use crate::payload::{NodeSample, SkeletonFrame, sample_flags};
 use serde_json::json;
 
-pub const NODE_CSV_HEADER: &str = "receive_time_ns,node,sequence,w,x,y,z,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps,roll_deg,pitch_deg,yaw_deg,rtt_us,flags";
+/// Node sample columns; `sample_time_ns` (when the sensor took it, on the service's clock) and
+/// `cycle` (the node's cycle counter, 0 for protocol-1 nodes) came last, after `flags`.
+pub const NODE_CSV_HEADER: &str = "receive_time_ns,node,sequence,w,x,y,z,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps,roll_deg,pitch_deg,yaw_deg,rtt_us,flags,sample_time_ns,cycle";
 
 pub const SKELETON_CSV_HEADER: &str =
     "time_ns,frame,segment,w,x,y,z,px_m,py_m,pz_m,valid,source,data_age_us,stale";
@@ -21,7 +23,7 @@ pub fn node_csv(s: &NodeSample) -> String {
     let g = s.has(sample_flags::HAS_ANGULAR_VELOCITY);
     let e = s.has(sample_flags::HAS_EULER);
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         s.receive_time_ns,
         s.addr,
         s.sequence,
@@ -39,7 +41,9 @@ pub fn node_csv(s: &NodeSample) -> String {
         opt(e, s.euler_deg[1]),
         opt(e, s.euler_deg[2]),
         s.rtt_us,
-        s.flags
+        s.flags,
+        s.sample_time_ns,
+        s.cycle
     )
 }
 
@@ -51,6 +55,8 @@ pub fn node_json(s: &NodeSample) -> serde_json::Value {
         "sequence": s.sequence,
         "rtt_us": s.rtt_us,
         "flags": s.flags,
+        "sample_time_ns": s.sample_time_ns,
+        "cycle": s.cycle,
     });
     if s.has(sample_flags::HAS_QUATERNION) {
         v["wxyz"] = json!(s.quat_wxyz);

@@ -87,7 +87,8 @@ fn listing() -> String {
             slot,
             _pad,
             sensor_time_ms,
-            _reserved
+            cycle,
+            sample_time_ns
         }
     );
     layout!(
@@ -146,6 +147,10 @@ fn listing() -> String {
             queries,
             replies,
             rejected_frames,
+            cycles_lost,
+            cycles_recovered,
+            duplicates,
+            ring_refused,
             rate_hz,
             fresh_hz,
             repeat_ratio,
@@ -157,7 +162,7 @@ fn listing() -> String {
             silent_ms,
             slot,
             segment,
-            _pad
+            protocol
         }
     );
     layout!(

@@ -213,6 +213,9 @@ pub struct SimConfig {
     /// `--uart-out`: the chance per cycle of garbage, a truncated frame or a bad checksum
     /// before the cycle's frames (what a noisy serial line delivers).
     pub uart_garbage: f64,
+    /// The last this many nodes run protocol-1 firmware: no ring (a ring query gets the
+    /// latest cycle, as any query).
+    pub legacy_nodes: usize,
     /// With [`Emulator::follow_prompts`]: what the performer does once the calibration is done
     /// (the tool's final prompt, or its prompts stopped): walk by default, or play a clip, a
     /// script...
@@ -245,6 +248,7 @@ impl Default for SimConfig {
             baud: Baud::B115200,
             uart_out: None,
             uart_garbage: 0.0,
+            legacy_nodes: 0,
             after_calibration: Motion::Walk,
         }
     }

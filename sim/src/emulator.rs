@@ -99,6 +99,7 @@ impl Emulator {
                 rng,
             );
             node.channel = medium.clone();
+            node.ring = node.spec.number + cfg.legacy_nodes <= cfg.nodes;
             nodes.push(Arc::new(node));
             sockets.push(socket);
         }

@@ -110,9 +110,13 @@ struct SimArgs {
     /// collisions, processing delay and loss fitted to the paper's Figure 8).
     #[arg(long, default_value = "none", value_parser = ["none", "wifi"])]
     channel: String,
-    /// Channel model: air time of one packet, µs (wifi default 89).
+    /// Channel model: the fixed air time of every packet, µs (wifi default 76; its bytes add
+    /// 8 / --channel-phy-mbps µs each, with 64 bytes of headers).
     #[arg(long)]
-    channel_air_us: Option<f64>,
+    channel_overhead_us: Option<f64>,
+    /// Channel model: PHY rate, Mbit/s (wifi default 54).
+    #[arg(long)]
+    channel_phy_mbps: Option<f64>,
     /// Channel model: random loss per packet, 0..1 (wifi default 0.097).
     #[arg(long)]
     channel_loss: Option<f64>,
@@ -139,6 +143,10 @@ struct SimArgs {
     /// checksum before the cycle (0..1).
     #[arg(long, default_value_t = 0.0)]
     uart_garbage: f64,
+    /// The last K nodes run protocol-1 firmware (no ring: a ring query is answered as a plain
+    /// query with the latest cycle), as nodes not yet updated do.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    legacy_nodes: usize,
     /// Write the hidden ground truth (placement, strapping) as JSON. For tests only.
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -214,8 +222,19 @@ fn run(a: SimArgs, stop: StopFlag) -> anyhow::Result<()> {
     };
     let channel = if a.channel == "wifi" {
         let mut p = flextrack_sim::channel::ChannelParams::wifi();
-        if let Some(v) = a.channel_air_us {
-            p.air_time_us = v;
+        if let Some(v) = a.channel_overhead_us {
+            anyhow::ensure!(
+                v.is_finite() && (0.0..=10_000.0).contains(&v),
+                "--channel-overhead-us {v}: expected 0 to 10000"
+            );
+            p.overhead_us = v;
+        }
+        if let Some(v) = a.channel_phy_mbps {
+            anyhow::ensure!(
+                v.is_finite() && (0.1..=10_000.0).contains(&v),
+                "--channel-phy-mbps {v}: expected 0.1 to 10000"
+            );
+            p.phy_mbps = v;
         }
         if let Some(v) = a.channel_loss {
             anyhow::ensure!(
@@ -270,6 +289,7 @@ fn run(a: SimArgs, stop: StopFlag) -> anyhow::Result<()> {
         baud: a.baud,
         uart_out: a.uart_out,
         uart_garbage: a.uart_garbage,
+        legacy_nodes: a.legacy_nodes,
     };
     if !(0.0..=1.0).contains(&cfg.uart_garbage) {
         anyhow::bail!(

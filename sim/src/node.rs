@@ -143,8 +143,22 @@ struct State {
     output_generation: u32,
     /// The sensor's sampling phase within its period, seconds.
     phase: f64,
-    /// The cycle the ESP holds: its key and bytes.
-    held: Option<(CycleKey, Vec<u8>)>,
+    /// The ring of the last cycles the ESP holds (protocol 2): slot `counter % RING_CYCLES`
+    /// holds that cycle's counter, completion time and bytes once it was encoded. A cycle is
+    /// encoded once, when first asked for, so that a cycle sent again is the same bytes.
+    ring: Vec<Option<RingEntry>>,
+    /// Counter of cycle index 0 of the current output generation, less one (cycle counters
+    /// go on across changes of the settings, and start again at 1 after a reboot).
+    counter_base: i64,
+    /// This boot's id (a reboot draws a new one).
+    boot: u16,
+}
+
+#[derive(Debug, Clone)]
+struct RingEntry {
+    counter: u32,
+    complete_at: f64,
+    bytes: Vec<u8>,
 }
 
 /// One output cycle of the sensor: the settings generation and the cycle number.
@@ -158,6 +172,8 @@ pub struct CycleKey {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Cycle {
     pub key: CycleKey,
+    /// The firmware's cycle counter (protocol 2's ring): 1 for the first cycle after boot.
+    pub counter: u32,
     /// When the sensor took the sample (seconds since the emulator's epoch).
     pub sampled_at: f64,
     /// When its last byte reached the ESP.
@@ -173,6 +189,9 @@ pub struct Node {
     epoch: Instant,
     state: Mutex<State>,
     pub counters: NodeCounters,
+    /// Protocol-2 firmware: answers ring queries (`FE 52 ...`) from a ring of its last cycles.
+    /// Without it the node is protocol-1 firmware and answers them as plain queries.
+    pub ring: bool,
 }
 
 /// The firmware's version string, as the emulator reports it (`FE 46 54 56`).
@@ -217,10 +236,33 @@ impl Node {
                 output_since: 0.0,
                 output_generation: 0,
                 phase,
-                held: None,
+                ring: vec![None; wire::ring::RING_CYCLES as usize],
+                counter_base: 0,
+                boot: 0,
             }),
             counters: NodeCounters::default(),
+            ring: true,
         }
+        .booted()
+    }
+
+    /// Draws a boot id (a new one at every reboot; never 0).
+    fn booted(self) -> Node {
+        {
+            let mut st = lock(&self.state);
+            st.boot = st.rng.random_range(1..=u16::MAX);
+        }
+        self
+    }
+
+    /// The node restarts (switched off and on): its cycle counter starts again at 1, its ring
+    /// is empty, it has a new boot id.
+    pub fn reboot(&self, t: f64) {
+        let mut st = lock(&self.state);
+        let index = Self::cycle_in(&st, t).map(|c| c.key.index as i64);
+        st.counter_base = -(index.unwrap_or(-1) + 1);
+        st.ring.iter_mut().for_each(|e| *e = None);
+        st.boot = st.rng.random_range(1..=u16::MAX);
     }
 
     /// Seconds since the emulator started.
@@ -301,43 +343,101 @@ impl Node {
         Self::cycle_in(&st, t)
     }
 
-    fn cycle_in(st: &State, t: f64) -> Option<Cycle> {
+    /// The output timing of the current settings: (UART time of a cycle, spacing of cycles).
+    fn timing(st: &State) -> Option<(f64, f64)> {
         let r = &st.regs;
-        let held = st.held.as_ref().map(|h| h.0);
-        let Some(b) = UartBudget::from_registers(
+        let b = UartBudget::from_registers(
             r[reg::RSW as usize],
             r[reg::RRATE as usize],
             r[reg::BAUD as usize],
         )
-        .filter(|b| b.frames_per_cycle > 0) else {
-            return held.map(|key| Cycle {
-                key,
-                sampled_at: st.output_since,
-                complete_at: st.output_since,
-            });
-        };
+        .filter(|b| b.frames_per_cycle > 0)?;
         let tx = b.cycle_seconds();
         let period = 1.0 / b.rate_hz;
-        let spacing = period * (tx / period).ceil().max(1.0);
-        let since_first = t - st.output_since - st.phase - tx;
-        if since_first < 0.0 {
-            // After a change of settings the ESP still holds the old cycle until a new one.
-            return held.map(|key| Cycle {
-                key,
-                sampled_at: st.output_since,
-                complete_at: st.output_since,
-            });
+        Some((tx, period * (tx / period).ceil().max(1.0)))
+    }
+
+    /// The cycle of index `index` in the current output generation.
+    fn cycle_of_index(st: &State, index: u64, tx: f64, spacing: f64) -> Option<Cycle> {
+        let counter = st.counter_base + index as i64 + 1;
+        if counter < 1 || counter > i64::from(u32::MAX) {
+            return None;
         }
-        let index = (since_first / spacing).floor() as u64;
         let sampled_at = st.output_since + st.phase + index as f64 * spacing;
         Some(Cycle {
             key: CycleKey {
                 generation: st.output_generation,
                 index,
             },
+            counter: counter as u32,
             sampled_at,
             complete_at: sampled_at + tx,
         })
+    }
+
+    fn cycle_in(st: &State, t: f64) -> Option<Cycle> {
+        // With output off, or after a change of settings until the first new cycle, the ESP
+        // still holds the newest cycle it had.
+        let held = || {
+            st.ring
+                .iter()
+                .flatten()
+                .max_by_key(|e| e.counter)
+                .map(|e| e.counter)
+                .and_then(|c| Self::cycle_by_counter(st, c))
+        };
+        let Some((tx, spacing)) = Self::timing(st) else {
+            return held();
+        };
+        let since_first = t - st.output_since - st.phase - tx;
+        if since_first < 0.0 {
+            return held();
+        }
+        let index = (since_first / spacing).floor() as u64;
+        Self::cycle_of_index(st, index, tx, spacing)
+    }
+
+    /// The cycle with firmware counter `counter`: of the current settings, or one the ring
+    /// still holds from before them.
+    fn cycle_by_counter(st: &State, counter: u32) -> Option<Cycle> {
+        if let Some(e) = &st.ring[(counter % wire::ring::RING_CYCLES) as usize]
+            && e.counter == counter
+        {
+            return Some(Cycle {
+                key: CycleKey {
+                    generation: u32::MAX,
+                    index: 0,
+                },
+                counter,
+                sampled_at: e.complete_at,
+                complete_at: e.complete_at,
+            });
+        }
+        let index = i64::from(counter) - st.counter_base - 1;
+        let (tx, spacing) = Self::timing(st)?;
+        (index >= 0).then(|| Self::cycle_of_index(st, index as u64, tx, spacing))?
+    }
+
+    /// The bytes of cycle `c`, encoded once and then kept in the ring.
+    fn cycle_bytes(&self, c: &Cycle, out: &mut Vec<u8>) {
+        let slot = (c.counter % wire::ring::RING_CYCLES) as usize;
+        let rsw = {
+            let st = lock(&self.state);
+            if let Some(e) = &st.ring[slot]
+                && e.counter == c.counter
+            {
+                out.extend_from_slice(&e.bytes);
+                return;
+            }
+            st.regs[reg::RSW as usize]
+        };
+        let start = out.len();
+        self.encode_cycle(c.sampled_at, rsw, out);
+        lock(&self.state).ring[slot] = Some(RingEntry {
+            counter: c.counter,
+            complete_at: c.complete_at,
+            bytes: out[start..].to_vec(),
+        });
     }
 
     /// The latest cycle the ESP holds, as the bytes of one reply (frames in TYPE order, at most
@@ -350,20 +450,54 @@ impl Node {
     /// [`Node::reply`] at `t` seconds since the epoch; the cycle it holds, if any.
     pub fn reply_at(&self, t: f64, out: &mut Vec<u8>) -> Option<Cycle> {
         out.clear();
-        let (cycle, rsw) = {
-            let st = lock(&self.state);
-            let c = Self::cycle_in(&st, t)?;
-            if let Some((key, bytes)) = &st.held
-                && *key == c.key
-            {
-                out.extend_from_slice(bytes);
-                return Some(c);
-            }
-            (c, st.regs[reg::RSW as usize])
-        };
-        self.encode_cycle(cycle.sampled_at, rsw, out);
-        lock(&self.state).held = Some((cycle.key, out.clone()));
+        let cycle = Self::cycle_in(&lock(&self.state), t)?;
+        self.cycle_bytes(&cycle, out);
         Some(cycle)
+    }
+
+    /// The reply to a ring query at `t` (protocol 2, `firmware/flextrack-node/node_core.h`):
+    /// every cycle after `ack` that the ring still holds, oldest first, as many as fit.
+    pub fn ring_reply_at(&self, t: f64, ack: Option<wire::ring::Ack>, out: &mut Vec<u8>) {
+        use wire::ring::{RING_CYCLES, ReplyHeader};
+        let (newest, boot, cycles) = {
+            let st = lock(&self.state);
+            let newest = Self::cycle_in(&st, t).map_or(0, |c| c.counter);
+            let oldest = newest.saturating_sub(RING_CYCLES - 1).max(1);
+            let ack = ack.filter(|a| a.boot == st.boot && a.counter <= newest);
+            let (first, lost) = match ack {
+                Some(a) if a.counter + 1 >= oldest => (a.counter + 1, 0),
+                Some(a) => (oldest, oldest - 1 - a.counter),
+                None => (oldest, 0),
+            };
+            let cycles: Vec<Cycle> = (first..=newest)
+                .filter(|_| newest > 0)
+                .map_while(|k| Self::cycle_by_counter(&st, k))
+                .collect();
+            (newest, st.boot, (first, lost, cycles))
+        };
+        let (first, lost, cycles) = cycles;
+        // Encode (or take from the ring) each cycle, then write the reply.
+        let mut bytes = Vec::with_capacity(cycles.len() * 40);
+        let mut spans = Vec::with_capacity(cycles.len());
+        for c in &cycles {
+            let start = bytes.len();
+            self.cycle_bytes(c, &mut bytes);
+            let age_ms = ((t - c.complete_at).max(0.0) * 1000.0) as u32;
+            spans.push((age_ms, start..bytes.len()));
+        }
+        let header = ReplyHeader {
+            count: 0,
+            boot,
+            first,
+            newest,
+            lost,
+            now_ms: (t * 1000.0) as u32,
+        };
+        wire::ring::encode_reply(
+            header,
+            spans.iter().map(|(age, r)| (*age, &bytes[r.clone()])),
+            out,
+        );
     }
 
     /// The frames of the sample taken at `t`, in TYPE order as the sensor streams them.
@@ -414,7 +548,9 @@ impl Node {
                 out.extend_from_slice(&[b'i', *n]);
             }
             [b'V', ..] => {
-                out.extend_from_slice(&[b'v', 1, 0, 1, 0, 0]);
+                // Protocol 2 with the ring (CAPS bit 16), else protocol 1.
+                let (proto, caps) = if self.ring { (2, 16) } else { (1, 0) };
+                out.extend_from_slice(&[b'v', proto, 0, 2, 0, caps]);
                 out.extend_from_slice(FIRMWARE.as_bytes());
             }
             [op, ..] => out.extend_from_slice(&[b'!', *op, 1]),
@@ -457,7 +593,26 @@ impl Node {
                 _ if reg_addr < 0x80 => {
                     let output = [reg::RSW, reg::RRATE, reg::BAUD].contains(&(reg_addr as u8));
                     if output && st.regs[reg_addr] != value {
-                        st.output_since = self.epoch.elapsed().as_secs_f64();
+                        let now = self.epoch.elapsed().as_secs_f64();
+                        // The ring keeps what the sensor sent under the old settings: encode
+                        // the cycles not yet encoded, then number the new ones on from there.
+                        let newest = Self::cycle_in(&st, now);
+                        drop(st);
+                        if let Some(c) = newest {
+                            let oldest =
+                                c.counter.saturating_sub(wire::ring::RING_CYCLES - 1).max(1);
+                            let mut scratch = Vec::new();
+                            for k in oldest..=c.counter {
+                                let cycle = Self::cycle_by_counter(&lock(&self.state), k);
+                                if let Some(cycle) = cycle {
+                                    scratch.clear();
+                                    self.cycle_bytes(&cycle, &mut scratch);
+                                }
+                            }
+                        }
+                        st = lock(&self.state);
+                        st.counter_base = newest.map_or(st.counter_base, |c| i64::from(c.counter));
+                        st.output_since = now;
                         st.output_generation += 1;
                     }
                     st.regs[reg_addr] = value;
@@ -499,11 +654,11 @@ impl Node {
 
     /// A packet over the channel model (if any), on the air from `start`: true if it got
     /// through. Blocks until its air time is over.
-    fn over_air(&self, start: Instant) -> bool {
+    fn over_air(&self, start: Instant, len: usize) -> bool {
         match &self.channel {
             None => true,
             Some(m) => {
-                let t = m.begin(start);
+                let t = m.begin(start, len);
                 m.finish(t)
             }
         }
@@ -521,9 +676,13 @@ impl Node {
     pub fn serve(&self, socket: &UdpSocket, mode: Mode, stop: &AtomicBool) {
         // Wake on time: the channel model sleeps for tens of microseconds at a time.
         let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
+        if self.channel.is_some() {
+            crate::channel::realtime_thread();
+        }
         let _ = socket.set_read_timeout(Some(Duration::from_millis(20)));
         let mut buf = [0u8; 1500];
-        let mut out = Vec::with_capacity(256);
+        let mut out = Vec::with_capacity(wire::ring::MAX_REPLY);
+        let mut was_absent = false;
         // Auto-sending nodes start at a random phase, as nodes switched on one by one do.
         let mut next_send = Instant::now();
         if let Mode::AutoSend { hz, .. } = mode {
@@ -531,6 +690,13 @@ impl Node {
             next_send += Duration::from_secs_f64(phase);
         }
         while !stop.load(Ordering::Relaxed) {
+            // Switched off and on: the firmware starts again (a new boot id, the cycle counter
+            // from 1, an empty ring).
+            if !self.present() {
+                was_absent = true;
+            } else if std::mem::take(&mut was_absent) {
+                self.reboot(self.now());
+            }
             if let Mode::AutoSend { hz, jitter, target } = mode {
                 let now = Instant::now();
                 if now >= next_send {
@@ -557,7 +723,7 @@ impl Node {
                     if let (Some(peer), true) = (peer, self.present()) {
                         self.reply(&mut out);
                         if !out.is_empty()
-                            && self.over_air(Instant::now())
+                            && self.over_air(Instant::now(), out.len())
                             && socket.send_to(&out, peer).is_ok()
                         {
                             self.counters.replies.fetch_add(1, Ordering::Relaxed);
@@ -589,7 +755,7 @@ impl Node {
                 continue;
             }
             // The query's own trip over the air; the reply follows after the processing time.
-            if !self.over_air(arrival) {
+            if !self.over_air(arrival, n) {
                 continue;
             }
             let reply_at = self.reply_start();
@@ -599,13 +765,19 @@ impl Node {
                 self.node_level(rest, &mut out);
             } else if let Some(cmds) = Command::decode_all(datagram) {
                 self.apply_commands(cmds, &mut out);
+            } else if let (true, Some(ack)) = (self.ring, wire::ring::decode_query(datagram)) {
+                self.counters.queries.fetch_add(1, Ordering::Relaxed);
+                self.ring_reply_at(self.now(), ack, &mut out);
             } else {
                 // Auto-sending nodes answer queries too, so that the service's detection probes
                 // find them.
                 self.counters.queries.fetch_add(1, Ordering::Relaxed);
                 self.reply(&mut out);
             }
-            if !out.is_empty() && self.over_air(reply_at) && socket.send_to(&out, peer).is_ok() {
+            if !out.is_empty()
+                && self.over_air(reply_at, out.len())
+                && socket.send_to(&out, peer).is_ok()
+            {
                 self.counters.replies.fetch_add(1, Ordering::Relaxed);
             }
         }

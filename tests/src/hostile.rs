@@ -58,10 +58,12 @@ fn honest(k: u64) -> NodeSamples {
         publish_time_ns: flextrack_app::unix_ns(),
         ..NodeSamples::default()
     };
+    let now = flextrack_app::unix_ns();
     let _ = b.push(NodeSample {
         addr: NodeAddr::from(SocketAddrV4::new(Ipv4Addr::new(127, 0, 1, 1), 9250)),
         sequence: k,
-        receive_time_ns: flextrack_app::unix_ns(),
+        receive_time_ns: now,
+        sample_time_ns: now,
         quat_wxyz: [1.0, 0.0, 0.0, 0.0],
         flags: sample_flags::HAS_QUATERNION,
         ..NodeSample::default()

@@ -14,7 +14,7 @@
 //! Encoding on the wire ([`docs/topics.md`](../../docs/topics.md), "Zenoh"): the payload is the
 //! type's own little-endian `repr(C)` bytes (node-sample batches cut after the last used
 //! sample); the encoding is `application/octet-stream;<type name>` (e.g.
-//! `flextrack.NodeSamples.v2`); the attachment is 16 bytes, the exporter's epoch and a
+//! `flextrack.NodeSamples.v3`); the attachment is 16 bytes, the exporter's epoch and a
 //! per-topic sequence number ([`Attachment`]), from which the importer counts what a link cut or
 //! a restart lost.
 //!

@@ -69,7 +69,7 @@ fn stats_rows(s: &Statistics, format: Format, out: &mut dyn Write) -> std::io::R
         match format {
             Format::Csv => writeln!(
                 out,
-                "{},{},{},{:.1},{:.1},{:.4},{:.1},{:.1},{:.4},{:.0},{:.0},{},{},{},{:.0},{:.0},{:.0},{},{}",
+                "{},{},{},{:.1},{:.1},{:.4},{:.1},{:.1},{:.4},{:.0},{:.0},{},{},{},{},{},{},{},{},{:.0},{:.0},{:.0},{},{}",
                 s.time_ns,
                 n.addr,
                 seg,
@@ -84,6 +84,11 @@ fn stats_rows(s: &Statistics, format: Format, out: &mut dyn Write) -> std::io::R
                 n.rejected_frames,
                 n.queries,
                 n.replies,
+                n.protocol,
+                n.cycles_lost,
+                n.cycles_recovered,
+                n.duplicates,
+                n.ring_refused,
                 s.loop_period_p50_us,
                 s.loop_period_p99_us,
                 s.loop_period_max_us,
@@ -99,6 +104,9 @@ fn stats_rows(s: &Statistics, format: Format, out: &mut dyn Write) -> std::io::R
                        "query_hz": n.query_hz, "loss": n.loss, "rtt_p50_us": n.rtt_p50_us,
                        "rtt_p99_us": n.rtt_p99_us, "rejected_frames": n.rejected_frames,
                        "queries": n.queries, "replies": n.replies,
+                       "protocol": n.protocol, "cycles_lost": n.cycles_lost,
+                       "cycles_recovered": n.cycles_recovered, "duplicates": n.duplicates,
+                       "ring_refused": n.ring_refused,
                        "loop_period_p50_us": s.loop_period_p50_us,
                        "loop_period_p99_us": s.loop_period_p99_us,
                        "loop_period_max_us": s.loop_period_max_us,
@@ -136,7 +144,7 @@ pub fn header(topic: Topic) -> &'static str {
         Topic::Nodes => rows::NODE_CSV_HEADER,
         Topic::Skeleton => rows::SKELETON_CSV_HEADER,
         Topic::Stats => {
-            "time_ns,node,segment,rate_hz,fresh_hz,repeat_ratio,sensor_hz,query_hz,loss,rtt_p50_us,rtt_p99_us,rejected_frames,queries,replies,loop_p50_us,loop_p99_us,loop_max_us,unknown_sender,malformed"
+            "time_ns,node,segment,rate_hz,fresh_hz,repeat_ratio,sensor_hz,query_hz,loss,rtt_p50_us,rtt_p99_us,rejected_frames,queries,replies,protocol,cycles_lost,cycles_recovered,duplicates,ring_refused,loop_p50_us,loop_p99_us,loop_max_us,unknown_sender,malformed"
         }
         Topic::Events => "time_ns,event,node,slot,table_size",
     }

@@ -174,11 +174,15 @@ pub fn list(topics: &Topics, wait: Duration) -> Result<Option<String>, NodesErro
         return Ok(None);
     };
     let mut out = format!(
-        "{:<21} {:<14} {:>9} {:>9} {:>8} {:>7} {:>8} {:>8} {:>8}\n",
+        "{:<21} {:<14} {:>5} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8} {:>8}\n",
         "node",
         "segment",
+        "proto",
         "sensor_hz",
         "fresh_hz",
+        "lost",
+        "recovered",
+        "dups",
         "repeats",
         "loss",
         "rtt_p50",
@@ -188,15 +192,24 @@ pub fn list(topics: &Topics, wait: Duration) -> Result<Option<String>, NodesErro
     for n in s.nodes() {
         let _ = writeln!(
             out,
-            "{:<21} {:<14} {:>9} {:>9.1} {:>7.1}% {:>6.1}% {:>6.0}us {:>6.0}us {:>6.0}ms",
+            "{:<21} {:<14} {:>5} {:>9} {:>9.1} {:>8} {:>8} {:>8} {:>7.1}% {:>6.1}% {:>6.0}us {:>6.0}us {:>6.0}ms",
             n.addr.to_string(),
             Segment::from_id(n.segment).map_or("-", |g| g.name()),
+            // 1: the one-byte query (the latest cycle); 2: the ring (every cycle).
+            match n.protocol {
+                1 => "1",
+                2 => "2 ring",
+                _ => "?",
+            },
             if n.sensor_hz > 0.0 {
                 format!("{:.0}", n.sensor_hz)
             } else {
                 "?".into()
             },
             n.fresh_hz,
+            n.cycles_lost,
+            n.cycles_recovered,
+            n.duplicates,
             100.0 * n.repeat_ratio,
             100.0 * n.loss,
             n.rtt_p50_us,

@@ -89,7 +89,9 @@ function table(state) {
     const tr = document.createElement("tr");
     const cells = [[n.node, "l"], [n.segment || "-", "l"], [n.fresh_hz.toFixed(1)], [(100 * n.repeat_ratio).toFixed(0) + "%"],
                    [n.sensor_hz ? n.sensor_hz.toFixed(0) : "?"], [(100 * n.loss).toFixed(1) + "%"],
-                   [n.rtt_p50_us.toFixed(0)], [n.silent_ms > 500 ? "silent" : "ok", "l" + (n.silent_ms > 500 ? " bad" : "")]];
+                   [n.rtt_p50_us.toFixed(0)], [n.protocol === 2 ? "ring" : n.protocol === 1 ? "1" : "?"],
+                   [n.protocol === 2 ? String(n.cycles_lost) : "-"], [n.protocol === 2 ? String(n.cycles_recovered) : "-"],
+                   [n.silent_ms > 500 ? "silent" : "ok", "l" + (n.silent_ms > 500 ? " bad" : "")]];
     for (const [v, cls] of cells) { const td = document.createElement("td"); td.textContent = v; if (cls) td.className = cls; tr.appendChild(td); }
     body.appendChild(tr);
   }

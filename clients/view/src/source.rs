@@ -141,6 +141,10 @@ pub(crate) fn state_json(
                         "loss": n.loss,
                         "rtt_p50_us": n.rtt_p50_us,
                         "silent_ms": n.silent_ms,
+                        "protocol": n.protocol,
+                        "cycles_lost": n.cycles_lost,
+                        "cycles_recovered": n.cycles_recovered,
+                        "duplicates": n.duplicates,
                     })
                 })
                 .collect()

@@ -15,6 +15,7 @@
 mod batch;
 pub mod decode;
 mod receive;
+mod ring;
 mod strategy;
 mod window;
 
@@ -44,6 +45,8 @@ const FLUSH_AFTER: Duration = Duration::from_micros(50);
 
 /// `FF AA 27 03 00`: read four registers from RRATE (0x03): RRATE, BAUD, ...
 const READ_RRATE: [u8; 5] = [0xFF, 0xAA, wire::reg::READADDR, wire::reg::RRATE, 0x00];
+/// The sensor's UART rate until its BAUD register is read: what the setup guide configures.
+const DEFAULT_UART_BPS: u32 = 115_200;
 /// Register reads of RRATE sent to a new node before its pace is left to measurement.
 const RATE_READS: u8 = 3;
 const RATE_READ_EVERY: Duration = Duration::from_millis(100);
@@ -69,6 +72,9 @@ pub(crate) struct LoopConfig {
     pub drift_correction: bool,
     /// Smooth the segments' orientations (`--no-smoothing` turns it off).
     pub smoothing: bool,
+    /// Ask nodes with the ring query (every cycle; protocol-1 nodes answer it as a plain
+    /// query): the ring strategy.
+    pub ring: bool,
 }
 
 #[derive(Clone, Copy)]
@@ -119,6 +125,9 @@ struct LocalSlot {
     gap: Duration,
     /// The sensor's rate came from its RRATE register.
     rate_known: bool,
+    /// The sensor's UART rate (its BAUD register, read with RRATE), bits per second: a
+    /// cycle's frames take `11 * 10 / baud` s each on the line before the node has them.
+    uart_bps: u32,
     /// Register reads of RRATE sent since the node joined, and when the last went out.
     rate_reads: u8,
     last_rate_read: Option<Instant>,
@@ -129,6 +138,8 @@ struct LocalSlot {
     fresh_interval_s: f64,
     /// Samples and repeats since the pace was last looked at (the measured fallback).
     recent: (u32, u32),
+    /// Protocol-2 nodes: what is held of the node's ring, and whether it has one.
+    ring: ring::RingSync,
 }
 
 impl LocalSlot {
@@ -198,12 +209,14 @@ impl LocalSlot {
             binding: None,
             gap: Duration::from_millis(1),
             rate_known: false,
+            uart_bps: DEFAULT_UART_BPS,
             rate_reads: 0,
             last_rate_read: None,
             last_key: None,
             last_fresh: None,
             fresh_interval_s: 0.0,
             recent: (0, 0),
+            ring: ring::RingSync::new(),
         }
     }
 }
@@ -299,7 +312,7 @@ impl<'a> QueryLoop<'a> {
             Strategy::InFlight => self.run_in_flight(stop),
             Strategy::Passive => self.run_passive(stop),
             Strategy::Sequential => self.run_windowed(stop, false),
-            Strategy::Adaptive => self.run_windowed(stop, true),
+            Strategy::Adaptive | Strategy::Ring => self.run_windowed(stop, true),
         }
         self.flush();
     }
@@ -411,13 +424,19 @@ impl<'a> QueryLoop<'a> {
             && s.rate_reads < RATE_READS
             && s.last_rate_read
                 .is_none_or(|t| now.duration_since(t) >= RATE_READ_EVERY);
+        let ring_query;
         let bytes: &[u8] = if read_rate {
             s.rate_reads += 1;
             s.last_rate_read = Some(now);
             &READ_RRATE
+        } else if s.ring.protocol != ring::Protocol::Plain && self.cfg.ring {
+            // Every cycle after the one held (protocol-1 firmware answers it as a plain query).
+            ring_query = flextrack_shared::wire::ring::encode_query(s.ring.ack());
+            &ring_query
         } else {
             &[0u8]
         };
+        s.ring.asked_ring = bytes.len() == flextrack_shared::wire::ring::QUERY_LEN;
         if self.socket.send_to(bytes, SocketAddr::V4(to)).is_ok() {
             self.asked += 1;
             s.sent_at = Some(now);
@@ -453,12 +472,15 @@ impl<'a> QueryLoop<'a> {
                     local.timeouts_in_row = 0;
                     local.gap = self.cfg.min_query_gap;
                     local.rate_known = false;
+                    local.uart_bps = DEFAULT_UART_BPS;
                     local.rate_reads = 0;
                     local.last_rate_read = None;
                     local.last_key = None;
                     local.last_fresh = None;
                     local.fresh_interval_s = 0.0;
                     local.recent = (0, 0);
+                    local.ring.reset();
+                    shared.set_protocol(0);
                 }
             }
             self.bind_slots();

@@ -2,16 +2,18 @@
 //! freshness, batched; everything else counted (unknown senders, malformed datagrams) and
 //! handed to detection or node control.
 
-use super::{Latest, PROBE_ANSWER_WINDOW, QueryLoop, RATE_BASELINE, Strategy, decode};
-use crate::table::{self, pack};
+use super::ring::{Admitted, Protocol, Take};
+use super::{Latest, LocalSlot, PROBE_ANSWER_WINDOW, QueryLoop, RATE_BASELINE, Strategy, decode};
+use crate::table::{self, Table, pack};
 use flextrack_app::unix_ns;
 use flextrack_estimate::force_world;
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_shared::payload::Validate;
 use flextrack_shared::payload::{NodeSample, sample_flags};
-use flextrack_shared::wire::OutputRate;
+use flextrack_shared::wire::{Baud, FRAME_LEN, OutputRate, ring};
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
 use std::net::{SocketAddr, SocketAddrV4};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 impl QueryLoop<'_> {
@@ -128,11 +130,24 @@ impl QueryLoop<'_> {
             return;
         }
         let rtt_us = sent.map_or(0, |t| now.duration_since(t).as_micros() as u32);
+        if self.buf[..n].starts_with(&ring::REPLY_PREFIX) {
+            self.handle_ring(i, n, now, rtt_us);
+            return;
+        }
         let solicited = rtt_us > 0 || self.cfg.strategy != Strategy::Passive;
         let slot = &mut self.slots[i];
+        let receive_time_ns = unix_ns();
         let template = NodeSample {
             addr: slot.node_addr,
-            receive_time_ns: unix_ns(),
+            receive_time_ns,
+            // Taken before the query was answered, and before its frames crossed the UART:
+            // half the round trip and the frames' line time are what the one-byte query allows
+            // (the cycle's age at the node is not known: the sample is at least this old).
+            sample_time_ns: receive_time_ns.saturating_sub(
+                u64::from(rtt_us) * 500
+                    + (n / FRAME_LEN) as u64 * (FRAME_LEN as u64 * 10 * 1_000_000_000)
+                        / u64::from(slot.uart_bps.max(1)),
+            ),
             rtt_us,
             slot: i as u16,
             flags: if solicited {
@@ -170,18 +185,20 @@ impl QueryLoop<'_> {
         {
             slot.set_sensor_rate(hz, min_gap);
             shared.set_sensor_hz(hz);
+            if let Some(b) = Baud::from_value(regs[1] as u16) {
+                slot.uart_bps = b.bits_per_second();
+            }
+        }
+        if decoded.count > 0 && slot.ring.asked_ring && slot.ring.protocol == Protocol::Unknown {
+            // It answered a ring query with its latest cycle: protocol-1 firmware.
+            slot.ring.protocol = Protocol::Plain;
+            shared.set_protocol(Protocol::Plain.id());
         }
         let mut any_fresh = false;
         for &sample in decoded.samples() {
-            // What the JY901 decoder built passes the same validator as every other way in
-            // (a time frame of hour 200 checksums as well as a real one).
-            if sample.validate().is_err() {
-                self.table.count_malformed();
+            let Some(mut sample) = checked(self.table, slot, sample) else {
                 continue;
-            }
-            let mut sample = sample;
-            sample.sequence = slot.sequence;
-            slot.sequence += 1;
+            };
             let key = decode::sample_key(&sample);
             let fresh = slot.last_key != Some(key);
             slot.last_key = Some(key);
@@ -193,29 +210,8 @@ impl QueryLoop<'_> {
             if let Some(hz) = slot.note_sample(now, fresh, min_gap) {
                 shared.set_sensor_hz(hz);
             }
-            if fresh && sample.has(sample_flags::HAS_QUATERNION) {
-                let world_from_sensor = quat_from_wxyz_f32(sample.quat_wxyz);
-                let (mut rate_rad_s, rate_from) = match slot.latest {
-                    Some(l) if now.duration_since(l.rate_from.1) >= RATE_BASELINE => (
-                        angle_between(&l.rate_from.0, &world_from_sensor)
-                            / now.duration_since(l.rate_from.1).as_secs_f64(),
-                        (world_from_sensor, now),
-                    ),
-                    Some(l) => (l.rate_rad_s, l.rate_from),
-                    None => (0.0, (world_from_sensor, now)),
-                };
-                if let Some(r) = sample.gyro_rate_rad_s() {
-                    rate_rad_s = r;
-                }
-                slot.latest = Some(Latest {
-                    world_from_sensor,
-                    rate_rad_s,
-                    rate_from,
-                    force_world: sample
-                        .has(sample_flags::HAS_ACCELERATION)
-                        .then(|| force_world(&world_from_sensor, sample.acc_g)),
-                    at: now,
-                });
+            if fresh {
+                update_latest(&mut slot.latest, &sample, now);
             }
             self.batch.push(sample, &self.out.samples, self.table);
         }
@@ -228,6 +224,160 @@ impl QueryLoop<'_> {
             && let Some(due) = slot.due
         {
             slot.due = Some(if any_fresh {
+                due.checked_sub(slot.gap / 32).unwrap_or(due).max(now)
+            } else {
+                now + slot.gap / 4
+            });
+        }
+    }
+}
+
+/// A decoded sample through the same validator as every other way in (a time frame of hour
+/// 200 checksums as well as a real one), numbered in the node's sequence; `None` (counted
+/// malformed) when refused.
+fn checked(table: &Table, slot: &mut LocalSlot, sample: NodeSample) -> Option<NodeSample> {
+    if sample.validate().is_err() {
+        table.count_malformed();
+        return None;
+    }
+    let mut sample = sample;
+    sample.sequence = slot.sequence;
+    slot.sequence += 1;
+    Some(sample)
+}
+
+/// The node's latest orientation for the skeleton, from a fresh sample taken at `at`: the
+/// angular rate is the gyro's when the sample carries it, else from the orientation over at
+/// least `RATE_BASELINE`.
+fn update_latest(latest: &mut Option<Latest>, sample: &NodeSample, at: Instant) {
+    if !sample.has(sample_flags::HAS_QUATERNION) {
+        return;
+    }
+    let world_from_sensor = quat_from_wxyz_f32(sample.quat_wxyz);
+    let (mut rate_rad_s, rate_from) = match *latest {
+        Some(l) if at.saturating_duration_since(l.rate_from.1) >= RATE_BASELINE => (
+            angle_between(&l.rate_from.0, &world_from_sensor)
+                / at.duration_since(l.rate_from.1).as_secs_f64(),
+            (world_from_sensor, at),
+        ),
+        Some(l) => (l.rate_rad_s, l.rate_from),
+        None => (0.0, (world_from_sensor, at)),
+    };
+    if let Some(r) = sample.gyro_rate_rad_s() {
+        rate_rad_s = r;
+    }
+    *latest = Some(Latest {
+        world_from_sensor,
+        rate_rad_s,
+        rate_from,
+        force_world: sample
+            .has(sample_flags::HAS_ACCELERATION)
+            .then(|| force_world(&world_from_sensor, sample.acc_g)),
+        at,
+    });
+}
+
+impl QueryLoop<'_> {
+    /// A ring reply (protocol 2) of slot `i`, `n` bytes in the buffer: checked whole, then
+    /// every cycle not held yet is published once, in order.
+    fn handle_ring(&mut self, i: usize, n: usize, now: Instant, rtt_us: u32) {
+        let shared = self.table.slot(i);
+        let reply = match ring::parse_reply(&self.buf[..n]) {
+            Ok(r) => r,
+            Err(e) => {
+                // Refused whole: the next query asks for the same cycles again.
+                shared.ring().refused.fetch_add(1, Ordering::Relaxed);
+                self.table.count_malformed();
+                tracing::trace!(slot = i, "ring reply refused: {e}");
+                return;
+            }
+        };
+        let h = reply.header;
+        shared.ring().answered.fetch_add(1, Ordering::Relaxed);
+        let slot = &mut self.slots[i];
+        if slot.ring.protocol != Protocol::Ring {
+            slot.ring.protocol = Protocol::Ring;
+            shared.set_protocol(Protocol::Ring.id());
+        }
+        match slot.ring.admit(&h, now, shared.sensor_hz()) {
+            Err(_) => {
+                shared.ring().refused.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+            Ok(Admitted::Resynced) if slot.sequence > 0 => {
+                shared.ring().resyncs.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(_) => {}
+        }
+        shared.seen(self.table.now_ns());
+        if rtt_us > 0 {
+            shared.push_rtt(rtt_us);
+            slot.update_rtt(f64::from(rtt_us));
+        }
+        let receive_time_ns = unix_ns();
+        let one_way = Duration::from_micros(u64::from(rtt_us / 2));
+        let template = NodeSample {
+            addr: slot.node_addr,
+            receive_time_ns,
+            rtt_us,
+            slot: i as u16,
+            ..NodeSample::default()
+        };
+        let mut new_cycles = 0u32;
+        for c in reply.cycles() {
+            match slot.ring.take(c.counter) {
+                Take::Duplicate => {
+                    shared.ring().duplicates.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                Take::New { lost } if lost > 0 => {
+                    shared
+                        .ring()
+                        .lost
+                        .fetch_add(u64::from(lost), Ordering::Relaxed);
+                }
+                Take::New { .. } => {}
+            }
+            // When the cycle completed at the node, on this clock; the sensor took it one UART
+            // transfer of its frames before (10 bits a byte).
+            let completed = now
+                .checked_sub(one_way + Duration::from_millis(u64::from(c.age_ms)))
+                .unwrap_or(now);
+            let uart_ns = (c.frames.len() as u64 / FRAME_LEN as u64)
+                * (FRAME_LEN as u64 * 10 * 1_000_000_000)
+                / u64::from(slot.uart_bps.max(1));
+            if slot.ring.lost_since.is_some_and(|t| completed <= t) {
+                shared.ring().recovered.fetch_add(1, Ordering::Relaxed);
+            }
+            self.scratch.reset();
+            let mut template = template;
+            template.cycle = c.counter;
+            template.sample_time_ns = receive_time_ns.saturating_sub(
+                one_way.as_nanos() as u64 + u64::from(c.age_ms) * 1_000_000 + uart_ns,
+            );
+            let decoded = decode::decode(&mut self.scratch, c.frames, template);
+            shared.count_rejected(decoded.rejected);
+            for &sample in decoded.samples() {
+                let Some(sample) = checked(self.table, slot, sample) else {
+                    continue;
+                };
+                shared.count_reply(true);
+                new_cycles += 1;
+                update_latest(&mut slot.latest, &sample, completed);
+                self.batch.push(sample, &self.out.samples, self.table);
+            }
+        }
+        slot.ring.lost_since = None;
+        // What one reply could not carry is asked for at once.
+        if h.more() {
+            slot.retry = Some(now);
+        }
+        // The schedule locks onto the sensor's phase as for plain replies: nothing new means
+        // the query came before the next cycle.
+        if slot.rate_known
+            && let Some(due) = slot.due
+        {
+            slot.due = Some(if new_cycles > 0 {
                 due.checked_sub(slot.gap / 32).unwrap_or(due).max(now)
             } else {
                 now + slot.gap / 4

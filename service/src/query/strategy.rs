@@ -29,6 +29,11 @@ pub enum Strategy {
     /// on a wired or switched network many at a time do. Each node is asked on an absolute
     /// schedule of one query per `--min-query-gap`.
     Adaptive = 4,
+    /// Adaptive, asking with the ring query: nodes with protocol-2 firmware return every
+    /// sensor cycle the service has not acknowledged (lost exchanges are asked for again at
+    /// once, nothing is lost but what the node's ring overwrote), nodes with older firmware
+    /// answer it with their latest cycle, as to any query.
+    Ring = 5,
 }
 
 impl Strategy {
@@ -143,6 +148,7 @@ impl QueryLoop<'_> {
         let mut window = Window::new(adaptive);
         // When the oldest sample of the batch was first seen.
         let mut batch_since: Option<Instant> = None;
+        let ring = self.cfg.ring;
         while !stop.load(Ordering::Relaxed) {
             self.poll_control();
             let now = Instant::now();
@@ -162,7 +168,12 @@ impl QueryLoop<'_> {
                         // query is due anyway.
                         let s = &mut self.slots[i];
                         s.timeouts_in_row += 1;
-                        if s.due.is_some_and(|d| d > now + s.gap / 4) {
+                        if let Some(sent) = s.sent_at {
+                            s.ring.lost_since.get_or_insert(sent);
+                        }
+                        // (A ring node's lost exchange is always asked again: the cycles
+                        // it would have carried wait in the node's ring.)
+                        if ring || s.due.is_some_and(|d| d > now + s.gap / 4) {
                             s.retry = Some(now);
                         }
                         *d = None;
@@ -190,6 +201,24 @@ impl QueryLoop<'_> {
                 self.send_probe(p);
                 self.probe = Some((p, Instant::now() + self.probe_timeout()));
                 in_flight += 1;
+            }
+            // The ring strategy asks again first where an exchange was lost or a reply could
+            // not carry everything: that node's cycles are waiting (in table order they would
+            // wait for a whole round of the others).
+            if self.cfg.ring {
+                for (i, d) in deadline.iter_mut().enumerate() {
+                    if in_flight >= w {
+                        break;
+                    }
+                    let s = &self.slots[i];
+                    if !s.active || d.is_some() || s.retry.is_none_or(|r| r > now) {
+                        continue;
+                    }
+                    self.query(i);
+                    self.slots[i].retry = None;
+                    *d = Some(Instant::now() + self.sequential_timeout(i));
+                    in_flight += 1;
+                }
             }
             // Fill the window with the next nodes in table order that may be asked again.
             let mut earliest_gap: Option<Instant> = None;
@@ -271,6 +300,7 @@ mod tests {
             (Strategy::Passive, 2, "passive"),
             (Strategy::Sequential, 3, "sequential"),
             (Strategy::Adaptive, 4, "adaptive"),
+            (Strategy::Ring, 5, "ring"),
         ];
         for (s, id, name) in all {
             assert_eq!((s.id(), s.name().as_str()), (id, name));

@@ -173,6 +173,8 @@ pub fn write_atomic_with(
     Ok(())
 }
 
+pub mod realtime;
+
 /// Size limits of the files programs read ([`read_input`]).
 pub mod limits {
     /// A calibration file (a few kilobytes in practice).

@@ -650,7 +650,7 @@ mod tests {
         };
         assert_eq!(e.kind, IpcErrorKind::Incompatible, "{e}");
         let text = e.to_string();
-        assert!(text.contains("flextrack.Statistics.v3"), "{text}");
+        assert!(text.contains("flextrack.Statistics.v4"), "{text}");
         assert!(text.contains("another type"), "{text}");
     }
 

@@ -22,7 +22,7 @@ pub struct Binding {
 /// A calibration sent to the running service (request-response).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.CalibrationRequest.v2")]
+#[type_name("flextrack.CalibrationRequest.v3")]
 pub struct CalibrationRequest {
     /// When the calibration was made (ms since the Unix epoch); the service answers with the id it got.
     pub created_unix_ms: u64,

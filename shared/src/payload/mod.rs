@@ -28,8 +28,11 @@ pub use samples::*;
 pub use skeleton::*;
 pub use validate::*;
 
-/// Most nodes one service tracks, and so the capacity of the per-node arrays.
-pub const MAX_NODES: usize = 32;
+/// Most nodes one service tracks, and so the capacity of the per-node arrays (the inquiry
+/// table, the statistics, a node-sample batch, a calibration): 64, three performers of 17
+/// nodes with room to spare. 32 until NodeSamples.v3, Statistics.v4, CalibrationRequest.v3 and
+/// NodeCommandResponse.v3.
+pub const MAX_NODES: usize = 64;
 
 /// An IPv4 node address in shared memory.
 #[repr(C)]

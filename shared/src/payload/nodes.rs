@@ -113,7 +113,7 @@ impl Default for NodeResult {
 /// The service's answer to a [`NodeCommand`]: one result per node concerned.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.NodeCommandResponse.v2")]
+#[type_name("flextrack.NodeCommandResponse.v3")]
 pub struct NodeCommandResponse {
     /// The [`NodeCommand::request_id`] this answers.
     pub request_id: u64,
@@ -179,7 +179,7 @@ impl NodeCommandResponse {
 /// Per-node figures of one statistics period.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.NodeStats.v2")]
+#[type_name("flextrack.NodeStats.v3")]
 pub struct NodeStats {
     /// The node.
     pub addr: NodeAddr,
@@ -189,10 +189,21 @@ pub struct NodeStats {
     pub replies: u64,
     /// Frames from this node the decoder rejected since it joined.
     pub rejected_frames: u64,
+    /// Protocol-2 nodes (the ring), since the node joined: sensor cycles the node's ring
+    /// overwrote before they were asked for, lost for good (counted exactly).
+    pub cycles_lost: u64,
+    /// Cycles that arrived only because the ring kept them: completed before an exchange with
+    /// the node that was lost (the one-shot protocol loses these).
+    pub cycles_recovered: u64,
+    /// Cycles received a second time and dropped (each is published once).
+    pub duplicates: u64,
+    /// Ring replies refused whole (malformed, or counters the node could not have sent).
+    pub ring_refused: u64,
     /// Samples per second over the last period (repeats included).
     pub rate_hz: f32,
     /// New samples per second over the last period: replies that carried a sample the node
-    /// had not sent before (the rate of real data).
+    /// had not sent before (the rate of real data; for protocol-2 nodes, the sensor cycles
+    /// delivered per second).
     pub fresh_hz: f32,
     /// Share of the period's samples that were repeats, 0..1.
     pub repeat_ratio: f32,
@@ -213,13 +224,15 @@ pub struct NodeStats {
     pub slot: u16,
     /// Segment bound by the calibration in force, or 255.
     pub segment: u8,
-    pub _pad: u8,
+    /// What the node speaks: 0 not known yet, 1 the one-byte query (the latest cycle),
+    /// 2 the ring query (every cycle).
+    pub protocol: u8,
 }
 
 /// What the service measured over the last second.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.Statistics.v3")]
+#[type_name("flextrack.Statistics.v4")]
 pub struct Statistics {
     /// End of the period.
     pub time_ns: u64,
@@ -245,7 +258,7 @@ pub struct Statistics {
     pub calibration_id: u64,
     /// Nodes in use at the front of `nodes`.
     pub count: u32,
-    /// Query strategy: 0 round-robin, 1 in-flight, 2 passive, 3 sequential, 4 adaptive.
+    /// Query strategy: 0 round-robin, 1 in-flight, 2 passive, 3 sequential, 4 adaptive, 5 ring.
     pub strategy: u32,
     /// Queries the loop allows on the air at once now (sequential 1; adaptive: the window it
     /// measured best or is measuring; 0 for the others).

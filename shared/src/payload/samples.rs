@@ -29,7 +29,7 @@ pub mod sample_flags {
 /// One reply of one node, as the service received it.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.NodeSample.v2")]
+#[type_name("flextrack.NodeSample.v3")]
 pub struct NodeSample {
     /// The node (its address as the service sees it).
     pub addr: NodeAddr,
@@ -55,7 +55,14 @@ pub struct NodeSample {
     pub _pad: u16,
     /// The sensor's clock when it took the sample (frame 0x50): milliseconds since midnight.
     pub sensor_time_ms: u32,
-    pub _reserved: u32,
+    /// The node's cycle counter (protocol-2 firmware: 1 for the first cycle after the node
+    /// booted, +1 per sensor cycle); 0 from protocol-1 nodes.
+    pub cycle: u32,
+    /// When the sensor took the sample, on the service's clock (ns since the Unix epoch): the
+    /// receive time less the cycle's age at the node and the reply's trip (protocol 2), else
+    /// the receive time less half the round trip. Frames of one node are spaced by the
+    /// sensor, not by the network.
+    pub sample_time_ns: u64,
 }
 
 impl NodeSample {
@@ -78,13 +85,13 @@ impl NodeSample {
 /// the same node appear in receive order.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.NodeSamples.v2")]
+#[type_name("flextrack.NodeSamples.v3")]
 pub struct NodeSamples {
     /// Batch counter of the publishing service.
     pub batch: u64,
     /// When the batch was published (ns since the Unix epoch).
     pub publish_time_ns: u64,
-    /// Samples in use at the front of `samples` (at most 32).
+    /// Samples in use at the front of `samples` (at most `MAX_NODES`, 64).
     pub count: u32,
     pub _pad: u32,
     /// The samples, `count` of them, in receive order.

@@ -14,15 +14,15 @@ fn type_names_are_versioned() {
     assert_eq!(
         names,
         [
-            "flextrack.NodeSample.v2",
-            "flextrack.NodeSamples.v2",
+            "flextrack.NodeSample.v3",
+            "flextrack.NodeSamples.v3",
             "flextrack.SkeletonFrame.v4"
         ]
     );
 }
 
 #[test]
-fn batch_holds_at_least_32_nodes() {
+fn batch_holds_at_least_64_nodes() {
     let mut b = NodeSamples::default();
     for i in 0..MAX_NODES {
         assert!(
@@ -35,7 +35,7 @@ fn batch_holds_at_least_32_nodes() {
     }
     assert!(b.is_full());
     assert!(b.push(NodeSample::default()).is_err());
-    assert_eq!(b.as_slice().len(), 32);
+    assert_eq!(b.as_slice().len(), 64);
 }
 
 #[test]

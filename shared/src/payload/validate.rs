@@ -271,9 +271,23 @@ impl Validate for NodeSample {
         } else if self.sensor_time_ms != 0 {
             return Err(Refusal::Flags);
         }
+        // The sample was taken before it was received, by at most what a node's ring can
+        // hold back (its cycle ages count to 65.5 s) and a trip.
+        time(self.sample_time_ns)?;
+        if self.sample_time_ns > self.receive_time_ns.saturating_add(MAX_SAMPLE_LEAD_NS)
+            || self.sample_time_ns < self.receive_time_ns.saturating_sub(MAX_SAMPLE_AGE_NS)
+        {
+            return Err(Refusal::Time);
+        }
         Ok(())
     }
 }
+
+/// A sample's time may lie this far after its receive time (the service's estimate of a
+/// trip can overshoot): 100 ms.
+pub const MAX_SAMPLE_LEAD_NS: u64 = 100_000_000;
+/// And this far before it: 70 s (the ring's cycle ages count to 65.535 s).
+pub const MAX_SAMPLE_AGE_NS: u64 = 70_000_000_000;
 
 impl Validate for NodeSamples {
     fn validate(&self) -> Result<(), Refusal> {

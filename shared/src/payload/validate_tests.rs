@@ -16,6 +16,7 @@ fn sample() -> NodeSample {
         addr: addr(1),
         sequence: 7,
         receive_time_ns: T,
+        sample_time_ns: T - 3_000_000,
         quat_wxyz: [1.0, 0.0, 0.0, 0.0],
         acc_g: [0.0, 0.0, 1.0],
         gyro_dps: [1.0, -2.0, 3.0],

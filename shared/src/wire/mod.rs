@@ -17,6 +17,7 @@
 mod command;
 mod decoder;
 mod frame;
+pub mod ring;
 pub use command::*;
 pub use decoder::*;
 pub use frame::*;

@@ -28,7 +28,7 @@ fn paper_8a(nodes: usize) -> Option<f64> {
 /// often than every 1 ms.
 fn capacity_bound(p: &flextrack_sim::channel::ChannelParams, n: usize, cycle0_us: f64) -> f64 {
     let q = (1.0 - p.loss).powi(2);
-    let exchange_s = (2.0 * p.air_time_us + p.proc_delay_us + cycle0_us) / 1e6;
+    let exchange_s = (p.air_time_us(1) + p.air_time_us(11) + p.proc_delay_us + cycle0_us) / 1e6;
     q * (1.0 / (n as f64 * exchange_s)).min(1000.0)
 }
 

@@ -21,6 +21,7 @@ mod query_loop;
 use query_loop::*;
 mod calibration;
 use calibration::*;
+mod cycles;
 
 #[derive(Parser)]
 #[command(about = "flextrack benchmarks: acquisition rates, latency, loop jitter")]
@@ -57,6 +58,35 @@ enum Cmd {
         /// The emulated sensors' output rate, Hz (the JY901's fastest is 200).
         #[arg(long, default_value_t = 200.0)]
         sensor_rate: f64,
+    },
+    /// Every sensor cycle from every node: cycles delivered per node (worst and mean), lost for
+    /// good, recovered, duplicates, latency from the sensor's sample time, CPU of emulator and
+    /// service; sensors at 200 Hz with time, acceleration and quaternion.
+    Cycles {
+        #[arg(long, default_value = "6,17,34,51", value_delimiter = ',')]
+        nodes: Vec<usize>,
+        #[arg(
+            long,
+            default_value = "round-robin,adaptive,ring",
+            value_delimiter = ','
+        )]
+        strategies: Vec<String>,
+        /// Channel models: none, wifi, wifi-degraded.
+        #[arg(long, default_value = "wifi", value_delimiter = ',')]
+        channels: Vec<String>,
+        /// Random loss per packet instead of the channel's own (0..1).
+        #[arg(long)]
+        loss: Option<f64>,
+        /// The last K nodes run protocol-1 firmware (the one-byte query only).
+        #[arg(long, default_value_t = 0)]
+        legacy_nodes: usize,
+        /// CPU-bound processes to run beside each row (the figure is the channel's, not the
+        /// machine's, if it does not move).
+        #[arg(long, default_value_t = 0)]
+        busy: usize,
+        /// Measuring window per row, seconds.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
     },
     /// Node reply received -> sample (and skeleton frame) visible to a subscriber.
     Latency {
@@ -172,6 +202,7 @@ fn strategy(name: &str) -> anyhow::Result<Strategy> {
         "passive" => Ok(Strategy::Passive),
         "sequential" => Ok(Strategy::Sequential),
         "adaptive" => Ok(Strategy::Adaptive),
+        "ring" => Ok(Strategy::Ring),
         other => anyhow::bail!("unknown strategy {other:?}"),
     }
 }
@@ -223,6 +254,23 @@ fn main() -> anyhow::Result<()> {
             &auto_send_hz,
             seconds,
             sensor_rate,
+        )?,
+        Cmd::Cycles {
+            nodes,
+            strategies,
+            channels,
+            loss,
+            legacy_nodes,
+            busy,
+            seconds,
+        } => cycles::cycles(
+            &nodes,
+            &strategies,
+            &channels,
+            loss,
+            legacy_nodes,
+            busy,
+            seconds,
         )?,
         Cmd::Latency {
             nodes,

@@ -152,6 +152,7 @@ fn seeds() {
         .push(NodeSample {
             addr,
             receive_time_ns: T,
+            sample_time_ns: T,
             quat_wxyz: unit,
             acc_g: [0.0, 0.0, 1.0],
             flags: sample_flags::HAS_QUATERNION | sample_flags::HAS_ACCELERATION,

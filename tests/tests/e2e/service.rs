@@ -586,10 +586,10 @@ fn a_hundred_concurrent_node_requests_each_get_their_own_answer() {
 #[test]
 fn against_slow_nodes_no_request_is_carried_out_after_its_client_gave_up() {
     let slow = flextrack_sim::channel::ChannelParams {
-        air_time_us: 89.0,
         loss: 0.1,
         proc_delay_us: 15_000.0,
         proc_jitter_us: 2_000.0,
+        ..flextrack_sim::channel::ChannelParams::wifi()
     };
     let rig = hundred_node_requests("nodes-slow", Some(slow));
     let commands = || -> u64 {
@@ -603,6 +603,9 @@ fn against_slow_nodes_no_request_is_carried_out_after_its_client_gave_up() {
             })
             .sum()
     };
+    // A node handles one datagram at a time and each of its replies waits 15 ms: a read sent
+    // just before the last client gave up may still be in its queue. Let it drain first.
+    std::thread::sleep(Duration::from_millis(1500));
     let at_exit = commands();
     std::thread::sleep(Duration::from_secs(8));
     assert_eq!(
