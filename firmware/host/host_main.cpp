@@ -66,6 +66,8 @@ void usage(FILE* to) {
         "  --baud B             UART rate for a tty --uart (default 115200)\n"
         "  --autobaud           hunt for the sensor's rate on a tty when no frames arrive\n"
         "  --status-every S     seconds between status lines on stderr (default 5)\n"
+        "  --drop-percent P     testing: lose P%% (0..90) of the datagrams received and of those\n"
+        "                       sent, as a radio would (a fixed PRNG sequence)\n"
         "  --quiet              no status lines\n"
         "  --help               this text\n"
         "\n"
@@ -177,6 +179,7 @@ struct Options {
     unsigned long baud = 115200;
     bool autobaud = false;
     unsigned long status_every = 5;
+    unsigned long drop_percent = 0;
     bool quiet = false;
 };
 
@@ -244,6 +247,9 @@ Options parse_args(int argc, char** argv) {
         } else if (arg == "--status-every") {
             std::string v = need("--status-every");
             if (!parse_uint(v, 1, 3600, &o.status_every)) fail("--status-every %s: must be 1..3600 s", v.c_str());
+        } else if (arg == "--drop-percent") {
+            std::string v = need("--drop-percent");
+            if (!parse_uint(v, 0, 90, &o.drop_percent)) fail("--drop-percent %s: must be 0..90", v.c_str());
         } else if (arg == "--quiet" || arg == "-q") {
             flag_only("--quiet");
             o.quiet = true;
@@ -454,12 +460,25 @@ int main(int argc, char** argv) {
     uint32_t next_status = now_ms() + status_ms;
     uint32_t last_frames = 0;
     uint64_t refused_sends = 0;
+    uint64_t dropped_datagrams = 0;
+    // --drop-percent: a radio's losses, from a fixed xorshift sequence.
+    uint32_t drop_rng = 0x2545F491u;
+    auto lose = [&]() {
+        if (o.drop_percent == 0) return false;
+        drop_rng ^= drop_rng << 13;
+        drop_rng ^= drop_rng >> 17;
+        drop_rng ^= drop_rng << 5;
+        bool lost = drop_rng % 100 < o.drop_percent;
+        if (lost) ++dropped_datagrams;
+        return lost;
+    };
 
     auto send_to = [&](const uint8_t* data, size_t len, const flextrack::Peer& to) {
         if ((to.ip >> 24) != 127) {  // a node-level 'A' may name any target: loopback only here
             ++refused_sends;
             return;
         }
+        if (lose()) return;
         sockaddr_in da = to_sockaddr(to);
         sendto(sock, data, len, 0, reinterpret_cast<sockaddr*>(&da), sizeof da);
     };
@@ -519,6 +538,7 @@ int main(int argc, char** argv) {
                 socklen_t flen = sizeof from;
                 ssize_t m = recvfrom(sock, in, sizeof in, 0, reinterpret_cast<sockaddr*>(&from), &flen);
                 if (m < 0) break;
+                if (lose()) continue;
                 flextrack::Peer peer(ntohl(from.sin_addr.s_addr), ntohs(from.sin_port));
                 flextrack::DatagramResult res =
                     core.handle_datagram(in, static_cast<size_t>(m), peer, now_ms(), out, sizeof out);
@@ -528,10 +548,11 @@ int main(int argc, char** argv) {
         if (uart_index >= 0 && (fds[uart_index].revents & (POLLIN | POLLHUP | POLLERR))) uart.read_into(core);
     }
     if (!o.quiet)
-        std::fprintf(stderr, "%s: stopped (frames %u, queries %u, command bytes dropped %llu, sends refused %llu)\n",
+        std::fprintf(stderr, "%s: stopped (frames %u, queries %u, command bytes dropped %llu, sends refused %llu, datagrams dropped by --drop-percent %llu)\n",
                      kProg, core.counter(flextrack::kFramesAccepted), core.counter(flextrack::kQueries),
                      static_cast<unsigned long long>(uart.dropped()),
-                     static_cast<unsigned long long>(refused_sends));
+                     static_cast<unsigned long long>(refused_sends),
+                     static_cast<unsigned long long>(dropped_datagrams));
     close(sock);
     return 0;
 }

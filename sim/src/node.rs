@@ -108,6 +108,8 @@ pub struct NodeCounters {
     /// Node-level identify requests (`FE 46 54 49 N`: blink the LED).
     pub identify: AtomicU64,
     pub sent_while_absent: AtomicU64,
+    /// Datagrams not heard because the node was muted.
+    pub muted: AtomicU64,
 }
 
 /// The sensor readings of one instant.
@@ -192,6 +194,9 @@ pub struct Node {
     /// Protocol-2 firmware: answers ring queries (`FE 52 ...`) from a ring of its last cycles.
     /// Without it the node is protocol-1 firmware and answers them as plain queries.
     pub ring: bool,
+    /// Until this emulator time (ms) the node hears nothing (out of radio range, its sensor
+    /// still running): tests of what a silence costs.
+    pub muted_until_ms: AtomicU64,
 }
 
 /// The firmware's version string, as the emulator reports it (`FE 46 54 56`).
@@ -242,6 +247,7 @@ impl Node {
             }),
             counters: NodeCounters::default(),
             ring: true,
+            muted_until_ms: AtomicU64::new(0),
         }
         .booted()
     }
@@ -748,6 +754,10 @@ impl Node {
                 Err(_) => continue,
             };
             let arrival = Instant::now();
+            if ((self.now() * 1000.0) as u64) < self.muted_until_ms.load(Ordering::Relaxed) {
+                self.counters.muted.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
             if !self.present() {
                 self.counters
                     .sent_while_absent

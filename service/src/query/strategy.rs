@@ -204,14 +204,19 @@ impl QueryLoop<'_> {
             }
             // The ring strategy asks again first where an exchange was lost or a reply could
             // not carry everything: that node's cycles are waiting (in table order they would
-            // wait for a whole round of the others).
+            // wait for a whole round of the others). Only after one lost exchange, not a run
+            // of them: a node out of range would otherwise take every turn from the others.
             if self.cfg.ring {
                 for (i, d) in deadline.iter_mut().enumerate() {
                     if in_flight >= w {
                         break;
                     }
                     let s = &self.slots[i];
-                    if !s.active || d.is_some() || s.retry.is_none_or(|r| r > now) {
+                    if !s.active
+                        || d.is_some()
+                        || s.timeouts_in_row > 1
+                        || s.retry.is_none_or(|r| r > now)
+                    {
                         continue;
                     }
                     self.query(i);

@@ -11,4 +11,5 @@ mod fuzz_corpus;
 mod motion;
 mod reset;
 mod retarget;
+mod ring;
 mod service;
