@@ -414,3 +414,35 @@ pub fn validate_rig_frame(data: &[u8]) {
         assert!(r.local_wxyz[..r.count as usize].iter().all(finite_unit));
     }
 }
+
+/// [`wire::ring::parse_reply`] (the firmware's ring reply, protocol 2): never panics; a reply
+/// it takes has cycles that lie exactly inside it, counters that follow by one and end at or
+/// before the newest, frames of 11 bytes; and the same reply written again by
+/// `encode_reply` parses to the same header and cycles.
+pub fn ring_reply(data: &[u8]) {
+    use flextrack_shared::wire::ring;
+    let Ok(r) = ring::parse_reply(data) else {
+        return;
+    };
+    let h = r.header;
+    assert!(data.len() <= ring::MAX_REPLY && h.boot != 0);
+    let cycles: Vec<_> = r.cycles().collect();
+    assert_eq!(cycles.len(), usize::from(h.count));
+    let mut bytes = ring::HEADER_LEN;
+    for (i, c) in cycles.iter().enumerate() {
+        assert_eq!(c.counter, h.first + i as u32);
+        assert!(c.counter <= h.newest);
+        assert!(!c.frames.is_empty() && c.frames.len() % wire::FRAME_LEN == 0);
+        assert!(c.frames.len() / wire::FRAME_LEN <= ring::MAX_FRAMES_PER_CYCLE);
+        bytes += ring::CYCLE_HEADER_LEN + c.frames.len();
+    }
+    assert_eq!(bytes, data.len());
+    let mut again = Vec::new();
+    let written = ring::encode_reply(
+        h,
+        cycles.iter().map(|c| (u32::from(c.age_ms), c.frames)),
+        &mut again,
+    );
+    assert_eq!(written, h);
+    assert_eq!(again, data);
+}

@@ -174,7 +174,7 @@ impl Default for ServiceConfig {
             port: 9250,
             static_nodes: Vec::new(),
             stale_after: Duration::from_secs(1),
-            strategy: Strategy::Adaptive,
+            strategy: Strategy::Ring,
             interval: Duration::from_millis(1),
             reply_timeout: Duration::from_millis(2),
             min_query_gap: Duration::from_millis(1),

@@ -25,9 +25,10 @@ struct Cli {
     /// Remove a node silent for longer than this (e.g. 1s, 500ms).
     #[arg(long, default_value = "1s", value_parser = parse_duration)]
     stale_after: Duration,
-    /// Query strategy (round-robin is the paper's method; adaptive measured best on both a
-    /// shared radio and loopback, see the README's figures).
-    #[arg(long, value_enum, default_value_t = Strategy::Adaptive)]
+    /// Query strategy (round-robin is the paper's method; ring, the default, delivers every
+    /// sensor cycle from nodes with firmware 0.2 and serves older nodes as adaptive does; see
+    /// the README's figures).
+    #[arg(long, value_enum, default_value_t = Strategy::Ring)]
     strategy: Strategy,
     /// Round robin: time between query bytes; other strategies: publishing period.
     #[arg(long, default_value = "1ms", value_parser = parse_duration)]

@@ -9,9 +9,12 @@
 //! A replay never hangs and never panics on what a file holds:
 //! - the file is streamed (any size, constant memory) through [`rawlog::Decoder`]: damaged
 //!   records are skipped and counted, a file cut short plays up to its last whole record;
-//! - the pace follows the log's own timeline, sample to sample: a receive time that jumps more
-//!   than [`MAX_JUMP_NS`] forward or goes backwards (a flipped bit, a first sample at time 0,
-//!   a clock step) is placed [`CLAMP_STEP_NS`] after the previous sample and counted;
+//! - the pace follows the log's own timeline, sample to sample, by the sensors' sample times
+//!   (a ring node's cycles arrive in bursts: their receive times bunch, their sample times
+//!   keep the sensor's spacing): a sample time that jumps more than [`MAX_JUMP_NS`] forward or
+//!   goes back more than [`MAX_BACK_NS`] (a flipped bit, a first sample at time 0, a clock
+//!   step) is placed [`CLAMP_STEP_NS`] after the previous sample and counted; one a little
+//!   older than the one before (another node's burst) goes out at once;
 //! - every wait is sliced ([`WAIT_SLICE`]) and checks `stop`, so SIGINT/SIGTERM end it at once;
 //! - `--speed` is checked ([`SPEED_RANGE`]);
 //! - a calibration record goes through [`Calibration::from_json`] (every check of a file), and
@@ -45,6 +48,9 @@ pub const SPEED_RANGE: RangeInclusive<f64> = 0.01..=100.0;
 pub const MAX_JUMP_NS: u64 = 10_000_000_000;
 /// Where a sample out of line is placed: this long after the previous one.
 pub const CLAMP_STEP_NS: u64 = 1_000_000;
+/// A sample this much older than the one before it is in line (nodes' cycles interleave in
+/// receive order: a ring holds 160 ms, a node's ages count to 65 s).
+pub const MAX_BACK_NS: u64 = 1_000_000_000;
 /// The longest single sleep: `stop` is checked at least this often.
 pub const WAIT_SLICE: Duration = Duration::from_millis(50);
 /// Bytes read from the file at a time.
@@ -101,7 +107,7 @@ impl std::fmt::Display for ReplaySummary {
         }
         if self.clamped_times > 0 {
             notes.push(format!(
-                "{} receive times out of line clamped",
+                "{} sample times out of line clamped",
                 self.clamped_times
             ));
         }
@@ -154,9 +160,9 @@ pub fn check_speed(speed: f64) -> Result<f64, String> {
 /// times sample to sample (never from the wall clock or an absolute time).
 #[derive(Debug, Default)]
 struct Pacer {
-    /// Receive time and place of the last sample in line.
+    /// Sample time and place of the last sample in line.
     last: Option<(u64, u64)>,
-    /// Receive time and place of the last sample out of line, if the one after it has not
+    /// Sample time and place of the last sample out of line, if the one after it has not
     /// come yet: if the next sample follows it, the log's time base moved (a first sample at
     /// 0, a clock step) and the timeline goes on from it; if the next one follows `last`, it
     /// was one bad time.
@@ -178,6 +184,11 @@ impl Pacer {
                 .filter(|d| *d <= MAX_JUMP_NS)
                 .map(|d| at.saturating_add(d))
         };
+        // A little older than the last one in line: out at once, the timeline stays.
+        if t < last.0 && last.0 - t <= MAX_BACK_NS {
+            self.outlier = None;
+            return self.at_ns;
+        }
         match follow(last).or_else(|| self.outlier.and_then(follow)) {
             Some(at) => {
                 self.at_ns = self
@@ -391,7 +402,7 @@ pub fn run_with(
                     summary.refusals.add(why);
                     continue;
                 }
-                let at = pacer.place(s.receive_time_ns);
+                let at = pacer.place(s.sample_time_ns);
                 let t0 = *start.get_or_insert_with(Instant::now);
                 let due = due_time(t0, at, speed);
                 if due > Instant::now() {

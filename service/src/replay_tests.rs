@@ -48,11 +48,19 @@ fn out_of_line_times_are_clamped_and_counted() {
     assert_eq!(p.place(T), MS);
     assert_eq!(p.place(T + 5 * MS), 6 * MS);
     assert_eq!(p.clamped, 1);
-    // Backwards (a clock step back) and forward by more than 10 s.
+    // A little older than the one before (another node's burst of ring cycles): out at once,
+    // in line, nothing clamped.
     let mut p = Pacer::default();
     p.place(T);
-    assert_eq!(p.place(T - 1_000 * MS), MS);
-    assert_eq!(p.place(T - 999 * MS), 2 * MS);
+    assert_eq!(p.place(T + 50 * MS), 50 * MS);
+    assert_eq!(p.place(T + 10 * MS), 50 * MS);
+    assert_eq!(p.place(T + 55 * MS), 55 * MS);
+    assert_eq!(p.clamped, 0);
+    // Backwards by more than a second (a clock step back) and forward by more than 10 s.
+    let mut p = Pacer::default();
+    p.place(T);
+    assert_eq!(p.place(T - 2_000 * MS), MS);
+    assert_eq!(p.place(T - 1_999 * MS), 2 * MS);
     assert_eq!(p.place(T + 20_000 * MS), 3 * MS);
     assert_eq!(p.place(T + 20_001 * MS), 4 * MS);
     assert_eq!(p.clamped, 2);
@@ -158,7 +166,7 @@ fn a_hostile_log_plays_quickly_and_says_what_it_skipped() {
     let text = s.to_string();
     assert!(text.contains("1 damaged records skipped"), "{text}");
     assert!(
-        text.contains("2 receive times out of line clamped"),
+        text.contains("2 sample times out of line clamped"),
         "{text}"
     );
     let _ = std::fs::remove_file(&path);

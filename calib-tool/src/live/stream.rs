@@ -42,13 +42,16 @@ impl Stream {
                         f64::from(s.acc_g[2]),
                     )
                 });
-                // Receive times only move forward per node; an older one is dropped.
-                if f.back().is_none_or(|b| s.receive_time_ns > b.0) {
-                    f.push_back((s.receive_time_ns, quat_from_wxyz_f32(s.quat_wxyz), acc));
+                // On the sensor's own timeline (a ring node's cycles come in bursts that share
+                // a receive time): sample times only move forward per node; an older one is
+                // dropped.
+                let t = s.sample_time_ns;
+                if f.back().is_none_or(|b| t > b.0) {
+                    f.push_back((t, quat_from_wxyz_f32(s.quat_wxyz), acc));
                 }
                 while f
                     .front()
-                    .is_some_and(|x| s.receive_time_ns.saturating_sub(x.0) > 500_000_000)
+                    .is_some_and(|x| t.saturating_sub(x.0) > 500_000_000)
                 {
                     f.pop_front();
                 }

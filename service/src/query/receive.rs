@@ -338,11 +338,11 @@ impl QueryLoop<'_> {
                 }
                 Take::New { .. } => {}
             }
-            // When the cycle completed at the node, on this clock; the sensor took it one UART
+            // When the cycle completed at the node, on this clock (its age counts whole ms:
+            // the true age is half a millisecond more on average); the sensor took it one UART
             // transfer of its frames before (10 bits a byte).
-            let completed = now
-                .checked_sub(one_way + Duration::from_millis(u64::from(c.age_ms)))
-                .unwrap_or(now);
+            let age = Duration::from_micros(u64::from(c.age_ms) * 1000 + 500);
+            let completed = now.checked_sub(one_way + age).unwrap_or(now);
             let uart_ns = (c.frames.len() as u64 / FRAME_LEN as u64)
                 * (FRAME_LEN as u64 * 10 * 1_000_000_000)
                 / u64::from(slot.uart_bps.max(1));
@@ -352,9 +352,8 @@ impl QueryLoop<'_> {
             self.scratch.reset();
             let mut template = template;
             template.cycle = c.counter;
-            template.sample_time_ns = receive_time_ns.saturating_sub(
-                one_way.as_nanos() as u64 + u64::from(c.age_ms) * 1_000_000 + uart_ns,
-            );
+            template.sample_time_ns =
+                receive_time_ns.saturating_sub((one_way + age).as_nanos() as u64 + uart_ns);
             let decoded = decode::decode(&mut self.scratch, c.frames, template);
             shared.count_rejected(decoded.rejected);
             for &sample in decoded.samples() {
@@ -363,7 +362,10 @@ impl QueryLoop<'_> {
                 };
                 shared.count_reply(true);
                 new_cycles += 1;
-                update_latest(&mut slot.latest, &sample, completed);
+                let taken = completed
+                    .checked_sub(Duration::from_nanos(uart_ns))
+                    .unwrap_or(completed);
+                update_latest(&mut slot.latest, &sample, taken);
                 self.batch.push(sample, &self.out.samples, self.table);
             }
         }

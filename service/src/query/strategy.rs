@@ -50,6 +50,11 @@ impl Strategy {
     }
 }
 
+/// Ring strategy: lost exchanges in a row that are asked again before the other nodes' turns
+/// (four in a row happen by chance once in 800 exchanges at the Wi-Fi model's loss; a node
+/// silent for longer waits for its turn like the others).
+const RETRY_FIRST: u32 = 3;
+
 impl QueryLoop<'_> {
     pub(super) fn run_round_robin(&mut self, stop: &AtomicBool) {
         let period = self.cfg.interval;
@@ -204,8 +209,9 @@ impl QueryLoop<'_> {
             }
             // The ring strategy asks again first where an exchange was lost or a reply could
             // not carry everything: that node's cycles are waiting (in table order they would
-            // wait for a whole round of the others). Only after one lost exchange, not a run
-            // of them: a node out of range would otherwise take every turn from the others.
+            // wait for a whole round of the others). Only for the first `RETRY_FIRST` lost
+            // exchanges in a row: a node out of range would otherwise take every turn from
+            // the others.
             if self.cfg.ring {
                 for (i, d) in deadline.iter_mut().enumerate() {
                     if in_flight >= w {
@@ -214,7 +220,7 @@ impl QueryLoop<'_> {
                     let s = &self.slots[i];
                     if !s.active
                         || d.is_some()
-                        || s.timeouts_in_row > 1
+                        || s.timeouts_in_row > RETRY_FIRST
                         || s.retry.is_none_or(|r| r > now)
                     {
                         continue;

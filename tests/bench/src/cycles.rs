@@ -1,8 +1,10 @@
 //! `flextrack-bench cycles`: every sensor cycle from every node? Per strategy, node count and
 //! channel: sensor cycles delivered per node per second (the worst node and the mean), cycles
 //! lost for good (the service's exact count for ring nodes; what the sensors produced less what
-//! was delivered otherwise), recovered and duplicate cycles, latency from the sensor's sample
-//! time to a subscriber, and the CPU of the emulator and of the service (per thread, from
+//! was delivered otherwise), recovered and duplicate cycles, latency from the sensor's true
+//! sample time (its time frame, the emulator's clock) to a subscriber, the error of the
+//! service's sample-time stamp against it (`stamp_ms` mean, `stamp99` the p99 of its size),
+//! and the CPU of the emulator and of the service (per thread, from
 //! `/proc/self/task/*/schedstat`). The sensors stream quaternion, acceleration and the time
 //! frame at 200 Hz, as the walk calibration needs them.
 
@@ -70,8 +72,14 @@ struct Row {
     duplicates: u64,
     /// Cycles a subscriber saw out of order or twice (must be 0).
     disorder: u64,
+    /// From the sensor's true sample time (its time frame) to the subscriber.
     lat_p50_ms: f64,
     lat_p99_ms: f64,
+    /// From the service's sample-time stamp to the subscriber, and the stamp's error against
+    /// the true time (mean, and p99 of its size).
+    stamp_p50_ms: f64,
+    stamp_err_mean_ms: f64,
+    stamp_err_p99_ms: f64,
     emulator_cpu: f64,
     service_cpu: f64,
     /// Service CPU per delivered cycle, µs.
@@ -117,6 +125,7 @@ fn measure(
     legacy: usize,
     seconds: f64,
     busy: usize,
+    baud: flextrack_shared::wire::Baud,
 ) -> anyhow::Result<Row> {
     let u = unique("bench-cyc");
     let emu = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
@@ -127,6 +136,7 @@ fn measure(
             FrameType::Quaternion,
         ],
         sensor_rate: OutputRate::Hz200,
+        baud,
         legacy_nodes: legacy,
         ..u.sim(n)
     })?;
@@ -165,6 +175,11 @@ fn measure(
         .map(|x| (NodeAddr::from(x.spec.addr), (0, 0)))
         .collect();
     let mut lat = Vec::new();
+    // Latency from the true sample time (the emulator's sensor clock in the time frame: ms
+    // since the emulator started), and the error of the service's sample-time stamp.
+    let mut true_lat = Vec::new();
+    let mut stamp_err = Vec::new();
+    let epoch_unix_ns = now_ns() as f64 - emu.now() * 1e9;
     let mut disorder = 0u64;
     // Per node: the last reply's receive time; the gaps between replies that brought cycles.
     let mut last_rx: HashMap<NodeAddr, u64> = HashMap::new();
@@ -190,6 +205,18 @@ fn measure(
                 }
                 e.0 += 1;
                 lat.push(now.saturating_sub(s.sample_time_ns) as f64 / 1e6);
+                if s.has(sample_flags::HAS_TIME) {
+                    // The sensor clock counts ms since the emulator's start, modulo a day.
+                    let emu_ms = emu.now() * 1e3;
+                    let day = 86_400_000.0;
+                    let mut t_ms = f64::from(s.sensor_time_ms) + (emu_ms / day).floor() * day;
+                    if t_ms > emu_ms + 1000.0 {
+                        t_ms -= day;
+                    }
+                    let true_ns = epoch_unix_ns + t_ms * 1e6;
+                    true_lat.push((now as f64 - true_ns) / 1e6);
+                    stamp_err.push((s.sample_time_ns as f64 - true_ns) / 1e6);
+                }
                 let prev = last_rx.insert(s.addr, s.receive_time_ns);
                 if let Some(p) = prev
                     && p != s.receive_time_ns
@@ -236,6 +263,13 @@ fn measure(
     let produced_plain = (200.0 * dt * legacy_nodes as f64) as u64;
     let lost = delta(&|n| n.cycles_lost) + produced_plain.saturating_sub(plain_delivered);
     lat.sort_by(f64::total_cmp);
+    true_lat.sort_by(f64::total_cmp);
+    let abs_err: Vec<f64> = {
+        let mut v: Vec<f64> = stamp_err.iter().map(|e| e.abs()).collect();
+        v.sort_by(f64::total_cmp);
+        v
+    };
+    let mean_err = stamp_err.iter().sum::<f64>() / stamp_err.len().max(1) as f64;
     rx_gaps.sort_by(f64::total_cmp);
     if std::env::var_os("FLEXTRACK_BENCH_DEBUG").is_some() {
         eprintln!(
@@ -257,8 +291,11 @@ fn measure(
         recovered: delta(&|n| n.cycles_recovered),
         duplicates: delta(&|n| n.duplicates),
         disorder,
-        lat_p50_ms: pct(&lat, 0.5),
-        lat_p99_ms: pct(&lat, 0.99),
+        lat_p50_ms: pct(&true_lat, 0.5),
+        lat_p99_ms: pct(&true_lat, 0.99),
+        stamp_p50_ms: pct(&lat, 0.5),
+        stamp_err_mean_ms: mean_err,
+        stamp_err_p99_ms: pct(&abs_err, 0.99),
         emulator_cpu: cpu1.emulator_ns.saturating_sub(cpu0.emulator_ns) as f64 / 1e9 / dt,
         service_cpu: service_ns / 1e9 / dt,
         us_per_cycle: service_ns / 1e3 / delivered.max(1) as f64,
@@ -282,9 +319,12 @@ pub(crate) fn cycles(
     legacy: usize,
     busy: usize,
     seconds: f64,
+    baud_bps: u32,
 ) -> anyhow::Result<serde_json::Value> {
+    let baud = flextrack_shared::wire::Baud::from_bits_per_second(baud_bps)
+        .ok_or_else(|| anyhow::anyhow!("--baud {baud_bps}: not a JY901 rate"))?;
     println!(
-        "every sensor cycle: sensors at 200 Hz (time, acceleration, quaternion frames), {seconds} s per row on loopback; emulator figures{}",
+        "every sensor cycle: sensors at 200 Hz (time, acceleration, quaternion frames) over {baud_bps} baud, {seconds} s per row on loopback; emulator figures{}",
         if busy > 0 {
             format!(", {busy} CPU-bound processes beside it")
         } else {
@@ -292,7 +332,7 @@ pub(crate) fn cycles(
         }
     );
     println!(
-        "{:>5} {:<11} {:<9} {:>5} {:>9} {:>8} {:>9} {:>8} {:>9} {:>6} {:>6} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>6} {:>6}",
+        "{:>5} {:<11} {:<9} {:>5} {:>9} {:>8} {:>9} {:>8} {:>9} {:>6} {:>6} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>6} {:>6} {:>8} {:>8}",
         "nodes",
         "strategy",
         "channel",
@@ -311,7 +351,9 @@ pub(crate) fn cycles(
         "us/cyc",
         "loop99",
         "ask_hz",
-        "xloss"
+        "xloss",
+        "stamp_ms",
+        "stamp99"
     );
     let mut rows = Vec::new();
     for ch in channels {
@@ -326,10 +368,10 @@ pub(crate) fn cycles(
         for name in strategies {
             let strat = strategy(name)?;
             for &n in nodes {
-                let r = measure(n, strat, params, legacy, seconds, busy)?;
+                let r = measure(n, strat, params, legacy, seconds, busy, baud)?;
                 let lost_pct = 100.0 * r.lost as f64 / (r.lost + r.delivered).max(1) as f64;
                 println!(
-                    "{n:>5} {name:<11} {ch_name:<9} {:>5} {:>9.1} {:>8.1} {:>9} {:>8} {:>9.3} {:>6} {:>6} {:>7.2} {:>7.2} {:>6.2} {:>6.2} {:>7.1} {:>7.0} {:>6.0} {:>6.3}",
+                    "{n:>5} {name:<11} {ch_name:<9} {:>5} {:>9.1} {:>8.1} {:>9} {:>8} {:>9.3} {:>6} {:>6} {:>7.2} {:>7.2} {:>6.2} {:>6.2} {:>7.1} {:>7.0} {:>6.0} {:>6.3} {:>8.2} {:>8.2}",
                     r.ring_nodes,
                     r.worst,
                     r.mean,
@@ -345,7 +387,9 @@ pub(crate) fn cycles(
                     r.us_per_cycle,
                     r.loop_p99_us,
                     r.ask_hz,
-                    r.exchange_loss
+                    r.exchange_loss,
+                    r.stamp_err_mean_ms,
+                    r.stamp_err_p99_ms
                 );
                 if r.disorder > 0 {
                     println!(
@@ -354,13 +398,15 @@ pub(crate) fn cycles(
                     );
                 }
                 rows.push(json!({"nodes": n, "strategy": name, "channel": ch_name, "ring_nodes": r.ring_nodes,
-                    "legacy_nodes": legacy, "busy_processes": busy, "seconds": seconds,
+                    "legacy_nodes": legacy, "busy_processes": busy, "seconds": seconds, "baud": baud_bps,
                     "worst_node_hz": r.worst, "mean_node_hz": r.mean, "delivered": r.delivered,
                     "lost": r.lost, "lost_pct": lost_pct, "recovered": r.recovered, "duplicates": r.duplicates,
                     "disorder": r.disorder, "latency_p50_ms": r.lat_p50_ms, "latency_p99_ms": r.lat_p99_ms,
                     "emulator_cpu": r.emulator_cpu, "service_cpu": r.service_cpu,
                     "service_us_per_cycle": r.us_per_cycle, "loop_period_p99_us": r.loop_p99_us,
-                    "query_hz": r.ask_hz, "exchange_loss": r.exchange_loss}));
+                    "query_hz": r.ask_hz, "exchange_loss": r.exchange_loss,
+                    "latency_from_stamp_p50_ms": r.stamp_p50_ms, "stamp_error_mean_ms": r.stamp_err_mean_ms,
+                    "stamp_error_p99_ms": r.stamp_err_p99_ms}));
             }
         }
     }

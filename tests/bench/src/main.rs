@@ -87,6 +87,10 @@ enum Cmd {
         /// Measuring window per row, seconds.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// The sensors' UART rate (the setup guide's is 115200; a cycle's three frames take
+        /// 2.9 ms on the line at it).
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
     },
     /// Node reply received -> sample (and skeleton frame) visible to a subscriber.
     Latency {
@@ -263,6 +267,7 @@ fn main() -> anyhow::Result<()> {
             legacy_nodes,
             busy,
             seconds,
+            baud,
         } => cycles::cycles(
             &nodes,
             &strategies,
@@ -271,6 +276,7 @@ fn main() -> anyhow::Result<()> {
             legacy_nodes,
             busy,
             seconds,
+            baud,
         )?,
         Cmd::Latency {
             nodes,

@@ -672,8 +672,10 @@ fn bvh_motion_file_is_reproduced() {
                 / 1e6;
             let t_emu = emulator_time(&rig.emulator, t_ns as u64) - age;
             // The sensor took the sample up to one output period (5 ms at 200 Hz) and the
-            // UART transfer before the node's reply: the truth is somewhere in that window.
-            let e = (0..=14)
+            // UART transfer before the node's reply (protocol 1); a ring node's stamp is the
+            // sample time itself, within a couple of milliseconds either way: the truth is
+            // somewhere in that window.
+            let e = (-4..=14)
                 .map(|k| {
                     let t = t_emu - f64::from(k) * 0.5e-3;
                     let truth =

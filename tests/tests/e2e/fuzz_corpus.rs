@@ -58,6 +58,11 @@ fn rawlog_decode_corpus() {
 }
 
 #[test]
+fn ring_reply_corpus() {
+    replay("ring_reply", checks::ring_reply);
+}
+
+#[test]
 fn calibration_json_corpus() {
     replay("calibration_json", checks::calibration_json);
 }
