@@ -91,6 +91,13 @@ struct Tx {
 #[derive(Debug, Clone, Copy)]
 pub struct Transmission(Tx);
 
+impl Transmission {
+    /// When its last bit leaves the air.
+    pub fn end(&self) -> Instant {
+        self.0.end
+    }
+}
+
 /// What the medium did.
 #[derive(Debug, Default)]
 pub struct MediumCounters {

@@ -670,11 +670,26 @@ impl Node {
         }
     }
 
-    /// When this node's reply goes on the air after a query that ended now.
-    fn reply_start(&self) -> Instant {
+    /// A query of `len` bytes that reached the node at `arrival`, over the channel model (if
+    /// any): when its air time ended, or `None` if it was lost. Blocks until then.
+    fn query_over_air(&self, arrival: Instant, len: usize) -> Option<Instant> {
+        match &self.channel {
+            None => Some(arrival),
+            Some(m) => {
+                let t = m.begin(arrival, len);
+                let end = t.end();
+                m.finish(t).then_some(end)
+            }
+        }
+    }
+
+    /// When this node's reply goes on the air after a query whose air time ended at
+    /// `query_end`: the node's processing time counts from there, not from when this thread
+    /// woke up (the emulator's own latency is not the ESP's).
+    fn reply_start(&self, query_end: Instant) -> Instant {
         match &self.channel {
             None => Instant::now(),
-            Some(m) => Instant::now() + m.processing_delay(),
+            Some(m) => query_end + m.processing_delay(),
         }
     }
 
@@ -765,10 +780,10 @@ impl Node {
                 continue;
             }
             // The query's own trip over the air; the reply follows after the processing time.
-            if !self.over_air(arrival, n) {
+            let Some(query_end) = self.query_over_air(arrival, n) else {
                 continue;
-            }
-            let reply_at = self.reply_start();
+            };
+            let reply_at = self.reply_start(query_end);
             lock(&self.state).last_peer = Some(peer);
             let datagram = &buf[..n];
             if let [0xFE, b'F', b'T', rest @ ..] = datagram {

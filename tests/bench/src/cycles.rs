@@ -273,13 +273,19 @@ fn measure(
     rx_gaps.sort_by(f64::total_cmp);
     if std::env::var_os("FLEXTRACK_BENCH_DEBUG").is_some() {
         eprintln!(
-            "reply gaps per node, ms: p50 {:.2} p90 {:.2} p99 {:.2} max {:.2}; latency p90 {:.2} p999 {:.2}",
+            "reply gaps per node, ms: p50 {:.2} p90 {:.2} p99 {:.2} max {:.2}; latency p90 {:.2} p999 {:.2}; rtt p50 {:.0} us",
             pct(&rx_gaps, 0.5),
             pct(&rx_gaps, 0.9),
             pct(&rx_gaps, 0.99),
             rx_gaps.last().copied().unwrap_or(f64::NAN),
-            pct(&lat, 0.9),
-            pct(&lat, 0.999)
+            pct(&true_lat, 0.9),
+            pct(&true_lat, 0.999),
+            after.map_or(f64::NAN, |s| s
+                .nodes()
+                .iter()
+                .map(|n| f64::from(n.rtt_p50_us))
+                .sum::<f64>()
+                / s.count.max(1) as f64)
         );
     }
     let service_ns = cpu1.service_ns.saturating_sub(cpu0.service_ns) as f64;

@@ -148,6 +148,20 @@ fn host_firmware_every_cycle_once_in_order() {
         assert!(emu.uart_links[k].sent(raw), "published but never sent");
         assert!(s.sample_time_ns <= s.receive_time_ns);
     }
+    let total = |s: &Statistics, f: fn(&flextrack_shared::payload::NodeStats) -> u64| {
+        s.nodes().iter().map(f).sum::<u64>()
+    };
+    eprintln!(
+        "host firmware, 5% serial garbage, 10% datagrams lost each way: cycles per node {:?} in 6 s; recovered {}, lost {}, duplicates dropped {}; garbage bursts on the lines {:?}",
+        by.values().map(Vec::len).collect::<Vec<_>>(),
+        total(&after, |n| n.cycles_recovered) - total(&before, |n| n.cycles_recovered),
+        total(&after, |n| n.cycles_lost) - total(&before, |n| n.cycles_lost),
+        total(&after, |n| n.duplicates) - total(&before, |n| n.duplicates),
+        emu.uart_links
+            .iter()
+            .map(|l| l.counters.garbage.load(Ordering::Relaxed))
+            .collect::<Vec<_>>()
+    );
     for (addr, c) in &by {
         assert!(
             contiguous(c),
@@ -162,9 +176,6 @@ fn host_firmware_every_cycle_once_in_order() {
         // 6 s at 200 Hz, less what the serial line's garbage cost.
         assert!(c.len() > 1000, "{addr}: {} cycles in 6 s", c.len());
     }
-    let total = |s: &Statistics, f: fn(&flextrack_shared::payload::NodeStats) -> u64| {
-        s.nodes().iter().map(f).sum::<u64>()
-    };
     assert_eq!(
         total(&after, |n| n.cycles_lost),
         total(&before, |n| n.cycles_lost),
