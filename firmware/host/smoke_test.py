@@ -287,6 +287,27 @@ def main():
             assert abs(sum(c * c for c in q) - 1) < 1e-3, "not a unit quaternion: %r" % (q,)
         check("query answers time + quaternion, quaternion decodes (w x y z)", query_decodes_quaternion)
 
+        def ring_query():
+            # Protocol 2, written from firmware/README.md: FE 52 VER FLAGS BOOT ACK.
+            r = client.ask(to, b"\xFE\x52\x01\x00" + b"\x00" * 6)
+            assert r and r[:3] == b"\xFE\x72\x01", r
+            n, boot, first, newest, lost, now = struct.unpack("<BHIIII", r[3:22])
+            assert n >= 1 and lost == 0 and boot != 0 and first + n - 1 <= newest, (n, first, newest)
+            pos, samples = 22, []
+            for _ in range(n):
+                k, _age = r[pos], struct.unpack("<H", r[pos + 1:pos + 3])[0]
+                frames = parse_frames(r[pos + 3:pos + 3 + 11 * k])
+                assert [t for t, _ in frames] == [0x50, 0x59], frames
+                samples.append(struct.unpack("<H", frames[0][1][6:8])[0])
+                pos += 3 + 11 * k
+            assert pos == len(r), "a reply longer than its cycles"
+            assert samples == list(range(samples[0], samples[0] + n)), samples
+            assert samples[-1] == sample[0] - 1, "the newest cycle is the last written"
+            # Everything held: an empty reply that still says where the node stands.
+            r = client.ask(to, b"\xFE\x52\x01\x01" + struct.pack("<HI", boot, newest))
+            assert r and r[3] == 0 and struct.unpack("<I", r[6:10])[0] == newest + 1, r
+        check("ring query (protocol 2): every cycle after the ACK, in order", ring_query)
+
         def bad_checksum_is_dropped():
             before = status(client, to)
             good = sample[0] - 1
@@ -303,7 +324,8 @@ def main():
         def version():
             r = client.ask(to, PREFIX + b"V")
             assert r and r[:4] == PREFIX + b"v", r
-            assert r[4] == 1, "protocol %d" % r[4]
+            assert r[4] == 2, "protocol %d" % r[4]
+            assert r[8] & 16, "capabilities 0x%02x without the ring (16)" % r[8]
             assert r[9:].decode().startswith("flextrack-node %d.%d.%d" % (r[5], r[6], r[7])), r[9:]
         check("node-level V", version)
 
