@@ -4,10 +4,12 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use flextrack_app::{List, StopFlag, TopicsArg, parse_duration};
 use flextrack_shared::body::Segment;
-use flextrack_shared::wire::{Baud, Decoder, Frame, FrameType, OutputRate};
+use flextrack_shared::wire::{self, Baud, Decoder, Frame, FrameType, OutputRate};
 use flextrack_sim::node::Mode;
 use flextrack_sim::performer::Execution;
 use flextrack_sim::{Motion, SimConfig, Strapping, parse_node_at};
+use std::fmt::Write as _;
+use std::io::Write as _;
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -36,6 +38,11 @@ enum Cmd {
         /// Seconds to wait for each reply.
         #[arg(long, default_value_t = 0.5)]
         timeout: f64,
+        /// Ask with the ring query (firmware protocol 2), acknowledging what the previous reply
+        /// brought: each reply's cycles are listed with their counters and ages. A protocol-1
+        /// node answers it with its latest cycle.
+        #[arg(long)]
+        ring: bool,
     },
 }
 
@@ -205,7 +212,8 @@ fn main() -> ExitCode {
             addr,
             count,
             timeout,
-        }) => query(addr, count, timeout),
+            ring,
+        }) => query(addr, count, timeout, ring),
         None => run(cli.sim, stop),
     })
 }
@@ -310,7 +318,7 @@ fn run(a: SimArgs, stop: StopFlag) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn query(addr: SocketAddr, count: usize, timeout: f64) -> anyhow::Result<()> {
+fn query(addr: SocketAddr, count: usize, timeout: f64, ring: bool) -> anyhow::Result<()> {
     anyhow::ensure!(
         addr.ip().is_loopback(),
         "{addr}: this tool only queries loopback addresses"
@@ -319,57 +327,113 @@ fn query(addr: SocketAddr, count: usize, timeout: f64) -> anyhow::Result<()> {
     socket.set_read_timeout(Some(Duration::from_secs_f64(timeout.max(0.001))))?;
     let mut decoder = Decoder::new();
     let mut buf = [0u8; 1500];
+    let mut ack: Option<wire::ring::Ack> = None;
+    // Written per reply; a reader that went away (`| head`) ends the tool quietly.
+    let mut out = String::new();
+    let mut stdout = std::io::stdout();
+    let mut flush = |out: &mut String| -> bool {
+        let ok = stdout.write_all(out.as_bytes()).is_ok();
+        out.clear();
+        ok
+    };
     for i in 0..count {
         let sent = Instant::now();
-        socket
-            .send_to(&[0x00], addr)
-            .context("sending the query byte")?;
+        let q = wire::ring::encode_query(ack);
+        let bytes: &[u8] = if ring { &q } else { &[0x00] };
+        socket.send_to(bytes, addr).context("sending the query")?;
         match socket.recv_from(&mut buf) {
+            Ok((n, from)) if ring && buf[..n].starts_with(&wire::ring::REPLY_PREFIX) => {
+                let rtt = sent.elapsed();
+                match wire::ring::parse_reply(&buf[..n]) {
+                    Ok(r) => {
+                        let h = r.header;
+                        let _ = writeln!(
+                            out,
+                            "ring reply {i} from {from}: {n} bytes in {:.0} us: boot {:04X}, {} cycles from {}, newest {}, lost {}, node clock {} ms",
+                            rtt.as_secs_f64() * 1e6,
+                            h.boot,
+                            h.count,
+                            h.first,
+                            h.newest,
+                            h.lost,
+                            h.now_ms
+                        );
+                        for c in r.cycles() {
+                            let _ = writeln!(out, "  cycle {} (age {} ms)", c.counter, c.age_ms);
+                            for f in Decoder::new().feed(c.frames) {
+                                print_frame(&mut out, &f);
+                            }
+                        }
+                        if let Some(last) = h.last().or(ack.map(|a| a.counter)) {
+                            ack = Some(wire::ring::Ack {
+                                boot: h.boot,
+                                counter: last,
+                            });
+                        }
+                    }
+                    Err(e) => {
+                        let _ =
+                            writeln!(out, "ring reply {i} from {from}: {n} bytes, refused: {e}");
+                    }
+                }
+            }
             Ok((n, from)) => {
                 let rtt = sent.elapsed();
                 let hex: Vec<String> = buf[..n].iter().map(|b| format!("{b:02X}")).collect();
-                println!(
+                let _ = writeln!(
+                    out,
                     "reply {i} from {from}: {n} bytes in {:.0} us: {}",
                     rtt.as_secs_f64() * 1e6,
                     hex.join(" ")
                 );
                 for f in decoder.feed(&buf[..n]) {
-                    print_frame(&f);
+                    print_frame(&mut out, &f);
                 }
             }
-            Err(e) => println!("query {i}: no reply within {timeout} s ({e})"),
+            Err(e) => {
+                let _ = writeln!(out, "query {i}: no reply within {timeout} s ({e})");
+            }
+        }
+        if !flush(&mut out) {
+            return Ok(());
         }
     }
     let s = decoder.stats();
-    println!(
+    let _ = writeln!(
+        out,
         "decoded {} frames, {} bad checksums, {} unknown types, {} bytes skipped",
         s.frames, s.bad_checksum, s.unknown_type, s.skipped_bytes
     );
+    flush(&mut out);
     Ok(())
 }
 
-fn print_frame(f: &Frame) {
+fn print_frame(out: &mut String, f: &Frame) {
     if let Some(q) = f.as_quaternion_wxyz() {
-        println!(
+        let _ = writeln!(
+            out,
             "  0x59 quaternion  w {:+.4} x {:+.4} y {:+.4} z {:+.4}",
             q[0], q[1], q[2], q[3]
         );
     } else if let Some(a) = f.as_acceleration_g() {
-        println!(
+        let _ = writeln!(
+            out,
             "  0x51 acceleration {:+.3} {:+.3} {:+.3} g",
             a[0], a[1], a[2]
         );
     } else if let Some(w) = f.as_angular_velocity_dps() {
-        println!(
+        let _ = writeln!(
+            out,
             "  0x52 angular velocity {:+.1} {:+.1} {:+.1} deg/s",
             w[0], w[1], w[2]
         );
     } else if let Some(e) = f.as_angle_deg() {
-        println!(
+        let _ = writeln!(
+            out,
             "  0x53 angle roll {:+.2} pitch {:+.2} yaw {:+.2} deg",
             e[0], e[1], e[2]
         );
     } else {
-        println!("  0x{:02X} {:?}", f.frame_type() as u8, f);
+        let _ = writeln!(out, "  0x{:02X} {:?}", f.frame_type() as u8, f);
     }
 }
