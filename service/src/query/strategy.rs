@@ -55,6 +55,10 @@ impl Strategy {
 /// silent for longer waits for its turn like the others).
 const RETRY_FIRST: u32 = 3;
 
+/// Ring strategy: the longest a node that stopped answering waits to be asked again (its ring
+/// holds 160 ms at 200 Hz: asking it every 40 ms loses nothing of a silence that ends).
+const RING_BACKOFF_MAX: std::time::Duration = std::time::Duration::from_millis(40);
+
 impl QueryLoop<'_> {
     pub(super) fn run_round_robin(&mut self, stop: &AtomicBool) {
         let period = self.cfg.interval;
@@ -177,8 +181,17 @@ impl QueryLoop<'_> {
                             s.ring.lost_since.get_or_insert(sent);
                         }
                         // (A ring node's lost exchange is always asked again: the cycles
-                        // it would have carried wait in the node's ring.)
-                        if ring || s.due.is_some_and(|d| d > now + s.gap / 4) {
+                        // it would have carried wait in the node's ring; but a node that has
+                        // not answered for more than `RETRY_FIRST` exchanges in a row is out
+                        // of range or gone: it is asked again after a backoff doubling from
+                        // one sensor period up to `RING_BACKOFF_MAX`, its ring keeping what
+                        // it can, and the air goes to the others meanwhile.)
+                        if ring && s.timeouts_in_row > RETRY_FIRST {
+                            let k = (s.timeouts_in_row - RETRY_FIRST).min(8);
+                            let backoff = (s.gap * (1u32 << k)).min(RING_BACKOFF_MAX);
+                            s.retry = None;
+                            s.due = Some(now + backoff);
+                        } else if ring || s.due.is_some_and(|d| d > now + s.gap / 4) {
                             s.retry = Some(now);
                         }
                         *d = None;
