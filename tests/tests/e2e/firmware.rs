@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-fn node_host() -> PathBuf {
+pub(crate) fn node_host() -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../firmware/host/build/flextrack-node-host");
     assert!(
@@ -28,6 +28,28 @@ fn node_host() -> PathBuf {
         p.display()
     );
     p
+}
+
+/// One `flextrack-node-host` per node of an emulator started with `--uart-out`: each reads its
+/// node's serial line and serves the node's address (killed when the guards drop).
+pub(crate) fn host_nodes(emu: &flextrack_sim::Emulator, extra: &[&str]) -> Vec<ChildGuard> {
+    emu.nodes
+        .iter()
+        .zip(&emu.uart_links)
+        .map(|(n, link)| {
+            ChildGuard::spawn(
+                Command::new(node_host())
+                    .arg("--uart")
+                    .arg(&link.tx_path)
+                    .arg("--uart-out")
+                    .arg(&link.rx_path)
+                    .arg("--listen")
+                    .arg(n.spec.addr.to_string())
+                    .args(extra)
+                    .arg("--quiet"),
+            )
+        })
+        .collect()
 }
 
 #[test]
@@ -44,20 +66,7 @@ fn host_firmware_nodes_serve_the_service() {
         ..u.sim(NODES)
     })
     .unwrap();
-    let mut hosts = Vec::new();
-    for (k, n) in emu.nodes.iter().enumerate() {
-        let link = &emu.uart_links[k];
-        hosts.push(ChildGuard::spawn(
-            Command::new(node_host())
-                .arg("--uart")
-                .arg(&link.tx_path)
-                .arg("--uart-out")
-                .arg(&link.rx_path)
-                .arg("--listen")
-                .arg(n.spec.addr.to_string())
-                .arg("--quiet"),
-        ));
-    }
+    let mut hosts = host_nodes(&emu, &[]);
     let _svc = InProcessService::start(u.service());
     let ipc = Ipc::new(&u.topics, "test").unwrap();
     let sub = ipc.node_samples_subscriber().unwrap();

@@ -16,11 +16,9 @@ use flextrack_ipc::Ipc;
 use flextrack_service::Strategy;
 use flextrack_shared::payload::{NodeAddr, NodeSample, Statistics, sample_flags};
 use flextrack_shared::wire::{self, Frame, FrameType, ring};
-use flextrack_tests::{ChildGuard, InProcessService, Rig, eventually, unique};
+use flextrack_tests::{InProcessService, Rig, eventually, unique};
 use std::collections::{HashMap, HashSet};
 use std::net::{SocketAddrV4, UdpSocket};
-use std::path::PathBuf;
-use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -30,10 +28,6 @@ const FRAMES: [FrameType; 3] = [
     FrameType::Acceleration,
     FrameType::Quaternion,
 ];
-
-fn node_host() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../firmware/host/build/flextrack-node-host")
-}
 
 /// Every sample published for `seconds` once `until` says the table is ready.
 fn collect(ipc: &Ipc, seconds: f64) -> Vec<NodeSample> {
@@ -107,20 +101,7 @@ fn host_firmware_every_cycle_once_in_order() {
         ..u.sim(NODES)
     })
     .unwrap();
-    let mut hosts = Vec::new();
-    for (k, n) in emu.nodes.iter().enumerate() {
-        let link = &emu.uart_links[k];
-        hosts.push(ChildGuard::spawn(
-            Command::new(node_host())
-                .arg("--uart")
-                .arg(&link.tx_path)
-                .arg("--uart-out")
-                .arg(&link.rx_path)
-                .arg("--listen")
-                .arg(n.spec.addr.to_string())
-                .args(["--drop-percent", "10", "--quiet"]),
-        ));
-    }
+    let hosts = crate::firmware::host_nodes(&emu, &["--drop-percent", "10"]);
     let mut cfg = u.service();
     cfg.strategy = Strategy::Ring;
     let _svc = InProcessService::start(cfg);
