@@ -10,7 +10,7 @@ use flextrack_estimate::force_world;
 use flextrack_shared::math::{angle_between, quat_from_wxyz_f32};
 use flextrack_shared::payload::Validate;
 use flextrack_shared::payload::{NodeSample, sample_flags};
-use flextrack_shared::wire::{Baud, FRAME_LEN, OutputRate, ring};
+use flextrack_shared::wire::{Baud, FRAME_LEN, OutputRate, line_seconds, ring};
 use rustix::event::{PollFd, PollFlags, Timespec, poll};
 use std::net::{SocketAddr, SocketAddrV4};
 use std::sync::atomic::Ordering;
@@ -144,9 +144,7 @@ impl QueryLoop<'_> {
             // half the round trip and the frames' line time are what the one-byte query allows
             // (the cycle's age at the node is not known: the sample is at least this old).
             sample_time_ns: receive_time_ns.saturating_sub(
-                u64::from(rtt_us) * 500
-                    + (n / FRAME_LEN) as u64 * (FRAME_LEN as u64 * 10 * 1_000_000_000)
-                        / u64::from(slot.uart_bps.max(1)),
+                u64::from(rtt_us) * 500 + (line_seconds(n / FRAME_LEN, slot.uart_bps) * 1e9) as u64,
             ),
             rtt_us,
             slot: i as u16,
@@ -343,9 +341,7 @@ impl QueryLoop<'_> {
             // transfer of its frames before (10 bits a byte).
             let age = Duration::from_micros(u64::from(c.age_ms) * 1000 + 500);
             let completed = now.checked_sub(one_way + age).unwrap_or(now);
-            let uart_ns = (c.frames.len() as u64 / FRAME_LEN as u64)
-                * (FRAME_LEN as u64 * 10 * 1_000_000_000)
-                / u64::from(slot.uart_bps.max(1));
+            let uart_ns = (line_seconds(c.frames.len() / FRAME_LEN, slot.uart_bps) * 1e9) as u64;
             if slot.ring.lost_since.is_some_and(|t| completed <= t) {
                 shared.ring().recovered.fetch_add(1, Ordering::Relaxed);
             }

@@ -147,6 +147,12 @@ impl Baud {
 }
 
 /// Register addresses used by the commands below.
+/// Seconds `frames` JY901 frames take on a UART at `baud` (10 bits a byte: start, 8 data,
+/// stop): how long before the node has a cycle the sensor had already sampled.
+pub fn line_seconds(frames: usize, baud: u32) -> f64 {
+    frames as f64 * FRAME_LEN as f64 * 10.0 / f64::from(baud.max(1))
+}
+
 /// What the sensor's UART can carry: one output cycle is one 11-byte frame per RSW bit, each
 /// byte 10 bits on the wire (start, 8 data, stop).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -171,7 +177,7 @@ impl UartBudget {
 
     /// Seconds the UART needs for one cycle.
     pub fn cycle_seconds(&self) -> f64 {
-        f64::from(self.frames_per_cycle) * FRAME_LEN as f64 * 10.0 / f64::from(self.baud.max(1))
+        line_seconds(self.frames_per_cycle as usize, self.baud)
     }
 
     /// Share of the link one cycle per output period takes (above 1: frames are dropped).
