@@ -118,18 +118,18 @@ impl RingSync {
         now: Instant,
         sensor_hz: f64,
     ) -> Result<Admitted, Refused> {
-        if h.boot != self.boot || self.held.is_none() {
-            let resumed = match self.previous {
-                Some((boot, counter)) if boot == h.boot && self.held.is_some() => {
-                    self.previous = self.held.map(|c| (self.boot, c));
-                    self.boot = boot;
-                    self.held = Some(counter);
-                    true
-                }
-                _ => false,
-            };
-            if !resumed {
-                if let Some(c) = self.held {
+        let held = match (self.held, self.previous) {
+            (Some(held), _) if h.boot == self.boot => held,
+            // The boot before, still held: resume where it stood (a late reply of it, or a
+            // forged boot id in between), remembering the one it leaves.
+            (Some(held), Some((boot, counter))) if boot == h.boot => {
+                self.previous = Some((self.boot, held));
+                self.boot = boot;
+                self.held = Some(counter);
+                counter
+            }
+            (held, _) => {
+                if let Some(c) = held {
                     self.previous = Some((self.boot, c));
                 }
                 self.boot = h.boot;
@@ -137,9 +137,6 @@ impl RingSync {
                 self.accepted_at = Some(now);
                 return Ok(Admitted::Resynced);
             }
-        }
-        let Some(held) = self.held else {
-            return Ok(Admitted::Resynced);
         };
         if h.newest.saturating_add(MAX_BEHIND) < held {
             return Err(Refused::Behind);
