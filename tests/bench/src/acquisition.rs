@@ -32,6 +32,41 @@ fn capacity_bound(p: &flextrack_sim::channel::ChannelParams, n: usize, cycle0_us
     q * (1.0 / (n as f64 * exchange_s)).min(1000.0)
 }
 
+/// The prefix of the nodes' address pool for `n` nodes from `.1`: the service probes that, not
+/// the whole /24 (as a deployment names its DHCP range): on a busy shared medium every probe
+/// of an empty address costs air time.
+pub(crate) fn scan_prefix(n: usize) -> u8 {
+    if n <= 30 {
+        27
+    } else if n <= 62 {
+        26
+    } else {
+        25
+    }
+}
+
+/// Seconds from now until the statistics count `n` nodes; infinite when `limit` passed first
+/// (a strategy that floods a shared medium drowns detection's probes too: the row measures
+/// what it has, the missing nodes at 0 Hz).
+pub(crate) fn wait_for_table(
+    stats: &flextrack_ipc::Subscribing<flextrack_shared::payload::Statistics>,
+    n: usize,
+    limit: Duration,
+) -> anyhow::Result<f64> {
+    let begun = Instant::now();
+    let mut seen = Vec::new();
+    loop {
+        seen.clear();
+        stats.receive_all(Duration::from_millis(200), &mut seen)?;
+        if seen.last().is_some_and(|s| s.count as usize >= n) {
+            return Ok(begun.elapsed().as_secs_f64());
+        }
+        if begun.elapsed() > limit {
+            return Ok(f64::INFINITY);
+        }
+    }
+}
+
 /// How long a row waits for detection to find every node.
 const DETECT_LIMIT: Duration = Duration::from_secs(20);
 
@@ -68,9 +103,7 @@ fn measure(
     })?;
     let mut cfg = u.service();
     cfg.strategy = strat;
-    // Probe the nodes' address pool, not the whole /24 (as a deployment names its DHCP range):
-    // on a busy shared medium every probe of an empty address costs air time.
-    cfg.scan[0].prefix = if n <= 30 { 27 } else { 26 };
+    cfg.scan[0].prefix = scan_prefix(n);
     let svc = InProcessService::start(cfg);
     let ipc = Ipc::new(&u.topics, "bench")?;
     let sub = ipc.node_samples_subscriber()?;
@@ -78,20 +111,7 @@ fn measure(
     // Wait until detection has found every node (on a lossy channel a probe and its answer
     // both get through only half the time: that can take a few sweeps), then let the
     // strategy settle (the adaptive window measures for up to 1.2 s after the last change).
-    let begun = Instant::now();
-    let mut seen = Vec::new();
-    let detect_s = loop {
-        seen.clear();
-        stats.receive_all(Duration::from_millis(200), &mut seen)?;
-        if seen.last().is_some_and(|s| s.count as usize >= n) {
-            break begun.elapsed().as_secs_f64();
-        }
-        if begun.elapsed() > DETECT_LIMIT {
-            // A strategy that floods a shared medium drowns detection's probes too: measure
-            // what it has (the missing nodes count as 0 Hz).
-            break f64::INFINITY;
-        }
-    };
+    let detect_s = wait_for_table(&stats, n, DETECT_LIMIT)?;
     std::thread::sleep(Duration::from_millis(1500));
     while sub.try_receive()?.is_some() {}
     let mut per: HashMap<NodeAddr, (u64, u64)> = emu

@@ -142,26 +142,13 @@ fn measure(
     })?;
     let mut cfg = u.service();
     cfg.strategy = strat;
-    cfg.scan[0].prefix = if n <= 30 {
-        27
-    } else if n <= 62 {
-        26
-    } else {
-        25
-    };
+    cfg.scan[0].prefix = super::acquisition::scan_prefix(n);
     let svc = InProcessService::start(cfg);
     let ipc = Ipc::new(&u.topics, "bench")?;
     let sub = ipc.node_samples_subscriber()?;
     let stats = ipc.statistics_subscriber()?;
-    let begun = Instant::now();
+    super::acquisition::wait_for_table(&stats, n, DETECT_LIMIT)?;
     let mut seen = Vec::new();
-    loop {
-        seen.clear();
-        stats.receive_all(Duration::from_millis(200), &mut seen)?;
-        if seen.last().is_some_and(|s| s.count as usize >= n) || begun.elapsed() > DETECT_LIMIT {
-            break;
-        }
-    }
     let _busy = Busy::start(busy)?;
     std::thread::sleep(Duration::from_millis(2000));
     while sub.try_receive()?.is_some() {}
