@@ -3,6 +3,7 @@
 //! quaternion `Q_T = Q_C ⊗ Q_P*` gives a 2-D feature per gesture; a linear SVM model decides
 //! which node sits on which segment; the poses also give each node's strapping rotation.
 //!
+//! - [`actors`]: several actors taking the poses one after another: whose nodes moved.
 //! - [`features`]: captures, transform quaternions, turn compensation.
 //! - [`model`]: the gestures' classes and the model's dividing lines.
 //! - [`classify`]: scores, assignment, trust, strapping.
@@ -17,6 +18,7 @@
 //! Training and evaluation on virtual subjects live in `flextrack-calib-lab` (the only part
 //! that needs the emulator): this crate does not depend on `flextrack-sim`.
 
+pub mod actors;
 pub mod classify;
 pub mod features;
 pub mod live;

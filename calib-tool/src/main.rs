@@ -26,12 +26,12 @@ enum Cmd {
     /// calibration and send it to the running service.
     Run {
         /// Segments worn, one node each: full, upper, lower, or a list such as
-        /// Pelvis,Sternum,Head.
+        /// Pelvis,Sternum,Head. With --actors: once for every actor, or once per actor in
+        /// actor order (e.g. --segments full --segments upper).
         #[arg(long, default_value = "full")]
-        segments: List<Segment>,
+        segments: Vec<List<Segment>>,
         /// The subject's body height, metres (segment lengths scale with it). With --actors, a
-        /// list, one per actor (e.g. 1.80,1.62): actor 0 is the one wearing the node with the
-        /// lowest address, actor 1 the lowest of the rest; one value is every actor's.
+        /// list, one per actor in actor order (e.g. 1.80,1.62); one value is every actor's.
         #[arg(long, default_value = "1.75", value_delimiter = ',')]
         height: Vec<f64>,
         /// Where to write the calibration.
@@ -60,9 +60,13 @@ enum Cmd {
         /// With --from-motion: motion model file (default: the one shipped with the tool).
         #[arg(long)]
         motion_model: Option<PathBuf>,
-        /// With --from-motion: this many actors walk at once, each wearing one node per
-        /// --segments; the nodes are split into actors by how they turn together (walk apart,
-        /// each on your own path), then each actor is bound on their own.
+        /// Several actors at once, each wearing one node per segment of their --segments.
+        /// With the poses, they take them one after another (actor 0 first), each turning to
+        /// face the other way before their T-pose while the others stand still. With
+        /// --from-motion they walk at once and the nodes are split into actors by how they turn
+        /// together (walk apart, each on your own path); actor K is then the one wearing as
+        /// many nodes as the K-th --segments, and actors wearing as many are numbered by their
+        /// lowest node address.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=flextrack_shared::payload::MAX_ACTORS as i64))]
         actors: u8,
         #[command(flatten)]
@@ -238,15 +242,9 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
         } => {
             let actors = usize::from(actors);
             anyhow::ensure!(
-                actors * segments.0.len() <= flextrack_shared::payload::MAX_NODES,
-                "--actors {actors} of {} segments each: {} nodes, more than a service's table holds ({})",
-                segments.0.len(),
-                actors * segments.0.len(),
-                flextrack_shared::payload::MAX_NODES
-            );
-            anyhow::ensure!(
-                actors == 1 || from_motion,
-                "--actors {actors} needs --from-motion (several actors are split by their walk; with the poses, calibrate one actor at a time)"
+                segments.len() == 1 || segments.len() == actors,
+                "--segments given {} times for {actors} actors (give it once, or once per actor)",
+                segments.len()
             );
             anyhow::ensure!(
                 height.len() == 1 || height.len() == actors,
@@ -259,13 +257,35 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                     "--height {h}: expected metres, 0.5 to 2.5"
                 );
             }
-            let heights_m = if actors > 1 {
-                (0..actors)
-                    .map(|a| height[a.min(height.len() - 1)])
-                    .collect()
-            } else {
-                Vec::new()
-            };
+            let plans: Vec<flextrack_calib::live::ActorPlan> = (0..actors)
+                .map(|a| flextrack_calib::live::ActorPlan {
+                    segments: segments[a.min(segments.len() - 1)].0.clone(),
+                    height_m: height[a.min(height.len() - 1)],
+                })
+                .collect();
+            let total: usize = plans.iter().map(|p| p.segments.len()).sum();
+            anyhow::ensure!(
+                total <= flextrack_shared::payload::MAX_NODES,
+                "--actors {actors}: {total} nodes, more than a service's table holds ({})",
+                flextrack_shared::payload::MAX_NODES
+            );
+            let names = |s: &[Segment]| s.iter().map(|s| s.name()).collect::<Vec<_>>().join(",");
+            if from_motion {
+                for (a, p) in plans.iter().enumerate() {
+                    if let Some(b) = plans[..a]
+                        .iter()
+                        .find(|q| q.segments.len() == p.segments.len() && q.segments != p.segments)
+                    {
+                        anyhow::bail!(
+                            "--from-motion --actors {actors}: two actors wear {} nodes on different segments ({} and {}); the walk tells actors apart by their count of nodes: bind with the poses (without --from-motion)",
+                            p.segments.len(),
+                            names(&b.segments),
+                            names(&p.segments)
+                        );
+                    }
+                }
+            }
+            let segments = plans[0].segments.clone();
             let height = height[0];
             anyhow::ensure!(
                 (8.0..=20.0).contains(&walk.as_secs_f64()),
@@ -279,7 +299,7 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                 use Segment::*;
                 let missing: Vec<&str> = [LeftUpperLeg, LeftLowerLeg, RightUpperLeg, RightLowerLeg]
                     .into_iter()
-                    .filter(|s| !segments.0.contains(s))
+                    .filter(|s| plans.iter().any(|p| !p.segments.contains(s)))
                     .map(|s| s.name())
                     .collect();
                 anyhow::ensure!(
@@ -293,8 +313,6 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                     model: flextrack_calib::walk::MotionModel::load(motion_model.as_deref())?,
                     walk,
                     six_axis: false,
-                    actors,
-                    heights_m,
                 })
             } else {
                 None
@@ -308,9 +326,10 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                 auto,
                 hold: std::time::Duration::from_secs_f64(hold),
                 from_motion,
+                actors: if actors > 1 { plans } else { Vec::new() },
                 ..flextrack_calib::live::RunConfig::new(
                     topics.topics(),
-                    segments.0,
+                    segments,
                     Model::load(model.as_deref())?,
                     height,
                     out,

@@ -35,6 +35,10 @@ pub struct Prompter {
     out: Publishing<CalibrationPrompt>,
     seq: u64,
     steps: u16,
+    /// The actor asked ([`CalibrationPrompt::actor`]).
+    actor: u8,
+    /// [`CalibrationPrompt::turn_deg`] of the prompts that follow.
+    turn_deg: i16,
     last: Option<Instant>,
 }
 
@@ -44,6 +48,8 @@ impl Prompter {
             out,
             seq: 0,
             steps,
+            actor: flextrack_shared::payload::EVERY_ACTOR,
+            turn_deg: 0,
             last: None,
         }
     }
@@ -54,6 +60,18 @@ impl Prompter {
 
     pub fn set_steps(&mut self, steps: u16) {
         self.steps = steps;
+    }
+
+    /// The prompts that follow ask `actor` (0-based), or every actor
+    /// ([`flextrack_shared::payload::EVERY_ACTOR`], the default).
+    pub fn set_actor(&mut self, actor: u8) {
+        self.actor = actor;
+    }
+
+    /// The prompts that follow ask for a turn on the spot of `deg` before the pose (0: none,
+    /// the default).
+    pub fn set_turn(&mut self, deg: i16) {
+        self.turn_deg = deg.clamp(-180, 180);
     }
 
     /// Publishes a prompt for pose `pose` (a gesture id, or `WALK_PROMPT_POSE`); `new`: a new
@@ -72,6 +90,8 @@ impl Prompter {
             pose,
             state,
             attempt,
+            actor: self.actor,
+            turn_deg: self.turn_deg,
             ..CalibrationPrompt::default()
         });
     }

@@ -43,6 +43,7 @@ NO_SLOT = 0xFFFF
 f32 = ctypes.c_float
 u8 = ctypes.c_uint8
 u16 = ctypes.c_uint16
+i16 = ctypes.c_int16
 u32 = ctypes.c_uint32
 u64 = ctypes.c_uint64
 
@@ -274,7 +275,7 @@ class CalibrationResponse(_Payload):
 
 
 class CalibrationPrompt(_Payload):
-    TYPE_NAME = "flextrack.CalibrationPrompt.v1"
+    TYPE_NAME = "flextrack.CalibrationPrompt.v2"
     _fields_ = [
         ("seq", u64),
         ("time_ns", u64),
@@ -284,8 +285,9 @@ class CalibrationPrompt(_Payload):
         ("pose", u8),
         ("state", u8),
         ("attempt", u8),
-        ("_pad", u8),
-        ("_reserved", u32),
+        ("actor", u8),  # 0-based, or 255: every actor
+        ("turn_deg", i16),  # turn on the spot by this much before the pose
+        ("_reserved", u16),
     ]
 
 

@@ -262,7 +262,8 @@ fn listing() -> String {
             pose,
             state,
             attempt,
-            _pad,
+            actor,
+            turn_deg,
             _reserved
         }
     );

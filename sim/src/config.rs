@@ -232,6 +232,10 @@ pub struct SimConfig {
     /// Several performers (`--actors N`): each actor wears `nodes` nodes on `segments`, with
     /// a seed, body and heading of its own; nodes are numbered on across actors.
     pub actors: usize,
+    /// A mixed set of several actors: actor K wears one node on each of `actor_segments[K]`
+    /// (`nodes` and `segments` then do not apply to them); empty: every actor wears `nodes`
+    /// nodes on `segments`.
+    pub actor_segments: Vec<Vec<Segment>>,
 }
 
 impl SimConfig {
@@ -274,6 +278,7 @@ impl Default for SimConfig {
             slimevr_nodes: None,
             recording: None,
             actors: 1,
+            actor_segments: Vec::new(),
         }
     }
 }

@@ -89,20 +89,38 @@ impl Emulator {
                     .into(),
             ));
         }
-        let total = cfg.nodes * actors;
+        if !cfg.actor_segments.is_empty() && cfg.actor_segments.len() != actors {
+            return Err(SimError::Config(format!(
+                "{} segment lists for {actors} actors (give one, or one per actor)",
+                cfg.actor_segments.len()
+            )));
+        }
+        // What each actor wears.
+        let wear: Vec<SimConfig> = (0..actors)
+            .map(|a| match cfg.actor_segments.get(a) {
+                Some(segs) => SimConfig {
+                    nodes: segs.len(),
+                    segments: segs.clone(),
+                    ..cfg.clone()
+                },
+                None => cfg.clone(),
+            })
+            .collect();
+        let total: usize = wear.iter().map(|w| w.nodes).sum();
         if total > flextrack_shared::payload::MAX_NODES {
             return Err(SimError::Config(format!(
-                "--actors {actors} with {} nodes each: {total} nodes, more than a service's table holds ({})",
-                cfg.nodes,
+                "--actors {actors}: {total} nodes, more than a service's table holds ({})",
                 flextrack_shared::payload::MAX_NODES
             )));
         }
         // Every actor: a session of its own (seed, body, heading, nodes), nodes numbered on
         // across actors. Actor 0's seed is the session's, so one actor is as before.
         let mut drawn = Vec::with_capacity(actors);
-        for a in 0..actors {
+        let mut first = 1;
+        for (a, w) in wear.iter().enumerate() {
             let seed_a = actor_seed(seed, a);
-            let (body, heading, specs) = draw_session_numbered(cfg, seed_a, a * cfg.nodes + 1)?;
+            let (body, heading, specs) = draw_session_numbered(w, seed_a, first)?;
+            first += w.nodes;
             drawn.push((seed_a, body, heading, specs));
         }
         if cfg.recording.is_some() {
@@ -300,6 +318,7 @@ impl Emulator {
                         performer,
                         epoch,
                         reactions,
+                        a as u8,
                         seed,
                         &stop,
                         Some(tx),

@@ -2,6 +2,9 @@
 //! would: after a reaction time of 0.5-1.5 s it moves into the pose it is asked for (about a
 //! second of transition) and holds it, swaying slightly. Asked to repeat a pose, it first
 //! relaxes its arms, then does the pose again (a new execution, with new variation). Asked to
+//! turn on the spot first (several actors taking the poses one after another), it turns about
+//! as far as asked while moving into the pose. A prompt for another actor is not its own: it
+//! stays as it is. Asked to
 //! walk (binding from motion), it walks a path with turns until the next prompt. When the
 //! calibration is done (the tool's final prompt, done or failed; or no prompt for
 //! [`Reactions::give_up_s`] in the middle of the procedure: the tool is gone) it does what it
@@ -11,7 +14,7 @@
 use crate::performer::Performer;
 
 use flextrack_ipc::Ipc;
-use flextrack_shared::payload::{Topics, WALK_PROMPT_POSE, prompt_state};
+use flextrack_shared::payload::{EVERY_ACTOR, Topics, WALK_PROMPT_POSE, prompt_state};
 use flextrack_shared::pose::Gesture;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -41,7 +44,9 @@ impl Default for Reactions {
     }
 }
 
-/// Follows prompts until `stop`; `epoch` is the performer's time zero. `finale(performer, t)`
+/// Follows prompts until `stop`; `epoch` is the performer's time zero. `actor`: which actor
+/// this performer is (a prompt for another actor is not this performer's: it stands still, as
+/// asked; the end of the calibration is everybody's). `finale(performer, t)`
 /// puts what comes after the calibration on the timeline at `t` seconds.
 #[allow(clippy::too_many_arguments)]
 pub fn follow(
@@ -49,6 +54,7 @@ pub fn follow(
     performer: Arc<Performer>,
     epoch: Instant,
     reactions: Reactions,
+    actor: u8,
     seed: u64,
     stop: &AtomicBool,
     ready: Option<std::sync::mpsc::Sender<()>>,
@@ -83,6 +89,10 @@ pub fn follow(
             if last_seq == Some(p.seq) && last_state == p.state {
                 continue;
             }
+            let mine = p.actor == EVERY_ACTOR || p.actor == actor;
+            if !mine && !matches!(p.state, prompt_state::DONE | prompt_state::FAILED) {
+                continue;
+            }
             let fresh = last_seq != Some(p.seq);
             last_seq = Some(p.seq);
             last_state = p.state;
@@ -108,7 +118,15 @@ pub fn follow(
                         );
                         t += reactions.transition_s + 0.6;
                     }
-                    performer.push(t, performer.hold(g), reactions.transition_s, 0.0);
+                    if p.turn_deg != 0 {
+                        // Asked to turn on the spot first: a person turns about as asked
+                        // (within 20 deg), taking longer for a bigger turn.
+                        let turn = f64::from(p.turn_deg) + rng.random_range(-20.0..=20.0);
+                        let took = reactions.transition_s * (1.0 + turn.abs() / 180.0);
+                        performer.push(t, performer.hold(g), took, turn.to_radians());
+                    } else {
+                        performer.push(t, performer.hold(g), reactions.transition_s, 0.0);
+                    }
                 }
                 prompt_state::DONE | prompt_state::FAILED => {
                     under_way = None;

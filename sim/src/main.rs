@@ -58,8 +58,11 @@ struct SimArgs {
     #[arg(long, default_value_t = 9250)]
     port: u16,
     /// Segments that wear a node: full, upper, lower, or a list such as Pelvis,Head,LeftHand.
+    /// With --actors: once for every actor, or once per actor (a mixed set, e.g. --segments
+    /// full --segments upper: one node on each segment of the actor's list; --nodes then does
+    /// not apply).
     #[arg(long, default_value = "full")]
-    segments: List<Segment>,
+    segments: Vec<List<Segment>>,
     /// Frames in every reply, in TYPE order: any of time, acc, gyro, angle, mag, quat.
     #[arg(long, default_value = "quat")]
     frames: List<FrameType>,
@@ -316,7 +319,18 @@ fn run(a: SimArgs, stop: StopFlag) -> anyhow::Result<()> {
         nodes: a.nodes,
         base_addr: a.base_addr,
         port: a.port,
-        segments: a.segments.0,
+        segments: a.segments[0].0.clone(),
+        actor_segments: if a.segments.len() > 1 {
+            anyhow::ensure!(
+                a.segments.len() == usize::from(a.actors),
+                "--segments given {} times for --actors {} (once, or once per actor)",
+                a.segments.len(),
+                a.actors
+            );
+            a.segments.iter().map(|l| l.0.clone()).collect()
+        } else {
+            Vec::new()
+        },
         frames: a.frames.0,
         mode,
         motion: if a.follow_prompts {

@@ -281,3 +281,160 @@ mod tests {
         }
     }
 }
+
+/// How the pose rule ([`flextrack_calib::actors::posing_nodes`]) fared: one actor takes the
+/// T-pose and the gestures while another stands still (arms down, swaying).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PoseSplitTally {
+    pub condition: String,
+    pub sessions: usize,
+    /// The posing actor's nodes found, exactly.
+    pub split_right: usize,
+    pub refused: usize,
+    /// A node of the other actor taken, or one of the posing actor's left (must be 0).
+    pub wrong: usize,
+    /// Then every posing node bound to its own segment by the pose procedure.
+    pub bound_right: usize,
+    pub bound_wrong: usize,
+    /// The least a posing node turned over the poses, and its segment; the most a still one
+    /// turned, degrees.
+    pub least_posing_deg: f64,
+    pub least_posing_segment: String,
+    pub most_still_deg: f64,
+    pub reasons: Vec<String>,
+}
+
+/// `sessions` pairs of held-out virtual subjects: actor A (each session its own seed, body,
+/// strapping), at rest, turns on the spot to face the other way and takes the T-pose and the
+/// gestures of `segments`; actor B stands still through them, each of its captures turned by a
+/// sway of `sway_deg` (sd, per axis) on top of the sensor noise. A's nodes are told as the live
+/// tool tells them (the rest before and the T-pose after the turn), then classified.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_pose_split(
+    name: &str,
+    segments: &[Segment],
+    sessions: usize,
+    seed: u64,
+    cond: &crate::session::Conditions,
+    sway_deg: f64,
+    model: &flextrack_calib::model::Model,
+    mut progress: impl FnMut(usize),
+) -> Result<PoseSplitTally, LabError> {
+    use crate::session::{gaussian3, simulate};
+    use flextrack_calib::actors::{posing_nodes, turned_deg};
+    use flextrack_calib::classify::{Outcome, classify};
+    use flextrack_calib::features::Capture;
+    use flextrack_calib::model::gestures_for;
+    use flextrack_shared::body::BodyModel;
+    use flextrack_shared::math::Rotation;
+    use flextrack_shared::pose::Gesture;
+    use rand::Rng;
+    let gestures = gestures_for(segments);
+    let mut t = PoseSplitTally {
+        condition: name.to_owned(),
+        least_posing_deg: f64::INFINITY,
+        ..PoseSplitTally::default()
+    };
+    for k in 0..sessions {
+        let sa = seed * 1_000_003 + 2 * k as u64;
+        let a = simulate(sa, segments, &gestures, cond)?;
+        // A at rest before their turn (the same subject and strapping: the same seed).
+        let a_rest = simulate(sa, segments, &[Gesture::ArmsDown], cond)?;
+        let b = simulate(sa + 1, segments, &[Gesture::ArmsDown], cond)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(sa ^ 0x57A4D);
+        let standing = &b.gestures[0];
+        // A turns on the spot to face about the other way (within 20 deg) before the T-pose.
+        let turn = flextrack_shared::math::yaw_rotation(
+            (180.0 + rng.random_range(-20.0..=20.0f64)).to_radians(),
+        );
+        let turned = |c: &Capture| Capture {
+            pose: c.pose,
+            world_from_sensor: c.world_from_sensor.iter().map(|q| turn * q).collect(),
+            max_deviation_deg: c.max_deviation_deg,
+        };
+        // The order the nodes stream in: both actors' mixed.
+        let mut order: Vec<(usize, usize)> = (0..a.truth.len())
+            .map(|i| (0, i))
+            .chain((0..b.truth.len()).map(|i| (1, i)))
+            .collect();
+        order.shuffle(&mut rng);
+        // Captures: everybody at rest, A's T-pose after the turn, A's gestures; B stands.
+        let a_captures: Vec<Capture> = std::iter::once(a_rest.gestures[0].clone())
+            .chain(std::iter::once(turned(&a.tpose)))
+            .chain(a.gestures.iter().map(turned))
+            .collect();
+        let mixed: Vec<Capture> = a_captures
+            .iter()
+            .map(|c| Capture {
+                pose: c.pose,
+                world_from_sensor: order
+                    .iter()
+                    .map(|&(who, i)| {
+                        if who == 0 {
+                            c.world_from_sensor[i]
+                        } else {
+                            standing.world_from_sensor[i]
+                                * Rotation::from_scaled_axis(gaussian3(
+                                    &mut rng,
+                                    sway_deg.to_radians(),
+                                ))
+                        }
+                    })
+                    .collect(),
+                max_deviation_deg: c.max_deviation_deg,
+            })
+            .collect();
+        // Whose nodes: from the rest before and the T-pose after the turn, as the tool does.
+        let refs: Vec<&Capture> = mixed[..2].iter().collect();
+        let turned = turned_deg(&refs);
+        for (n, &(who, i)) in order.iter().enumerate() {
+            if who == 0 {
+                if turned[n] < t.least_posing_deg {
+                    t.least_posing_deg = turned[n];
+                    t.least_posing_segment = a.truth[i].0.name().to_owned();
+                }
+            } else {
+                t.most_still_deg = t.most_still_deg.max(turned[n]);
+            }
+        }
+        t.sessions += 1;
+        let all: Vec<usize> = (0..order.len()).collect();
+        match posing_nodes(&all, &refs, segments.len()) {
+            Err(e) => {
+                t.refused += 1;
+                if t.reasons.len() < 5 {
+                    t.reasons.push(format!("seed {sa}: {e}"));
+                }
+            }
+            Ok(mine) => {
+                if mine.iter().any(|&n| order[n].0 != 0) {
+                    t.wrong += 1;
+                    continue;
+                }
+                t.split_right += 1;
+                let sub = |c: &Capture| Capture {
+                    pose: c.pose,
+                    world_from_sensor: mine.iter().map(|&n| c.world_from_sensor[n]).collect(),
+                    max_deviation_deg: c.max_deviation_deg,
+                };
+                let tpose = sub(&mixed[1]);
+                let caps: Vec<Capture> = mixed[2..].iter().map(sub).collect();
+                let body = BodyModel::from_height(a.body_height_m);
+                if let Ok(Outcome::Bound { nodes, .. }) =
+                    classify(model, segments, &tpose, &caps, &gestures, &body)
+                {
+                    if nodes
+                        .iter()
+                        .all(|r| a.truth[order[mine[r.node]].1].0 == r.segment)
+                    {
+                        t.bound_right += 1;
+                    } else {
+                        t.bound_wrong += 1;
+                    }
+                }
+            }
+        }
+        progress(k + 1);
+    }
+    Ok(t)
+}

@@ -64,6 +64,14 @@ enum Cmd {
         /// Only the conditions whose name contains this (e.g. "in step").
         #[arg(long)]
         only: Option<String>,
+        /// The poses instead of the walk: one actor takes the T-pose and the gestures while
+        /// the other stands still; the posing actor's nodes are the ones that moved
+        /// (flextrack_calib::actors::posing_nodes).
+        #[arg(long)]
+        poses: bool,
+        /// With --poses: how much the still actor sways between captures (sd per axis, deg).
+        #[arg(long, default_value_t = 1.5)]
+        sway: f64,
     },
     /// Evaluate the model on held-out virtual sessions (no network) and print a table.
     Evaluate {
@@ -164,6 +172,94 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             segments,
             json,
             only,
+            poses: true,
+            sway,
+        } => {
+            use flextrack_calib_lab::actors::evaluate_pose_split;
+            use flextrack_calib_lab::session::Conditions;
+            println!(
+                "several actors with the poses: one takes the T-pose and gestures, the other stands still (sway {sway} deg sd per capture); {sessions} held-out sessions per condition, seed {seed}, {} segments each",
+                segments.0.len()
+            );
+            println!(
+                "{:<34} {:>8} {:>12} {:>8} {:>6} {:>12} {:>11} {:>22} {:>12}",
+                "condition",
+                "sessions",
+                "split right",
+                "refused",
+                "wrong",
+                "bound right",
+                "bound wrong",
+                "least posing turn",
+                "most still"
+            );
+            let model = Model::default_model()?;
+            let base = Conditions::default();
+            let conditions = [
+                ("poses as the lab takes them", base, sway),
+                (
+                    "turning up to 30 deg between poses",
+                    Conditions {
+                        max_turn_deg: 30.0,
+                        ..base
+                    },
+                    sway,
+                ),
+                (
+                    "sensor noise x2, sway x2",
+                    Conditions {
+                        noise_deg: base.noise_deg * 2.0,
+                        drift_deg_per_min: base.drift_deg_per_min * 2.0,
+                        ..base
+                    },
+                    sway * 2.0,
+                ),
+            ];
+            let mut rows = Vec::new();
+            for (name, cond, sway) in conditions
+                .into_iter()
+                .filter(|c| only.as_ref().is_none_or(|o| c.0.contains(o.as_str())))
+            {
+                let t = evaluate_pose_split(
+                    name,
+                    &segments.0,
+                    sessions,
+                    seed,
+                    &cond,
+                    sway,
+                    &model,
+                    progress(name, sessions),
+                )?;
+                println!(
+                    "{:<34} {:>8} {:>11.1}% {:>8} {:>6} {:>11.1}% {:>11} {:>12.1} {:<9} {:>11.1}",
+                    t.condition,
+                    t.sessions,
+                    100.0 * t.split_right as f64 / t.sessions.max(1) as f64,
+                    t.refused,
+                    t.wrong,
+                    100.0 * t.bound_right as f64 / t.sessions.max(1) as f64,
+                    t.bound_wrong,
+                    t.least_posing_deg,
+                    t.least_posing_segment,
+                    t.most_still_deg
+                );
+                for r in t.reasons.iter().take(2) {
+                    println!("    {r}");
+                }
+                rows.push(t);
+            }
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&rows)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+        }
+        Cmd::EvaluateActors {
+            sessions,
+            seed,
+            segments,
+            json,
+            only,
+            ..
         } => {
             use flextrack_calib_lab::actors::{Together, evaluate_split};
             use flextrack_calib_lab::walks::WalkConditions;

@@ -39,7 +39,8 @@ pub(crate) fn run_motion_actors(
 ) -> Result<RunResult, LiveError> {
     let mut err = std::io::stderr();
     let nodes = stream.nodes.clone();
-    let actors = m.actors;
+    let plans = cfg.plans();
+    let actors = plans.len();
     prompter.set_steps(2);
     let _ = writeln!(
         err,
@@ -58,36 +59,33 @@ pub(crate) fn run_motion_actors(
     // Which nodes move together.
     let actor_of =
         split_actors(&rec, actors).map_err(|e| fail(prompter, format!("nothing written: {e}")))?;
-    let groups: Vec<Vec<usize>> = (0..actors)
+    let found: Vec<Vec<usize>> = (0..actors)
         .map(|a| (0..nodes.len()).filter(|&i| actor_of[i] == a).collect())
         .collect();
-    let per_actor = cfg.segments.len();
-    if let Some((a, g)) = groups
-        .iter()
-        .enumerate()
-        .find(|(_, g)| g.len() != per_actor)
-    {
-        let sizes: Vec<String> = groups
-            .iter()
-            .enumerate()
-            .map(|(a, g)| format!("actor {a} {}", g.len()))
-            .collect();
-        return Err(fail(
-            prompter,
-            format!(
-                "nothing written: the walk split the nodes {} ({}), and each actor wears {per_actor} (--segments): actor {a}'s {} nodes are not a worn set. Walk apart, each on your own path, or bind with the poses one actor at a time",
-                sizes.join(", "),
-                named(&nodes, g),
-                g.len()
-            ),
-        ));
-    }
+    let groups = match match_groups(&found, &plans) {
+        Some(g) => g,
+        None => {
+            let sizes: Vec<String> = found
+                .iter()
+                .map(|g| format!("{} ({})", g.len(), named(&nodes, g)))
+                .collect();
+            let worn: Vec<String> = plans.iter().map(|p| p.segments.len().to_string()).collect();
+            return Err(fail(
+                prompter,
+                format!(
+                    "nothing written: the walk split the nodes into groups of {}, and the actors wear {} (--segments): not a worn set each. Walk apart, each on your own path, or bind with the poses one actor at a time (flextrack-calib run --actors {actors} without --from-motion)",
+                    sizes.join(", "),
+                    worn.join(" and "),
+                ),
+            ));
+        }
+    };
     for (a, g) in groups.iter().enumerate() {
         let _ = writeln!(err, "flextrack-calib: actor {a}: {}", named(&nodes, g));
     }
     // Each actor bound by the walk on their own.
     let mut parts = Vec::with_capacity(actors);
-    for (a, g) in groups.iter().enumerate() {
+    for (a, (g, plan)) in groups.iter().zip(&plans).enumerate() {
         let sub = rec.subset(g);
         let an = analyse(&sub).map_err(|e| fail(prompter, format!("actor {a}: {e}")))?;
         let issues = problems(&sub, &an);
@@ -101,7 +99,7 @@ pub(crate) fn run_motion_actors(
                 ),
             ));
         }
-        let bindings = bind(&m.model, &an, &cfg.segments);
+        let bindings = bind(&m.model, &an, &plan.segments);
         let segs: Vec<Segment> = bindings.iter().map(|b| b.segment).collect();
         let per_node = m.model.score(&an, &segs) / segs.len().max(1) as f64;
         let _ = writeln!(
@@ -174,7 +172,7 @@ pub(crate) fn run_motion_actors(
         let mut bodies = Vec::with_capacity(actors);
         let mut bindings = Vec::with_capacity(nodes.len());
         for (a, p) in parts.iter().enumerate() {
-            let height = m.heights_m.get(a).copied().unwrap_or(cfg.body_height_m);
+            let height = plans[a].height_m;
             let body = BodyModel::from_height(height);
             let sub = |c: &Capture| Capture {
                 pose: c.pose,
@@ -256,4 +254,17 @@ pub(crate) fn run_motion_actors(
         )?;
         return deliver(cfg, ipc, calibration, started, repeats, prompter);
     }
+}
+
+/// The groups the walk found (in order of their lowest node), each given to the actor whose
+/// count of segments it has: actor order, or `None` when the sizes do not match the actors'.
+pub(crate) fn match_groups(found: &[Vec<usize>], plans: &[ActorPlan]) -> Option<Vec<Vec<usize>>> {
+    let mut taken = vec![false; found.len()];
+    let mut out = Vec::with_capacity(plans.len());
+    for p in plans {
+        let k = (0..found.len()).find(|&k| !taken[k] && found[k].len() == p.segments.len())?;
+        taken[k] = true;
+        out.push(found[k].clone());
+    }
+    Some(out)
 }

@@ -30,6 +30,8 @@ mod walk;
 use walk::*;
 mod actors;
 use actors::*;
+mod pose_actors;
+use pose_actors::*;
 
 pub struct RunConfig {
     pub topics: Topics,
@@ -53,6 +55,33 @@ pub struct RunConfig {
     pub max_attempts: u8,
     /// Bind from a walk instead of the pose procedure.
     pub from_motion: Option<MotionRun>,
+    /// Several actors (issue 30), actor 0 first: what each wears and how tall they are.
+    /// Empty: one actor, wearing `segments`, `body_height_m` tall. With the poses the actors
+    /// take them one after another, in this order; from a walk the nodes are split into actors
+    /// by their turns and each group is the actor whose count of segments it has (actors
+    /// wearing as many nodes wear the same segments, and are numbered by their lowest node).
+    pub actors: Vec<ActorPlan>,
+}
+
+/// One actor of several: the segments they wear (one node each) and their body height.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorPlan {
+    pub segments: Vec<Segment>,
+    pub height_m: f64,
+}
+
+impl RunConfig {
+    /// Every actor of the run, actor 0 first ([`RunConfig::actors`], or the one actor).
+    pub fn plans(&self) -> Vec<ActorPlan> {
+        if self.actors.is_empty() {
+            vec![ActorPlan {
+                segments: self.segments.clone(),
+                height_m: self.body_height_m,
+            }]
+        } else {
+            self.actors.clone()
+        }
+    }
 }
 
 impl RunConfig {
@@ -81,6 +110,7 @@ impl RunConfig {
             wait_nodes: Duration::from_secs(20),
             max_attempts: 3,
             from_motion: None,
+            actors: Vec::new(),
         }
     }
 }
@@ -92,12 +122,6 @@ pub struct MotionRun {
     /// 6-axis sensors (no magnetometer): every node's heading from a zero of its own
     /// ([`crate::walk::settle`]).
     pub six_axis: bool,
-    /// Actors walking at once (1 to [`flextrack_shared::payload::MAX_ACTORS`]), each wearing
-    /// one node per declared segment: the nodes are split into actors by their turns.
-    pub actors: usize,
-    /// Each actor's body height, actor 0 first (actor 0 wears the lowest node address);
-    /// empty: every actor is `RunConfig::body_height_m` tall.
-    pub heights_m: Vec<f64>,
 }
 
 /// What a finished run produced.
@@ -171,17 +195,22 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
     let mut err = std::io::stderr();
 
     // 1. Nodes.
-    let actors = cfg.from_motion.as_ref().map_or(1, |m| m.actors.max(1));
+    let plans = cfg.plans();
+    let actors = plans.len();
+    let expected: usize = plans.iter().map(|p| p.segments.len()).sum();
+    let worn = plans
+        .iter()
+        .map(|p| p.segments.len().to_string())
+        .collect::<Vec<_>>()
+        .join(" + ");
     let _ = writeln!(
         err,
-        "flextrack-calib: waiting for {} nodes ({} segments declared{})...",
-        cfg.segments.len() * actors,
-        cfg.segments.len(),
+        "flextrack-calib: waiting for {expected} nodes ({})...",
         if actors > 1 {
-            format!(", {actors} actors")
+            format!("{actors} actors wearing {worn}")
         } else {
-            String::new()
-        }
+            format!("{} segments declared", cfg.segments.len())
+        },
     );
     let start_wait = Instant::now();
     let mut last_seen: HashMap<NodeAddr, Instant> = HashMap::new();
@@ -210,16 +239,14 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
                 cfg.topics.prefix()
             )));
         }
-        let expected = cfg.segments.len() * actors;
         if last_seen.len() == expected && start_wait.elapsed() > Duration::from_millis(600) {
             break;
         }
         if start_wait.elapsed() > cfg.wait_nodes {
             return Err(LiveError::Procedure(if actors > 1 {
                 format!(
-                    "{} nodes are streaming but {actors} actors of {} segments each wear {expected} (--actors, --segments): is a node missing, or one too many on?",
+                    "{} nodes are streaming but {actors} actors wearing {worn} segments wear {expected} (--actors, --segments): is a node missing, or one too many on?",
                     last_seen.len(),
-                    cfg.segments.len()
                 )
             } else {
                 format!(
@@ -256,8 +283,19 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
 
     let started = Instant::now();
     let mut repeats = 0;
+    if actors > 1 && cfg.from_motion.is_none() {
+        return run_pose_actors(
+            cfg,
+            &ipc,
+            &samples,
+            stop,
+            &mut stream,
+            &mut prompter,
+            started,
+        );
+    }
     if let Some(m) = &cfg.from_motion {
-        if m.actors > 1 {
+        if actors > 1 {
             return run_motion_actors(
                 cfg,
                 m,

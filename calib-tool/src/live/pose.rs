@@ -29,12 +29,49 @@ pub(crate) fn capture_pose(
     stream: &mut Stream,
     prompter: &mut Prompter,
 ) -> Result<Capture, LiveError> {
+    capture_asked(
+        cfg,
+        samples,
+        stop,
+        g,
+        step,
+        attempt,
+        stream,
+        prompter,
+        &Ask::default(),
+    )
+}
+
+/// How a pose is asked for, beyond the gesture.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Ask {
+    /// Said before the gesture's instruction (e.g. who is asked).
+    pub lead: String,
+    /// Capture a still hold even when nobody moved after the prompt (the subjects may already
+    /// stand as asked).
+    pub no_move_needed: bool,
+}
+
+/// [`capture_pose`], asked as `ask` says.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn capture_asked(
+    cfg: &RunConfig,
+    samples: &Subscribing<NodeSamples>,
+    stop: &AtomicBool,
+    g: Gesture,
+    step: u16,
+    attempt: u8,
+    stream: &mut Stream,
+    prompter: &mut Prompter,
+    ask: &Ask,
+) -> Result<Capture, LiveError> {
     let mut err = std::io::stderr();
     let _ = writeln!(
         err,
-        "\n[{}/{}] {}{}\n{}",
+        "\n[{}/{}] {}{}{}\n{}",
         step + 1,
         prompter.steps(),
+        ask.lead,
         g.instruction(),
         if attempt > 1 { " (again)" } else { "" },
         drawing(g),
@@ -70,7 +107,7 @@ pub(crate) fn capture_pose(
         }
         // A capture needs a movement after the prompt: a subject still in the previous
         // pose (reaction time) must not be taken for the new one.
-        let may_capture = moved;
+        let may_capture = moved || ask.no_move_needed;
         if !moved && !hinted && t0.elapsed() > Duration::from_secs(8) {
             let _ = writeln!(
                 err,

@@ -130,7 +130,7 @@ pub const WALK_PROMPT_POSE: u8 = 64;
 /// performer, or a display, can follow).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.CalibrationPrompt.v1")]
+#[type_name("flextrack.CalibrationPrompt.v2")]
 pub struct CalibrationPrompt {
     /// Increases with every prompt.
     pub seq: u64,
@@ -150,6 +150,17 @@ pub struct CalibrationPrompt {
     pub state: u8,
     /// 1 for the first time a pose is asked for, 2 and more for repeats.
     pub attempt: u8,
-    pub _pad: u8,
-    pub _reserved: u32,
+    /// The actor asked (0-based, as the calibration numbers them), or [`EVERY_ACTOR`] (255):
+    /// everybody (one actor, or several taking the pose together). With several actors taking
+    /// the poses one after another, the others stand still.
+    pub actor: u8,
+    /// Turn on the spot by this much before taking the pose, degrees counter-clockwise seen
+    /// from above (180: face the other way; 0: stay as you are). Several actors taking the
+    /// poses one after another turn before their T-pose, which tells their nodes from the
+    /// others' (`flextrack_calib::actors`).
+    pub turn_deg: i16,
+    pub _reserved: u16,
 }
+
+/// [`CalibrationPrompt::actor`] of a prompt for every actor.
+pub const EVERY_ACTOR: u8 = 255;

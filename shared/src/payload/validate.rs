@@ -488,6 +488,12 @@ impl Validate for CalibrationPrompt {
         if self.pose != WALK_PROMPT_POSE && crate::pose::Gesture::from_id(self.pose).is_none() {
             return Err(Refusal::UnknownValue);
         }
+        if self.actor != EVERY_ACTOR && usize::from(self.actor) >= MAX_ACTORS {
+            return Err(Refusal::OutOfRange);
+        }
+        if !(-180..=180).contains(&self.turn_deg) {
+            return Err(Refusal::OutOfRange);
+        }
         Ok(())
     }
 }

@@ -275,6 +275,28 @@ fn statistics_events_requests_and_rig_frames_are_checked() {
         .validate(),
         Ok(())
     );
+    // The actor asked: one of MAX_ACTORS, or every actor; a turn of at most half a turn.
+    let asked = CalibrationPrompt { pose: 0, ..prompt };
+    for (actor, turn_deg, ok) in [
+        (EVERY_ACTOR, 0, true),
+        (MAX_ACTORS as u8 - 1, 180, true),
+        (MAX_ACTORS as u8, 0, false),
+        (0, -180, true),
+        (0, 181, false),
+        (0, i16::MIN, false),
+    ] {
+        assert_eq!(
+            CalibrationPrompt {
+                actor,
+                turn_deg,
+                ..asked
+            }
+            .validate()
+            .is_ok(),
+            ok,
+            "actor {actor}, turn {turn_deg}"
+        );
+    }
 }
 
 #[test]

@@ -141,13 +141,18 @@ fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64) -> anyhow::Result<Ro
             model: MotionModel::default_model()?,
             walk: Duration::from_secs_f64(walk_s),
             six_axis: false,
-            actors,
-            heights_m: if actors > 1 {
-                heights.clone()
-            } else {
-                Vec::new()
-            },
         }),
+        actors: if actors > 1 {
+            heights
+                .iter()
+                .map(|h| flextrack_calib::live::ActorPlan {
+                    segments: Segment::ALL.to_vec(),
+                    height_m: *h,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        },
         ..RunConfig::new(
             u.topics.clone(),
             Segment::ALL.to_vec(),

@@ -66,8 +66,6 @@ fn end_to_end(name: &str, from_motion: bool) {
             model: flextrack_calib::walk::MotionModel::default_model().unwrap(),
             walk: Duration::from_secs(12),
             six_axis: false,
-            actors: 1,
-            heights_m: Vec::new(),
         }),
         ..RunConfig::new(
             u.topics.clone(),
@@ -211,9 +209,14 @@ fn two_actors_from_one_walk_are_each_bound_and_tracked() {
             model: flextrack_calib::walk::MotionModel::default_model().unwrap(),
             walk: Duration::from_secs(15),
             six_axis: false,
-            actors: 2,
-            heights_m: heights.clone(),
         }),
+        actors: heights
+            .iter()
+            .map(|h| flextrack_calib::live::ActorPlan {
+                segments: Segment::ALL.to_vec(),
+                height_m: *h,
+            })
+            .collect(),
         ..RunConfig::new(
             u.topics.clone(),
             Segment::ALL.to_vec(),
@@ -273,6 +276,122 @@ fn two_actors_from_one_walk_are_each_bound_and_tracked() {
             assert_eq!(f.segment(seg).valid, 1);
             // Within 5 ms of the frame's instant: what is checked is the binding and
             // strapping (tens of degrees off when wrong), not the latency of a loaded machine.
+            errors.push(flextrack_tests::degrees_from(
+                &emu,
+                &emu.performers[a],
+                f,
+                seg,
+                5,
+            ));
+        }
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        eprintln!("actor {a}: segment errors (deg) {errors:.1?}");
+        assert!(
+            mean < 10.0,
+            "actor {a}: mean error {mean:.1} deg: {errors:?}"
+        );
+        assert!(errors.iter().all(|e| *e < 20.0), "actor {a}: {errors:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Two actors with the poses (issue 30), a mixed set: actor 0 wears the full set (17 nodes),
+/// actor 1 the upper body (11). Everybody at rest; then actor 0 turns to face the other way,
+/// takes the T-pose and the gestures while actor 1 stands still; back at rest; then actor 1.
+/// Every node's (actor, segment) is the truth, each actor's skeleton follows their performer,
+/// and actor 1's lower body is not worn.
+#[test]
+fn two_actors_with_the_poses_one_after_another_a_mixed_set() {
+    let u = unique("calib-actor-poses");
+    let seed: u64 = std::env::var("FLEXTRACK_TEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(515_151);
+    let mut emu = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
+        motion: flextrack_sim::Motion::Idle,
+        seed: Some(seed),
+        actors: 2,
+        actor_segments: vec![Segment::ALL.to_vec(), Segment::UPPER.to_vec()],
+        ..u.sim(17)
+    })
+    .unwrap();
+    emu.follow_prompts(&u.topics, Reactions::default()).unwrap();
+    let _svc = InProcessService::start(u.service());
+    let dir = std::env::temp_dir().join(format!("ft-actor-poses-{}-{seed}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("calibration.json");
+    let heights: Vec<f64> = emu.truth.actors.iter().map(|a| a.body_height_m).collect();
+    let wears = [Segment::ALL.to_vec(), Segment::UPPER.to_vec()];
+    let cfg = RunConfig {
+        auto: true,
+        pose_timeout: Duration::from_secs(30),
+        wait_nodes: Duration::from_secs(10),
+        actors: heights
+            .iter()
+            .zip(&wears)
+            .map(|(h, s)| flextrack_calib::live::ActorPlan {
+                segments: s.clone(),
+                height_m: *h,
+            })
+            .collect(),
+        ..RunConfig::new(
+            u.topics.clone(),
+            Segment::ALL.to_vec(),
+            Model::default_model().unwrap(),
+            heights[0],
+            out.clone(),
+        )
+    };
+    let result = run(&cfg, &AtomicBool::new(false)).unwrap();
+    eprintln!(
+        "two actors calibrated with the poses in {:.1} s ({} repeats)",
+        result.wall_time.as_secs_f64(),
+        result.repeats
+    );
+    let written = flextrack_shared::calibration::Calibration::from_json(
+        &std::fs::read_to_string(&out).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(written.bindings().len(), 28);
+    assert_eq!(written.actors().len(), 2);
+    for b in written.bindings() {
+        let t = emu
+            .truth
+            .nodes
+            .iter()
+            .find(|n| n.address == b.node.to_string())
+            .unwrap();
+        assert_eq!(
+            (usize::from(b.actor), b.segment),
+            (t.actor, t.segment),
+            "node {}",
+            b.node
+        );
+    }
+    assert_eq!(result.accepted, Some(true), "{:?}", result.service_answer);
+
+    let ipc = Ipc::new(&u.topics, "test").unwrap();
+    let subs: Vec<_> = (0..2u8)
+        .map(|a| ipc.skeleton_subscriber_of(a).unwrap())
+        .collect();
+    std::thread::sleep(Duration::from_millis(1500));
+    for s in &subs {
+        while s.try_receive().unwrap().is_some() {}
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    for (a, s) in subs.iter().enumerate() {
+        let mut frames = Vec::new();
+        s.receive_all(Duration::from_millis(200), &mut frames)
+            .unwrap();
+        let f = frames.last().expect("frames of every actor");
+        assert_eq!(usize::from(f.actor), a);
+        let mut errors = Vec::new();
+        for seg in Segment::ALL {
+            if !wears[a].contains(&seg) {
+                assert_eq!(f.segment(seg).valid, 0, "actor {a}: {seg:?} is not worn");
+                continue;
+            }
+            assert_eq!(f.segment(seg).valid, 1);
             errors.push(flextrack_tests::degrees_from(
                 &emu,
                 &emu.performers[a],
