@@ -226,6 +226,11 @@ enum Cmd {
         /// White orientation noise per sample, degrees (per axis).
         #[arg(long, default_value_t = 0.2)]
         noise: f64,
+        /// Actors at once (issue 30): every seed gives each actor a subject of their own (the
+        /// emulator's seed per actor), their sessions advanced together frame by frame, each
+        /// through their own estimator as the service holds them; figures per actor.
+        #[arg(long, default_value_t = 1)]
+        actors: usize,
         /// Also print each run's mean error per segment at the end, worst first.
         #[arg(long)]
         per_segment: bool,
@@ -423,6 +428,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             noise,
             per_segment,
             no_smoothing,
+            actors,
         } => motion::motion(
             (&seeds, per_segment, !no_smoothing),
             minutes,
@@ -431,6 +437,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             disturbance,
             walk,
             (mounting_error, noise),
+            actors,
         )?,
         Cmd::Bridge {
             nodes,

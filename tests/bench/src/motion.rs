@@ -131,45 +131,77 @@ fn horizontal(v: Vector3<f64>) -> f64 {
     v.x.hypot(v.y)
 }
 
-fn run(
-    p: &Performer,
+/// One subject's session through their own estimator, a frame at a time ([`Run::step`]), so
+/// that several actors' sessions advance together as the service runs them (one estimator per
+/// actor, `service/src/skeletons.rs`).
+struct Run<'a> {
+    p: &'a Performer,
+    errors: &'a HeadingErrors,
     duration: f64,
-    rate: f64,
-    errors: &HeadingErrors,
-    (correct, smooth): (bool, bool),
-) -> anyhow::Result<RunOut> {
-    let dt = 1.0 / rate;
-    let h = 0.005;
-    let mut estimator = SkeletonEstimator::new(
-        EstimatorConfig {
-            smoothing: smooth,
-            drift_correction: correct,
-        },
-        &p.body,
-    );
-    estimator.set_calibration(&p.body);
-    let standing = p.body.offset(Segment::Pelvis).z;
-    let first = p.sample(0.0);
-    estimator.place(first.pelvis_position.x, first.pelvis_position.y, 0.0);
-    let mut out = RunOut::default();
-    let marks = [1.0, 5.0, 10.0, 30.0, 60.0];
-    let mut window: Vec<f64> = Vec::new();
-    let mut per_segment = [0.0; SEGMENT_COUNT];
-    let mut next_mark = 0;
-    let mut prev: Option<WorldPose> = None;
-    let mut rng = ChaCha8Rng::seed_from_u64(0x0015E);
-    let (mut rests, mut frames) = (0u64, 0u64);
+    dt: f64,
+    estimator: SkeletonEstimator,
+    standing: f64,
+    out: RunOut,
+    window: Vec<f64>,
+    per_segment: [f64; SEGMENT_COUNT],
+    next_mark: usize,
+    prev: Option<WorldPose>,
+    rng: ChaCha8Rng,
+    rests: u64,
+    frames: u64,
     // Per foot: the estimated toe less the true toe where the true stance began, and the
     // largest slide of that difference since (what the skeleton's foot does that the subject's
     // does not; the subject's own planted toe may settle by a centimetre or two).
-    let mut stance: [Option<(Vector3<f64>, f64)>; 2] = [None, None];
-    let pos = |w: &WorldPose, which: usize| match which {
-        0 => w.pelvis_position.coords,
-        1 => w.feet[LEFT].ankle.coords,
-        _ => w.feet[RIGHT].ankle.coords,
-    };
-    let mut t = 0.0;
-    while t <= duration {
+    stance: [Option<(Vector3<f64>, f64)>; 2],
+}
+
+const MARKS: [f64; 5] = [1.0, 5.0, 10.0, 30.0, 60.0];
+
+impl<'a> Run<'a> {
+    fn new(
+        p: &'a Performer,
+        duration: f64,
+        rate: f64,
+        errors: &'a HeadingErrors,
+        (correct, smooth): (bool, bool),
+    ) -> Run<'a> {
+        let mut estimator = SkeletonEstimator::new(
+            EstimatorConfig {
+                smoothing: smooth,
+                drift_correction: correct,
+            },
+            &p.body,
+        );
+        estimator.set_calibration(&p.body);
+        let first = p.sample(0.0);
+        estimator.place(first.pelvis_position.x, first.pelvis_position.y, 0.0);
+        Run {
+            p,
+            errors,
+            duration,
+            dt: 1.0 / rate,
+            estimator,
+            standing: p.body.offset(Segment::Pelvis).z,
+            out: RunOut::default(),
+            window: Vec::new(),
+            per_segment: [0.0; SEGMENT_COUNT],
+            next_mark: 0,
+            prev: None,
+            rng: ChaCha8Rng::seed_from_u64(0x0015E),
+            rests: 0,
+            frames: 0,
+            stance: [None, None],
+        }
+    }
+
+    /// The frame at `t` seconds.
+    fn step(&mut self, t: f64) -> anyhow::Result<()> {
+        let (p, dt, h) = (self.p, self.dt, 0.005);
+        let pos = |w: &WorldPose, which: usize| match which {
+            0 => w.pelvis_position.coords,
+            1 => w.feet[LEFT].ankle.coords,
+            _ => w.feet[RIGHT].ankle.coords,
+        };
         let truth = p.sample(t);
         let (before, after) = (p.sample((t - h).max(0.0)), p.sample(t + h));
         let force = |k: usize| {
@@ -180,10 +212,15 @@ fn run(
         for seg in Segment::ALL {
             let i = seg.index();
             inputs[i] = Some(SegmentInput {
-                world_from_segment: errors.measure(i, t, &truth.world_from_segment[i], &mut rng),
+                world_from_segment: self.errors.measure(
+                    i,
+                    t,
+                    &truth.world_from_segment[i],
+                    &mut self.rng,
+                ),
                 source: NodeAddr::UNSET,
                 age_us: 0,
-                rate_rad_s: prev.as_ref().map_or(0.0, |q| {
+                rate_rad_s: self.prev.as_ref().map_or(0.0, |q| {
                     angle_between(&q.world_from_segment[i], &truth.world_from_segment[i]) / dt
                 }),
                 force_world: match seg {
@@ -194,18 +231,19 @@ fn run(
                 },
             });
         }
-        let estimate = estimator.update(t, &inputs);
+        let estimate = self.estimator.update(t, &inputs);
         if estimate.at_rest {
-            rests += 1;
+            self.rests += 1;
         }
-        frames += 1;
+        self.frames += 1;
         let Some(est) = estimate.root.as_ref() else {
             anyhow::bail!("the estimator pinned the root although every leg node is live");
         };
+        let out = &mut self.out;
 
         // Orientation error, in the 10 s before each mark.
-        if next_mark < marks.len() && marks[next_mark] * 60.0 <= duration + 1e-9 {
-            let m = marks[next_mark] * 60.0;
+        if self.next_mark < MARKS.len() && MARKS[self.next_mark] * 60.0 <= self.duration + 1e-9 {
+            let m = MARKS[self.next_mark] * 60.0;
             if t >= m - 10.0 {
                 // What the skeleton shows: the estimator's orientations (legs turned onto
                 // their planted feet).
@@ -216,24 +254,24 @@ fn run(
                     .enumerate()
                 {
                     let e = angle_between(m, t).to_degrees();
-                    window.push(e);
-                    per_segment[i] += e;
+                    self.window.push(e);
+                    self.per_segment[i] += e;
                 }
             }
             if t >= m - 1e-9 {
-                window.sort_by(f64::total_cmp);
-                let mean = window.iter().sum::<f64>() / window.len().max(1) as f64;
+                self.window.sort_by(f64::total_cmp);
+                let mean = self.window.iter().sum::<f64>() / self.window.len().max(1) as f64;
                 out.orientation
-                    .push((marks[next_mark], mean, pct(&window, 0.95)));
-                let frames = (window.len() / SEGMENT_COUNT).max(1) as f64;
-                out.per_segment = per_segment.map(|e| e / frames);
-                per_segment = [0.0; SEGMENT_COUNT];
-                window.clear();
-                next_mark += 1;
+                    .push((MARKS[self.next_mark], mean, pct(&self.window, 0.95)));
+                let frames = (self.window.len() / SEGMENT_COUNT).max(1) as f64;
+                out.per_segment = self.per_segment.map(|e| e / frames);
+                self.per_segment = [0.0; SEGMENT_COUNT];
+                self.window.clear();
+                self.next_mark += 1;
             }
         }
         // Root.
-        if let Some(q) = &prev {
+        if let Some(q) = &self.prev {
             out.distance_m += horizontal(truth.pelvis_position - q.pelvis_position);
         }
         let err = horizontal(est.pelvis_position - truth.pelvis_position);
@@ -244,12 +282,12 @@ fn run(
         for (k, foot, seg) in [(0, LEFT, Segment::LeftFoot), (1, RIGHT, Segment::RightFoot)] {
             let toe = est.pose.tips[seg.index()].coords - truth.feet[foot].toe.coords;
             let planted = truth.grounded && truth.feet[foot].contact;
-            match (&mut stance[k], planted) {
-                (None, true) => stance[k] = Some((toe, 0.0)),
+            match (&mut self.stance[k], planted) {
+                (None, true) => self.stance[k] = Some((toe, 0.0)),
                 (Some((start, worst)), true) => *worst = worst.max(horizontal(toe - *start)),
                 (Some((_, worst)), false) => {
                     out.skate_cm.push(*worst * 100.0);
-                    stance[k] = None;
+                    self.stance[k] = None;
                 }
                 (None, false) => {}
             }
@@ -259,15 +297,41 @@ fn run(
                 .max(0.0);
         }
         // Crouch and sitting depth.
-        if truth.pelvis_position.z < 0.8 * standing && truth.grounded {
+        if truth.pelvis_position.z < 0.8 * self.standing && truth.grounded {
             out.crouch_err_cm
                 .push((est.pelvis_position.z - truth.pelvis_position.z).abs() * 100.0);
         }
-        prev = Some(truth);
+        self.prev = Some(truth);
+        Ok(())
+    }
+
+    fn finish(mut self) -> RunOut {
+        self.out.rest_share = self.rests as f64 / self.frames.max(1) as f64;
+        self.out
+    }
+}
+
+/// Several subjects' sessions advanced together, a frame of each actor per tick, each through
+/// their own estimator; each runs for their own duration.
+fn run_together(
+    subjects: &[(&Performer, f64, &HeadingErrors)],
+    rate: f64,
+    flags: (bool, bool),
+) -> anyhow::Result<Vec<RunOut>> {
+    let mut runs: Vec<Run> = subjects
+        .iter()
+        .map(|(p, duration, errors)| Run::new(p, *duration, rate, errors, flags))
+        .collect();
+    let longest = subjects.iter().map(|s| s.1).fold(0.0, f64::max);
+    let dt = 1.0 / rate;
+    let mut t = 0.0;
+    while t <= longest {
+        for r in runs.iter_mut().filter(|r| t <= r.duration) {
+            r.step(t)?;
+        }
         t += dt;
     }
-    out.rest_share = rests as f64 / frames.max(1) as f64;
-    Ok(out)
+    Ok(runs.into_iter().map(Run::finish).collect())
 }
 
 /// `verbose`: also print each run's mean error per segment at the end; `smooth`: the
@@ -280,7 +344,13 @@ pub fn motion(
     disturbance: bool,
     walk_m: f64,
     (mounting_deg, noise_deg): (f64, f64),
+    actors: usize,
 ) -> anyhow::Result<serde_json::Value> {
+    anyhow::ensure!(
+        (1..=flextrack_shared::payload::MAX_ACTORS).contains(&actors),
+        "--actors {actors}: 1 to {}",
+        flextrack_shared::payload::MAX_ACTORS
+    );
     anyhow::ensure!(
         (0.1..=120.0).contains(&minutes),
         "--minutes {minutes}: 0.1 to 120"
@@ -301,8 +371,8 @@ pub fn motion(
         }
     );
     println!(
-        "{:>6} {:>10} {:>13} {:>13} {:>13} {:>7} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
-        "seed",
+        "{:>20} {:>10} {:>13} {:>13} {:>13} {:>7} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        if actors > 1 { "seed / actor" } else { "seed" },
         "correction",
         "err@1min",
         "err@5min",
@@ -318,87 +388,131 @@ pub fn motion(
     let mut rows = Vec::new();
     let mut rest_share = 0.0f64;
     let mut worst: std::collections::BTreeMap<String, f64> = std::collections::BTreeMap::new();
-    for &seed in seeds {
-        let session = Performer::session(seed, minutes);
-        let duration = session.end().unwrap_or(minutes * 60.0).min(minutes * 60.0);
-        let errors = HeadingErrors::new(
-            seed,
-            drift_deg_per_min,
-            disturbance,
-            duration,
-            (mounting_deg, noise_deg),
-        );
-        // The 100 m walk with turns, on its own, by the same subject.
-        let walker = Performer::new(
-            session.body.clone(),
-            session.initial_heading(),
-            Execution::default(),
-            ChaCha8Rng::seed_from_u64(seed ^ 0x3A1C),
-        );
-        let walk = walker.walk_path(walk_m);
-        let walk_len = walk.duration().unwrap_or(walk_m);
-        walker.push(0.0, walk, 0.0, 0.0);
+    for &seed0 in seeds {
+        // Every actor a subject of their own (the emulator's seed per actor), their sessions
+        // advanced together.
+        struct Subject {
+            seed: u64,
+            session: Performer,
+            duration: f64,
+            errors: HeadingErrors,
+            walker: Performer,
+            walk_len: f64,
+        }
+        let subjects: Vec<Subject> = (0..actors)
+            .map(|a| {
+                let seed = flextrack_sim::actor_seed(seed0, a);
+                let session = Performer::session(seed, minutes);
+                let duration = session.end().unwrap_or(minutes * 60.0).min(minutes * 60.0);
+                let errors = HeadingErrors::new(
+                    seed,
+                    drift_deg_per_min,
+                    disturbance,
+                    duration,
+                    (mounting_deg, noise_deg),
+                );
+                // The 100 m walk with turns, on its own, by the same subject.
+                let walker = Performer::new(
+                    session.body.clone(),
+                    session.initial_heading(),
+                    Execution::default(),
+                    ChaCha8Rng::seed_from_u64(seed ^ 0x3A1C),
+                );
+                let walk = walker.walk_path(walk_m);
+                let walk_len = walk.duration().unwrap_or(walk_m);
+                walker.push(0.0, walk, 0.0, 0.0);
+                Subject {
+                    seed,
+                    session,
+                    duration,
+                    errors,
+                    walker,
+                    walk_len,
+                }
+            })
+            .collect();
         for correct in [false, true] {
-            let s = run(&session, duration, rate, &errors, (correct, smooth))?;
-            if correct {
-                rest_share = rest_share.max(s.rest_share);
-            }
-            let w = run(&walker, walk_len, rate, &errors, (correct, smooth))?;
-            let mut skate = s.skate_cm.clone();
-            skate.extend(&w.skate_cm);
-            skate.sort_by(f64::total_cmp);
-            let mut crouch = s.crouch_err_cm.clone();
-            crouch.sort_by(f64::total_cmp);
-            let err_at = |m: f64| {
-                s.orientation
+            let sessions = run_together(
+                &subjects
                     .iter()
-                    .find(|o| (o.0 - m).abs() < 1e-9)
-                    .map_or("-".to_owned(), |o| format!("{:.2}/{:.2}", o.1, o.2))
-            };
-            let walk_pct = 100.0 * w.root_err_end_m / w.distance_m.max(1e-9);
-            let session_pct = 100.0 * s.root_err_end_m / s.distance_m.max(1e-9);
-            let (skate95, skatemax) = (pct(&skate, 0.95), skate.last().copied().unwrap_or(0.0));
-            let pen = s.penetration_cm.max(w.penetration_cm);
-            let crouch95 = pct(&crouch, 0.95);
-            // The drift all nodes share turns the whole body: nothing inside it can see that
-            // (the reset re-anchors it), so it bounds the corrected error.
-            let common = (errors.drift.iter().sum::<f64>() / SEGMENT_COUNT as f64).abs()
-                * duration.min(600.0);
-            println!(
-                "{seed:>6} {:>10} {:>13} {:>13} {:>13} {:>7.2} {walk_pct:>9.2} {session_pct:>9.2} {skate95:>9.2} {skatemax:>9.2} {pen:>8.2} {crouch95:>8.2}",
-                if correct { "on" } else { "off" },
-                err_at(1.0),
-                err_at(5.0),
-                err_at(10.0),
-                common.to_degrees(),
-            );
-            if verbose {
-                let mut by: Vec<(Segment, f64)> = Segment::ALL
+                    .map(|x| (&x.session, x.duration, &x.errors))
+                    .collect::<Vec<_>>(),
+                rate,
+                (correct, smooth),
+            )?;
+            let walks = run_together(
+                &subjects
                     .iter()
-                    .map(|seg| (*seg, s.per_segment[seg.index()]))
-                    .collect();
-                by.sort_by(|a, b| b.1.total_cmp(&a.1));
-                let list: Vec<String> = by.iter().map(|(g, e)| format!("{g} {e:.1}")).collect();
-                println!("{:>17} at the end, deg: {}", "", list.join(", "));
-            }
-            let key = if correct { "on" } else { "off" };
-            let last = s.orientation.last().map_or(f64::NAN, |o| o.1);
-            for (name, v) in [
-                ("mean_err_end", last),
-                ("walk_pct", walk_pct),
-                ("session_pct", session_pct),
-                ("skate95", skate95),
-                ("skatemax", skatemax),
-                ("pen", pen),
-                ("crouch95", crouch95),
-            ] {
-                let e = worst
-                    .entry(format!("{key}:{name}"))
-                    .or_insert(f64::NEG_INFINITY);
-                *e = e.max(v);
-            }
-            rows.push(json!({
-                "seed": seed, "drift_correction": correct,
+                    .map(|x| (&x.walker, x.walk_len, &x.errors))
+                    .collect::<Vec<_>>(),
+                rate,
+                (correct, smooth),
+            )?;
+            for (a, ((x, s), w)) in subjects.iter().zip(sessions).zip(walks).enumerate() {
+                let (seed, duration, errors) = (x.seed, x.duration, &x.errors);
+                if correct {
+                    rest_share = rest_share.max(s.rest_share);
+                }
+                let mut skate = s.skate_cm.clone();
+                skate.extend(&w.skate_cm);
+                skate.sort_by(f64::total_cmp);
+                let mut crouch = s.crouch_err_cm.clone();
+                crouch.sort_by(f64::total_cmp);
+                let err_at = |m: f64| {
+                    s.orientation
+                        .iter()
+                        .find(|o| (o.0 - m).abs() < 1e-9)
+                        .map_or("-".to_owned(), |o| format!("{:.2}/{:.2}", o.1, o.2))
+                };
+                let walk_pct = 100.0 * w.root_err_end_m / w.distance_m.max(1e-9);
+                let session_pct = 100.0 * s.root_err_end_m / s.distance_m.max(1e-9);
+                let (skate95, skatemax) = (pct(&skate, 0.95), skate.last().copied().unwrap_or(0.0));
+                let pen = s.penetration_cm.max(w.penetration_cm);
+                let crouch95 = pct(&crouch, 0.95);
+                // The drift all nodes share turns the whole body: nothing inside it can see that
+                // (the reset re-anchors it), so it bounds the corrected error.
+                let common = (errors.drift.iter().sum::<f64>() / SEGMENT_COUNT as f64).abs()
+                    * duration.min(600.0);
+                println!(
+                    "{:>20} {:>10} {:>13} {:>13} {:>13} {:>7.2} {walk_pct:>9.2} {session_pct:>9.2} {skate95:>9.2} {skatemax:>9.2} {pen:>8.2} {crouch95:>8.2}",
+                    if actors > 1 {
+                        format!("{seed0} actor {a}")
+                    } else {
+                        seed.to_string()
+                    },
+                    if correct { "on" } else { "off" },
+                    err_at(1.0),
+                    err_at(5.0),
+                    err_at(10.0),
+                    common.to_degrees(),
+                );
+                if verbose {
+                    let mut by: Vec<(Segment, f64)> = Segment::ALL
+                        .iter()
+                        .map(|seg| (*seg, s.per_segment[seg.index()]))
+                        .collect();
+                    by.sort_by(|a, b| b.1.total_cmp(&a.1));
+                    let list: Vec<String> = by.iter().map(|(g, e)| format!("{g} {e:.1}")).collect();
+                    println!("{:>17} at the end, deg: {}", "", list.join(", "));
+                }
+                let key = if correct { "on" } else { "off" };
+                let last = s.orientation.last().map_or(f64::NAN, |o| o.1);
+                for (name, v) in [
+                    ("mean_err_end", last),
+                    ("walk_pct", walk_pct),
+                    ("session_pct", session_pct),
+                    ("skate95", skate95),
+                    ("skatemax", skatemax),
+                    ("pen", pen),
+                    ("crouch95", crouch95),
+                ] {
+                    let e = worst
+                        .entry(format!("{key}:{name}"))
+                        .or_insert(f64::NEG_INFINITY);
+                    *e = e.max(v);
+                }
+                rows.push(json!({
+                "seed": seed, "actor": a, "session_seed": seed0, "drift_correction": correct,
                 "common_mode_drift_deg_at_10min": common.to_degrees(),
                 "orientation_err_deg": s.orientation.iter()
                     .map(|o| json!({"minute": o.0, "mean": o.1, "p95": o.2})).collect::<Vec<_>>(),
@@ -414,6 +528,7 @@ pub fn motion(
                 "crouch_err_cm": {"frames": crouch.len(), "p95": crouch95,
                                   "max": crouch.last().copied().unwrap_or(0.0)},
             }));
+            }
         }
     }
     let keys: Vec<_> = worst.iter().collect();
