@@ -151,7 +151,7 @@ class SkeletonFrame(_Payload):
 
 
 class TableEvent(_Payload):
-    TYPE_NAME = "flextrack.TableEvent.v2"
+    TYPE_NAME = "flextrack.TableEvent.v3"
     _fields_ = [
         ("time_ns", u64),
         ("addr", NodeAddr),
@@ -159,6 +159,8 @@ class TableEvent(_Payload):
         ("slot", u16),
         ("kind", u8),
         ("detail", u8),
+        ("actor", u8),  # under the calibration in force; 255 not bound
+        ("_pad", u8 * 7),
     ]
 
 

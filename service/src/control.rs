@@ -17,6 +17,28 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};
 use std::time::Duration;
 
+/// The calibration in force, for the threads that say which actor a node is bound to (the
+/// table events); the query loop has its own. Set by the control thread.
+#[derive(Clone, Default)]
+pub struct InForce(Arc<std::sync::RwLock<Option<Arc<LoopCalibration>>>>);
+
+impl InForce {
+    pub fn set(&self, c: Arc<LoopCalibration>) {
+        if let Ok(mut g) = self.0.write() {
+            *g = Some(c);
+        }
+    }
+
+    /// The actor `addr` is bound to, 255 when it is not bound.
+    pub fn actor_of(&self, addr: flextrack_shared::payload::NodeAddr) -> u8 {
+        self.0
+            .read()
+            .ok()
+            .and_then(|g| g.as_ref().and_then(|c| c.binding_of(addr)).map(|b| b.0))
+            .unwrap_or(u8::MAX)
+    }
+}
+
 /// Records which actor and segment each slot's node is bound to, for the statistics.
 pub fn update_segments(table: &Table, cal: &LoopCalibration, segments: &SlotSegments) {
     for (i, slot) in table.slots() {
@@ -42,6 +64,7 @@ pub struct Control<'a> {
     /// The last calibration id given out.
     pub last_id: &'a AtomicU64,
     pub segments: &'a SlotSegments,
+    pub in_force: InForce,
     /// The calibration given at start-up (`--calibration`), already sent to the loop.
     pub initial: Option<Calibration>,
 }
@@ -113,6 +136,9 @@ impl Control<'_> {
         let server = self.ipc.calibration_server()?;
         let announce = self.ipc.calibration_current_publisher()?;
         let mut current = current;
+        if let Some(c) = &current {
+            self.in_force.set(c.clone());
+        }
         if let Some(c) = &self.initial {
             let _ = announce.send_copy(c.to_request());
         }
@@ -129,6 +155,7 @@ impl Control<'_> {
                 response.request_id = req.request_id;
                 if let Some((lc, cal)) = applied {
                     let _ = announce.send_copy(cal.to_request());
+                    self.in_force.set(lc.clone());
                     current = Some(lc);
                 }
                 if let Ok(r) = active.loan_uninit() {
@@ -144,5 +171,55 @@ impl Control<'_> {
             std::thread::sleep(Duration::from_millis(5));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use flextrack_shared::body::Segment;
+    use flextrack_shared::calibration::{Actor, NodeBinding};
+    use flextrack_shared::math::Rotation;
+    use flextrack_shared::payload::NodeAddr;
+
+    #[test]
+    fn the_table_events_name_each_nodes_actor_under_the_calibration_in_force() {
+        let node = |k: u8| {
+            NodeAddr::from(std::net::SocketAddrV4::new(
+                std::net::Ipv4Addr::new(127, 0, 9, k),
+                9250,
+            ))
+        };
+        let actor = Actor {
+            body_height_m: 1.75,
+            heading_deg: 0.0,
+        };
+        let cal = Calibration::of_actors(
+            1,
+            vec![actor, actor],
+            "test",
+            vec![
+                NodeBinding {
+                    node: node(1),
+                    actor: 0,
+                    segment: Segment::Pelvis,
+                    segment_from_sensor: Rotation::identity(),
+                },
+                NodeBinding {
+                    node: node(2),
+                    actor: 1,
+                    segment: Segment::Pelvis,
+                    segment_from_sensor: Rotation::identity(),
+                },
+            ],
+        )
+        .unwrap();
+        let in_force = InForce::default();
+        assert_eq!(in_force.actor_of(node(2)), u8::MAX, "no calibration yet");
+        in_force.set(Arc::new(LoopCalibration::new(&cal, &AtomicU64::new(0))));
+        assert_eq!(in_force.actor_of(node(1)), 0);
+        assert_eq!(in_force.actor_of(node(2)), 1);
+        assert_eq!(in_force.actor_of(node(3)), u8::MAX, "not bound");
     }
 }

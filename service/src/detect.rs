@@ -100,7 +100,7 @@ pub fn run(
     cfg: &DetectConfig,
     socket: &UdpSocket,
     table: &Table,
-    events: Publishing<TableEvent>,
+    events: TableEvents,
     stop: &AtomicBool,
 ) -> Result<(), IpcError> {
     let mut targets: Vec<SocketAddrV4> = cfg
@@ -201,13 +201,7 @@ pub fn run(
                 Some(slot) => {
                     let size = table.active_count();
                     tracing::info!("node {addr} joined (slot {slot}, {size} in the table)");
-                    publish(
-                        &events,
-                        addr.into(),
-                        slot as u16,
-                        (table_event::ADDED, 0),
-                        size,
-                    );
+                    events.publish(addr.into(), slot as u16, (table_event::ADDED, 0), size);
                 }
                 None => {
                     if last_warn.elapsed() > Duration::from_secs(10) {
@@ -240,32 +234,43 @@ pub fn run(
                     "node {addr} left: silent for more than {:?} ({size} in the table)",
                     cfg.stale_after
                 );
-                publish(&events, addr, slot as u16, (table_event::REMOVED, 0), size);
+                events.publish(addr, slot as u16, (table_event::REMOVED, 0), size);
             }
         }
-        events.update_connections();
+        events.out.update_connections();
     }
     Ok(())
 }
 
-/// One table event (`kind`, `detail`) out; a failure to publish is logged, never fatal.
-pub(crate) fn publish(
-    events: &Publishing<TableEvent>,
-    addr: flextrack_shared::payload::NodeAddr,
-    slot: u16,
-    (kind, detail): (u8, u8),
-    size: usize,
-) {
-    let e = TableEvent {
-        time_ns: unix_ns(),
-        addr,
-        table_size: size as u32,
-        slot,
-        kind,
-        detail,
-    };
-    if let Err(err) = events.send_copy(e) {
-        tracing::warn!("publishing a table event: {err}");
+/// The table events' topic, and the calibration in force to say which actor a node is.
+pub struct TableEvents {
+    pub out: Publishing<TableEvent>,
+    pub in_force: crate::control::InForce,
+}
+
+impl TableEvents {
+    /// One table event (`kind`, `detail`) out, naming the node's actor under the calibration
+    /// in force; a failure to publish is logged, never fatal.
+    pub(crate) fn publish(
+        &self,
+        addr: flextrack_shared::payload::NodeAddr,
+        slot: u16,
+        (kind, detail): (u8, u8),
+        size: usize,
+    ) {
+        let e = TableEvent {
+            time_ns: unix_ns(),
+            addr,
+            table_size: size as u32,
+            slot,
+            kind,
+            detail,
+            actor: self.in_force.actor_of(addr),
+            ..TableEvent::default()
+        };
+        if let Err(err) = self.out.send_copy(e) {
+            tracing::warn!("publishing a table event: {err}");
+        }
     }
 }
 

@@ -271,6 +271,7 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
     let table = Arc::new(Table::new());
     let last_id = Arc::new(AtomicU64::new(0));
     let segments = stats::no_segments();
+    let in_force = control::InForce::default();
     let (to_loop, from_control) = mpsc::sync_channel::<Box<LoopCalibration>>(1);
     let (retire, retired) = mpsc::sync_channel::<Box<LoopCalibration>>(4);
 
@@ -352,11 +353,12 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
         })?);
     }
     {
-        let (socket, table, stop2, topics) = (
+        let (socket, table, stop2, topics, in_force) = (
             socket.clone(),
             table.clone(),
             stop.clone(),
             cfg.topics.clone(),
+            in_force.clone(),
         );
         let dcfg = DetectConfig {
             scan: cfg.scan.clone(),
@@ -372,7 +374,10 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
         };
         threads.push(spawn("detection", &stop, move || {
             let ipc = Ipc::new(&topics, "flextrack-service-detect")?;
-            let events = ipc.table_events_publisher()?;
+            let events = detect::TableEvents {
+                out: ipc.table_events_publisher()?,
+                in_force,
+            };
             detect::run(&dcfg, &socket, &table, events, &stop2)?;
             Ok(())
         })?);
@@ -411,12 +416,13 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
         })?);
     }
     {
-        let (table, stop2, topics, segments, last_id) = (
+        let (table, stop2, topics, segments, last_id, in_force) = (
             table.clone(),
             stop.clone(),
             cfg.topics.clone(),
             segments.clone(),
             last_id.clone(),
+            in_force.clone(),
         );
         threads.push(spawn("control", &stop, move || {
             let ipc = Ipc::new(&topics, "flextrack-service-control")?;
@@ -427,6 +433,7 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
                 retired,
                 last_id: &last_id,
                 segments: &segments,
+                in_force,
                 initial,
             }
             .run(initial_loop, &stop2)?;
@@ -443,16 +450,20 @@ pub fn run(cfg: &ServiceConfig, stop: Arc<AtomicBool>) -> Result<(), ServiceErro
                 slimevr::Accept::Only(m) => format!("{} accepted MACs", m.len()),
             }
         );
-        let (table, stop2, topics, accept, stale) = (
+        let (table, stop2, topics, accept, stale, in_force) = (
             table.clone(),
             stop.clone(),
             cfg.topics.clone(),
             sc.accept.clone(),
             cfg.stale_after,
+            in_force.clone(),
         );
         threads.push(spawn("slimevr", &stop, move || {
             let ipc = Ipc::new(&topics, "flextrack-service-slimevr")?;
-            let events = ipc.table_events_publisher()?;
+            let events = detect::TableEvents {
+                out: ipc.table_events_publisher()?,
+                in_force,
+            };
             slimevr::run(&socket, &table, &events, accept, stale, &stop2)
         })?);
     }

@@ -16,11 +16,10 @@
 use crate::ServiceError;
 use crate::table::Table;
 use flextrack_app::unix_ns;
-use flextrack_ipc::Publishing;
 use flextrack_shared::math::{Rotation, quat_to_wxyz_f32};
 use flextrack_shared::payload::{
-    DeviceInfo, MAX_NODES, NO_SLOT, NodeAddr, NodeSample, PROTOCOL_SLIMEVR, TableEvent, format_mac,
-    parse_mac, sample_flags, table_event,
+    DeviceInfo, MAX_NODES, NO_SLOT, NodeAddr, NodeSample, PROTOCOL_SLIMEVR, format_mac, parse_mac,
+    sample_flags, table_event,
 };
 use flextrack_shared::slimevr::{self as sv, Handshake, Packet};
 use std::collections::{HashMap, HashSet};
@@ -164,7 +163,7 @@ pub struct SlimeCounts {
 /// The receiver's state (a struct so that tests drive it without a thread).
 pub struct Receiver<'a> {
     table: &'a Table,
-    events: Option<&'a Publishing<TableEvent>>,
+    events: Option<&'a crate::detect::TableEvents>,
     accept: Accept,
     stale_after: Duration,
     trackers: HashMap<SocketAddr, Tracker>,
@@ -176,7 +175,7 @@ pub struct Receiver<'a> {
 impl<'a> Receiver<'a> {
     pub fn new(
         table: &'a Table,
-        events: Option<&'a Publishing<TableEvent>>,
+        events: Option<&'a crate::detect::TableEvents>,
         accept: Accept,
         stale_after: Duration,
     ) -> Receiver<'a> {
@@ -199,7 +198,7 @@ impl<'a> Receiver<'a> {
 
     fn event(&self, addr: NodeAddr, slot: u16, kind: u8, detail: u8) {
         if let Some(p) = self.events {
-            crate::detect::publish(p, addr, slot, (kind, detail), self.table.active_count());
+            p.publish(addr, slot, (kind, detail), self.table.active_count());
         }
     }
 
@@ -573,7 +572,7 @@ impl<'a> Receiver<'a> {
 pub fn run(
     socket: &UdpSocket,
     table: &Table,
-    events: &Publishing<TableEvent>,
+    events: &crate::detect::TableEvents,
     accept: Accept,
     stale_after: Duration,
     stop: &AtomicBool,

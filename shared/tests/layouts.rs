@@ -146,7 +146,9 @@ fn listing() -> String {
             table_size,
             slot,
             kind,
-            detail
+            detail,
+            actor,
+            _pad
         }
     );
     layout!(

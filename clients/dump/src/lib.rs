@@ -130,14 +130,24 @@ fn event_row(e: &TableEvent, format: Format, out: &mut dyn Write) -> std::io::Re
     match format {
         Format::Csv => writeln!(
             out,
-            "{},{},{},{},{}",
-            e.time_ns, kind, e.addr, e.slot, e.table_size
+            "{},{},{},{},{},{}",
+            e.time_ns,
+            kind,
+            e.addr,
+            e.slot,
+            e.table_size,
+            if e.actor == u8::MAX {
+                String::new()
+            } else {
+                e.actor.to_string()
+            }
         ),
         Format::Json => writeln!(
             out,
             "{}",
             json!({"time_ns": e.time_ns, "event": kind, "node": e.addr.to_string(),
-                   "slot": e.slot, "table_size": e.table_size, "detail": e.detail})
+                   "slot": e.slot, "table_size": e.table_size, "detail": e.detail,
+                   "actor": (e.actor != u8::MAX).then_some(e.actor)})
         ),
     }
 }
@@ -150,7 +160,7 @@ pub fn header(topic: Topic) -> &'static str {
         Topic::Stats => {
             "time_ns,node,segment,rate_hz,fresh_hz,repeat_ratio,sensor_hz,query_hz,loss,rtt_p50_us,rtt_p99_us,rejected_frames,queries,replies,protocol,cycles_lost,cycles_recovered,duplicates,ring_refused,loop_p50_us,loop_p99_us,loop_max_us,unknown_sender,malformed"
         }
-        Topic::Events => "time_ns,event,node,slot,table_size",
+        Topic::Events => "time_ns,event,node,slot,table_size,actor",
     }
 }
 

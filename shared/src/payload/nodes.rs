@@ -27,7 +27,7 @@ pub const NO_SLOT: u16 = 0xFFFF;
 /// A change of the inquiry table.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("flextrack.TableEvent.v2")]
+#[type_name("flextrack.TableEvent.v3")]
 pub struct TableEvent {
     /// When the table changed.
     pub time_ns: u64,
@@ -41,6 +41,10 @@ pub struct TableEvent {
     pub kind: u8,
     /// [`table_event::USER_ACTION`]: the action; 0 otherwise. (v1: padding.)
     pub detail: u8,
+    /// The actor the node is bound to under the calibration in force (0-based), 255 when it
+    /// is not bound (or no calibration is in force). (v2 had no actor.)
+    pub actor: u8,
+    pub _pad: [u8; 7],
 }
 
 /// Operations of [`NodeCommand`].

@@ -366,6 +366,9 @@ impl Validate for TableEvent {
         if self.detail != 0 && self.kind != USER_ACTION {
             return Err(Refusal::Flags);
         }
+        if self.actor != u8::MAX && usize::from(self.actor) >= MAX_ACTORS {
+            return Err(Refusal::OutOfRange);
+        }
         Ok(())
     }
 }

@@ -193,6 +193,19 @@ fn statistics_events_requests_and_rig_frames_are_checked() {
         .validate(),
         Ok(())
     );
+    for (actor, ok) in [
+        (0, true),
+        (MAX_ACTORS as u8 - 1, true),
+        (MAX_ACTORS as u8, false),
+        (255, true),
+    ] {
+        let e = TableEvent {
+            kind: table_event::ADDED,
+            actor,
+            ..ev
+        };
+        assert_eq!(e.validate().is_ok(), ok, "actor {actor}");
+    }
 
     let mut req = CalibrationRequest {
         actor_count: 1,

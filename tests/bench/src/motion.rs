@@ -336,6 +336,7 @@ fn run_together(
 
 /// `verbose`: also print each run's mean error per segment at the end; `smooth`: the
 /// service's orientation smoothing (`shared::smooth`), on by default as in the service.
+#[allow(clippy::too_many_arguments)]
 pub fn motion(
     (seeds, verbose, smooth): (&[u64], bool, bool),
     minutes: f64,
