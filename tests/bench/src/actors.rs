@@ -33,11 +33,28 @@ struct Row {
     failure: Option<String>,
 }
 
+/// How the bench calibrates: from one walk or with the poses, and what each actor wears.
+pub(crate) struct How {
+    pub poses: bool,
+    /// One list for every actor, or one per actor.
+    pub wear: Vec<Vec<Segment>>,
+}
+
+impl How {
+    fn wears(&self, actor: usize) -> &[Segment] {
+        self.wear
+            .get(actor)
+            .or(self.wear.last())
+            .map_or(&Segment::ALL[..], |w| &w[..])
+    }
+}
+
 pub(crate) fn actors(
     counts: &[usize],
     seeds: &[u64],
     walk_s: f64,
     track_s: f64,
+    how: &How,
 ) -> anyhow::Result<serde_json::Value> {
     let mut rows = Vec::new();
     for &n in counts {
@@ -45,17 +62,38 @@ pub(crate) fn actors(
             (1..=3).contains(&n),
             "--actors {n}: 1 to 3 (64 nodes at most)"
         );
+        anyhow::ensure!(
+            how.wear.len() <= 1 || how.wear.len() == n,
+            "--segments given {} times for {n} actors (once, or once per actor)",
+            how.wear.len()
+        );
         for &seed in seeds {
-            eprintln!("actors {n}, seed {seed}: calibrating from one walk...");
-            let r = one(n, seed, walk_s, track_s)?;
+            eprintln!(
+                "actors {n}, seed {seed}: calibrating {}...",
+                if how.poses {
+                    "with the poses, one actor after another"
+                } else {
+                    "from one walk"
+                }
+            );
+            let r = one(n, seed, walk_s, track_s, how)?;
             if let Some(f) = &r.failure {
                 eprintln!("  {f}");
             }
             rows.push(r);
         }
     }
+    let wear: Vec<String> = (0..counts.iter().copied().max().unwrap_or(1))
+        .map(|a| how.wears(a).len().to_string())
+        .collect();
     println!(
-        "several actors on the emulator (Wi-Fi model, 17 nodes each, live calibration from one {walk_s:.0} s walk, then {track_s:.0} s of each actor walking their own path)"
+        "several actors on the emulator (Wi-Fi model, {} nodes per actor, live calibration {}, then {track_s:.0} s of each actor walking their own path)",
+        wear.join("/"),
+        if how.poses {
+            "with the poses, one actor after another".to_owned()
+        } else {
+            format!("from one {walk_s:.0} s walk")
+        }
     );
     println!(
         "{:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>22} {:>9} {:>9} {:>6} {:>9} {:>9}",
@@ -109,18 +147,22 @@ pub(crate) fn actors(
     })).collect::<Vec<_>>()}))
 }
 
-fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64) -> anyhow::Result<Row> {
+fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64, how: &How) -> anyhow::Result<Row> {
+    let wears: Vec<Vec<Segment>> = (0..actors).map(|a| how.wears(a).to_vec()).collect();
     let u = unique("bench-actors");
     let mut emu = flextrack_sim::Emulator::start(&flextrack_sim::SimConfig {
         motion: flextrack_sim::Motion::Idle,
         seed: Some(seed),
         actors,
+        actor_segments: if actors > 1 { wears.clone() } else { Vec::new() },
+        segments: wears[0].clone(),
+        nodes: wears[0].len(),
         channel: Some(flextrack_sim::channel::ChannelParams::wifi()),
         frames: vec![
             flextrack_shared::wire::FrameType::Acceleration,
             flextrack_shared::wire::FrameType::Quaternion,
         ],
-        ..u.sim(17)
+        ..u.sim(wears[0].len())
     })?;
     emu.follow_prompts(&u.topics, flextrack_sim::follow::Reactions::default())?;
     let svc = InProcessService::start(u.service());
@@ -137,16 +179,21 @@ fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64) -> anyhow::Result<Ro
         auto: true,
         pose_timeout: Duration::from_secs(30),
         wait_nodes: Duration::from_secs(20),
-        from_motion: Some(MotionRun {
-            model: MotionModel::default_model()?,
-            walk: Duration::from_secs_f64(walk_s),
-            six_axis: false,
-        }),
+        from_motion: if how.poses {
+            None
+        } else {
+            Some(MotionRun {
+                model: MotionModel::default_model()?,
+                walk: Duration::from_secs_f64(walk_s),
+                six_axis: false,
+            })
+        },
         actors: if actors > 1 {
             heights
                 .iter()
-                .map(|h| flextrack_calib::live::ActorPlan {
-                    segments: Segment::ALL.to_vec(),
+                .zip(&wears)
+                .map(|(h, w)| flextrack_calib::live::ActorPlan {
+                    segments: w.clone(),
                     height_m: *h,
                 })
                 .collect()
@@ -155,7 +202,7 @@ fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64) -> anyhow::Result<Ro
         },
         ..RunConfig::new(
             u.topics.clone(),
-            Segment::ALL.to_vec(),
+            wears[0].clone(),
             Model::default_model()?,
             heights[0],
             out.clone(),
@@ -165,7 +212,7 @@ fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64) -> anyhow::Result<Ro
         actors,
         seed,
         calibrated_s: f64::NAN,
-        nodes: 17 * actors,
+        nodes: wears.iter().map(Vec::len).sum(),
         right: 0,
         wrong_actor: 0,
         wrong_segment: 0,
@@ -231,11 +278,11 @@ fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64) -> anyhow::Result<Ro
             frames.clear();
             s.receive_all(Duration::ZERO, &mut frames)?;
             let Some(f) = frames.last() else { continue };
-            let per_segment: f64 = Segment::ALL
+            let per_segment: f64 = wears[a]
                 .iter()
                 .map(|seg| degrees_from(&emu, &emu.performers[a], f, *seg, 5))
                 .sum::<f64>()
-                / Segment::ALL.len() as f64;
+                / wears[a].len() as f64;
             errors[a].push(per_segment);
         }
         st.clear();

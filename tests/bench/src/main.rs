@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod bridge;
 mod motion;
 use flextrack_service::Strategy;
+use flextrack_shared::body::Segment;
 use flextrack_shared::wire::OutputRate;
 use std::path::PathBuf;
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -277,6 +278,13 @@ enum Cmd {
         /// Tracking window after the calibration, seconds.
         #[arg(long, default_value_t = 20.0)]
         track: f64,
+        /// Calibrate with the poses, one actor after another, instead of from one walk.
+        #[arg(long)]
+        poses: bool,
+        /// Segments each actor wears: once for every actor, or once per actor (a mixed set,
+        /// e.g. --segments full --segments upper).
+        #[arg(long, default_value = "full")]
+        segments: Vec<flextrack_app::List<Segment>>,
     },
 }
 
@@ -449,7 +457,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seeds,
             walk,
             track,
-        } => actors::actors(&counts, &seeds, walk, track)?,
+            poses,
+            segments,
+        } => actors::actors(
+            &counts,
+            &seeds,
+            walk,
+            track,
+            &actors::How {
+                poses,
+                wear: segments.into_iter().map(|l| l.0).collect(),
+            },
+        )?,
         Cmd::Hostile { batches, bad_keys } => {
             let r = flextrack_tests::hostile::hostile_peer("bench-hostile", batches, bad_keys);
             let (p50, p99, max) = (
