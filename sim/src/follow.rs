@@ -100,9 +100,19 @@ pub fn follow(
             let react = rng.random_range(reactions.min_reaction_s..=reactions.max_reaction_s);
             match p.state {
                 prompt_state::WAITING if fresh && p.pose == WALK_PROMPT_POSE => {
-                    // Binding from motion: walk about (longer than any recording: the next
-                    // prompt, the T-pose, ends it).
-                    performer.push(now + react, performer.walk_path(30.0), 0.8, 0.0);
+                    // Binding from motion: walk about as asked, "with a few turns to the left
+                    // and to the right": straight legs of 2.5-5 m joined by turns of 60-150 deg
+                    // either way (longer than any recording: the next prompt, the T-pose,
+                    // ends it).
+                    let mut legs = Vec::new();
+                    let mut left = 30.0;
+                    while left > 0.5 {
+                        let len = rng.random_range(2.5..5.0f64).min(left);
+                        let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                        legs.push((len, sign * rng.random_range(60.0..150.0)));
+                        left -= len + 1.5;
+                    }
+                    performer.push(now + react, performer.walk_legs(&legs), 0.8, 0.0);
                 }
                 prompt_state::WAITING if fresh => {
                     let Some(g) = Gesture::from_id(p.pose) else {

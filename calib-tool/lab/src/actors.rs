@@ -28,6 +28,12 @@ pub struct SplitTally {
     pub sure_but_wrong: usize,
     pub nodes_sure: usize,
     pub nodes: usize,
+    /// With a motion model and a pose model: then each actor's T-pose and the gestures the
+    /// walk left (`walk::settle`, as the live tool does): sessions whose calibration of both
+    /// actors is written right, written with a wrong segment (must be 0), not written.
+    pub written_right: usize,
+    pub written_wrong: usize,
+    pub not_written: usize,
     pub reasons: Vec<String>,
 }
 
@@ -83,9 +89,14 @@ pub fn evaluate_split(
     sessions: usize,
     seed: u64,
     together: Together,
-    model: Option<&flextrack_calib::walk::MotionModel>,
+    model: Option<(
+        &flextrack_calib::walk::MotionModel,
+        &flextrack_calib::model::Model,
+    )>,
     mut progress: impl FnMut(usize),
 ) -> Result<SplitTally, LabError> {
+    use flextrack_calib::features::Capture;
+    use flextrack_calib::walk::{Settled, settle};
     let mut t = SplitTally {
         condition: name.to_owned(),
         sessions,
@@ -108,18 +119,67 @@ pub fn evaluate_split(
         let truth: Vec<usize> = who.iter().map(|w| w.0).collect();
         match split_actors(&rec, 2) {
             Ok(actor) => {
-                if let Some(m) = model {
+                if let Some((m, pose_model)) = model {
                     // Each group as the split gave it, bound to the segments an actor wears.
                     let mut all_right = true;
+                    // Then settled: None when nothing is written.
+                    let mut written: Option<bool> = Some(true);
                     for g in 0..2 {
                         let which: Vec<usize> =
                             (0..actor.len()).filter(|&i| actor[i] == g).collect();
                         let sub = rec.subset(&which);
                         let Ok(an) = flextrack_calib::walk::analyse(&sub) else {
                             all_right = false;
+                            written = None;
                             continue;
                         };
-                        for r in flextrack_calib::walk::bind(m, &an, segments) {
+                        let bindings = flextrack_calib::walk::bind(m, &an, segments);
+                        // The T-pose and gestures the group's nodes held (each node in its
+                        // own actor's session), as the live tool captures them.
+                        let held = |c: &dyn Fn(&WalkSession) -> &Capture| Capture {
+                            pose: c(&a).pose,
+                            world_from_sensor: which
+                                .iter()
+                                .map(|&i| {
+                                    let (act, idx) = who[i];
+                                    c(if act == 0 { &a } else { &b }).world_from_sensor[idx]
+                                })
+                                .collect(),
+                            max_deviation_deg: c(&a).max_deviation_deg,
+                        };
+                        let tpose = held(&|s: &WalkSession| &s.tpose);
+                        let gestures: Vec<Capture> = (0..a.gestures.len())
+                            .map(|k| held(&|s: &WalkSession| &s.gestures[k]))
+                            .collect();
+                        let own = who[which[0]].0;
+                        let body = flextrack_shared::body::BodyModel::from_height(if own == 0 {
+                            a.body_height_m
+                        } else {
+                            b.body_height_m
+                        });
+                        match settle(
+                            pose_model,
+                            &sub,
+                            &an,
+                            &bindings,
+                            &tpose,
+                            &gestures,
+                            &body,
+                            !cond.six_axis,
+                        ) {
+                            Ok(Settled::Bound { nodes, .. }) => {
+                                let right = nodes.iter().all(|r| {
+                                    let (act, idx) = who[which[r.node]];
+                                    let s = if act == 0 { &a } else { &b };
+                                    act == own && s.truth[idx].0 == r.segment
+                                });
+                                if let Some(w) = &mut written {
+                                    *w &= right;
+                                }
+                            }
+                            _ => written = None,
+                        }
+                        for r in bindings {
                             let (act, idx) = who[which[r.node]];
                             let true_seg = if act == 0 {
                                 a.truth[idx].0
@@ -135,6 +195,11 @@ pub fn evaluate_split(
                             }
                             all_right &= r.sure && r.segment == true_seg;
                         }
+                    }
+                    match written {
+                        Some(true) => t.written_right += 1,
+                        Some(false) => t.written_wrong += 1,
+                        None => t.not_written += 1,
                     }
                     if all_right {
                         t.bound_by_walk += 1;
@@ -233,11 +298,16 @@ mod tests {
             6,
             5,
             Together::Apart,
-            Some(&model),
+            Some((
+                &model,
+                &flextrack_calib::model::Model::default_model().unwrap(),
+            )),
             |_| {},
         )
         .unwrap();
         assert_eq!(t.sure_but_wrong, 0, "{t:?}");
+        assert_eq!(t.written_wrong, 0, "{t:?}");
+        assert!(t.written_right >= 1, "{t:?}");
         assert!(t.bound_by_walk >= 1, "{t:?}");
         assert_eq!(t.wrong_sessions, 0, "{t:?}");
         assert_eq!(t.split_right + t.refused, 6, "{t:?}");

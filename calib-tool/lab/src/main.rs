@@ -268,8 +268,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 segments.0.len()
             );
             let motion = flextrack_calib::walk::MotionModel::default_model()?;
+            let pose_model = Model::default_model()?;
             println!(
-                "{:<40} {:>8} {:>12} {:>9} {:>14} {:>11} {:>14} {:>11} {:>10}",
+                "{:<40} {:>8} {:>12} {:>9} {:>14} {:>11} {:>14} {:>11} {:>10} {:>14} {:>14} {:>12}",
                 "condition",
                 "sessions",
                 "split right",
@@ -278,7 +279,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "wrong nodes",
                 "bound by walk",
                 "nodes sure",
-                "sure wrong"
+                "sure wrong",
+                "written right",
+                "written wrong",
+                "not written"
             );
             let conditions = [
                 (
@@ -332,11 +336,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     n,
                     seed,
                     together,
-                    Some(&motion),
+                    Some((&motion, &pose_model)),
                     progress(name, n),
                 )?;
                 println!(
-                    "{:<40} {:>8} {:>11.1}% {:>9} {:>14} {:>11} {:>13.1}% {:>10.1}% {:>10}",
+                    "{:<40} {:>8} {:>11.1}% {:>9} {:>14} {:>11} {:>13.1}% {:>10.1}% {:>10} {:>13.1}% {:>14} {:>12}",
                     t.condition,
                     t.sessions,
                     100.0 * t.split_right as f64 / t.sessions.max(1) as f64,
@@ -345,7 +349,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     t.wrong_nodes,
                     100.0 * t.bound_by_walk as f64 / t.sessions.max(1) as f64,
                     100.0 * t.nodes_sure as f64 / t.nodes.max(1) as f64,
-                    t.sure_but_wrong
+                    t.sure_but_wrong,
+                    100.0 * t.written_right as f64 / t.sessions.max(1) as f64,
+                    t.written_wrong,
+                    t.not_written
                 );
                 for r in t.reasons.iter().take(2) {
                     println!("    {r}");

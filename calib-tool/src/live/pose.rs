@@ -50,6 +50,9 @@ pub(crate) struct Ask {
     /// Capture a still hold even when nobody moved after the prompt (the subjects may already
     /// stand as asked).
     pub no_move_needed: bool,
+    /// Capture nothing before this long after the prompt (time for everybody asked to react
+    /// and move, when a still hold alone does not say that they have).
+    pub min_wait: Duration,
 }
 
 /// [`capture_pose`], asked as `ask` says.
@@ -107,7 +110,7 @@ pub(crate) fn capture_asked(
         }
         // A capture needs a movement after the prompt: a subject still in the previous
         // pose (reaction time) must not be taken for the new one.
-        let may_capture = moved || ask.no_move_needed;
+        let may_capture = (moved || ask.no_move_needed) && t0.elapsed() >= ask.min_wait;
         if !moved && !hinted && t0.elapsed() > Duration::from_secs(8) {
             let _ = writeln!(
                 err,

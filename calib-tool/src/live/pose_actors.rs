@@ -23,6 +23,9 @@ use flextrack_shared::payload::{EVERY_ACTOR, NodeSamples};
 /// How far each actor is asked to turn before their T-pose (face the other way).
 const TURN_DEG: i16 = 180;
 
+/// How long everybody has to be at rest at the start before the still capture counts.
+const EVERYBODY_SETTLES: Duration = Duration::from_secs(3);
+
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run_pose_actors(
     cfg: &RunConfig,
@@ -58,6 +61,9 @@ pub(crate) fn run_pose_actors(
         &Ask {
             lead: "Everybody: ".into(),
             no_move_needed: true,
+            // Whoever is not at rest yet reacts and moves within this (a still hold at once
+            // may be somebody who has not reacted yet).
+            min_wait: EVERYBODY_SETTLES,
         },
     )?;
     let mut step: u16 = 1;
@@ -86,7 +92,7 @@ pub(crate) fn run_pose_actors(
             prompter,
             &Ask {
                 lead: format!("Actor {a}: turn on the spot to face the other way, then: "),
-                no_move_needed: false,
+                ..Ask::default()
             },
         )?;
         prompter.set_turn(0);
@@ -116,7 +122,7 @@ pub(crate) fn run_pose_actors(
                 prompter,
                 &Ask {
                     lead: format!("Actor {a}: "),
-                    no_move_needed: false,
+                    ..Ask::default()
                 },
             )?);
             step += 1;
@@ -170,7 +176,7 @@ pub(crate) fn run_pose_actors(
                         prompter,
                         &Ask {
                             lead: format!("Actor {a}: "),
-                            no_move_needed: false,
+                            ..Ask::default()
                         },
                     )?;
                     if let Some(slot) = captures.iter_mut().find(|c| c.pose == gesture) {
@@ -214,7 +220,7 @@ pub(crate) fn run_pose_actors(
                 prompter,
                 &Ask {
                     lead: format!("Actor {a}: done; stand still like the others. "),
-                    no_move_needed: false,
+                    ..Ask::default()
                 },
             )?;
             step += 1;

@@ -29,7 +29,14 @@ pub fn lateral_sign(a: &Analysis, segs: &[Segment]) -> Option<f64> {
                     acc
                 })
                 .collect();
-            total += quantile_skew(&detrend(&k));
+            // The knee's slow wander (the integrated difference of two rates drifts, and the
+            // window may catch the start or end of the walk) taken off over one stride, so
+            // that each stride's shape is what the skew reads.
+            let half = ((a.rate_hz / a.stride_hz.max(0.3)) / 2.0).round() as usize;
+            let k = detrend(&k);
+            let slow = super::moving_average(&k, half.max(1));
+            let k: Vec<f64> = k.iter().zip(&slow).map(|(x, m)| x - m).collect();
+            total += quantile_skew(&k);
             any = true;
         }
     }
@@ -118,6 +125,7 @@ pub fn heading_from_walk(
         .iter()
         .fold((0.0, 0.0), |(x, y), e| (x + e.cos(), y + e.sin()));
     let mean = sy.atan2(sx);
+
     let spread = rms(est.iter().map(|e| {
         let d = e - mean;
         (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI

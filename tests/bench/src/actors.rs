@@ -154,7 +154,11 @@ fn one(actors: usize, seed: u64, walk_s: f64, track_s: f64, how: &How) -> anyhow
         motion: flextrack_sim::Motion::Idle,
         seed: Some(seed),
         actors,
-        actor_segments: if actors > 1 { wears.clone() } else { Vec::new() },
+        actor_segments: if actors > 1 {
+            wears.clone()
+        } else {
+            Vec::new()
+        },
         segments: wears[0].clone(),
         nodes: wears[0].len(),
         channel: Some(flextrack_sim::channel::ChannelParams::wifi()),
