@@ -191,6 +191,10 @@ pub fn evaluate_split(
                                 t.nodes_sure += 1;
                                 if r.segment != true_seg {
                                     t.sure_but_wrong += 1;
+                                    t.reasons.push(format!(
+                                        "session {k}: a node of {true_seg} bound sure to {} (margin {:.1})",
+                                        r.segment, r.margin
+                                    ));
                                 }
                             }
                             all_right &= r.sure && r.segment == true_seg;
