@@ -297,16 +297,24 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
             );
             let from_motion = if from_motion {
                 use Segment::*;
-                let missing: Vec<&str> = [LeftUpperLeg, LeftLowerLeg, RightUpperLeg, RightLowerLeg]
-                    .into_iter()
-                    .filter(|s| plans.iter().any(|p| !p.segments.contains(s)))
-                    .map(|s| s.name())
-                    .collect();
-                anyhow::ensure!(
-                    missing.is_empty(),
-                    "--from-motion needs both thighs and shanks worn (the walk's direction comes from the knees); {} not declared: use the pose procedure (without --from-motion)",
-                    missing.join(", ")
-                );
+                for (a, p) in plans.iter().enumerate() {
+                    let missing: Vec<&str> =
+                        [LeftUpperLeg, LeftLowerLeg, RightUpperLeg, RightLowerLeg]
+                            .into_iter()
+                            .filter(|s| !p.segments.contains(s))
+                            .map(|s| s.name())
+                            .collect();
+                    anyhow::ensure!(
+                        missing.is_empty(),
+                        "--from-motion needs both thighs and shanks worn (the walk's direction comes from the knees); {}{} not declared: use the pose procedure (without --from-motion)",
+                        if plans.len() > 1 {
+                            format!("actor {a}: ")
+                        } else {
+                            String::new()
+                        },
+                        missing.join(", ")
+                    );
+                }
                 // 6-axis sensors (`MotionRun::six_axis`) stay in the lab: its walk method
                 // wrote wrong bindings on 0.1-0.5% of virtual walks (README, issue 29).
                 Some(flextrack_calib::live::MotionRun {
