@@ -237,22 +237,16 @@ pub(crate) fn run_motion_actors(
                 }
             }
         }
-        for (a, b) in bodies.iter().enumerate() {
-            let _ = writeln!(
-                err,
-                "flextrack-calib: actor {a}: {} nodes, {:.2} m, facing {:.0} deg",
-                bindings.iter().filter(|n| n.actor == a as u8).count(),
-                b.body_height_m,
-                b.heading_deg
-            );
-        }
-        let calibration = Calibration::of_actors(
-            flextrack_app::unix_ns() / 1_000_000,
+        return deliver_actors(
+            cfg,
+            ipc,
             bodies,
-            m.model.id.clone(),
             bindings,
-        )?;
-        return deliver(cfg, ipc, calibration, started, repeats, prompter);
+            &m.model.id,
+            started,
+            repeats,
+            prompter,
+        );
     }
 }
 

@@ -206,6 +206,34 @@ pub(crate) fn finish(
     deliver(cfg, ipc, calibration, started, repeats, prompter)
 }
 
+/// Several actors' bodies and bindings: each actor named with their nodes, height and heading,
+/// then one calibration of every actor written and sent ([`deliver`]).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn deliver_actors(
+    cfg: &RunConfig,
+    ipc: &Ipc,
+    bodies: Vec<flextrack_shared::calibration::Actor>,
+    bindings: Vec<NodeBinding>,
+    model_id: &str,
+    started: Instant,
+    repeats: usize,
+    prompter: &mut Prompter,
+) -> Result<RunResult, LiveError> {
+    let mut err = std::io::stderr();
+    for (a, b) in bodies.iter().enumerate() {
+        let _ = writeln!(
+            err,
+            "flextrack-calib: actor {a}: {} nodes, {:.2} m, facing {:.0} deg",
+            bindings.iter().filter(|n| n.actor == a as u8).count(),
+            b.body_height_m,
+            b.heading_deg
+        );
+    }
+    let calibration =
+        Calibration::of_actors(unix_ns() / 1_000_000, bodies, model_id.to_owned(), bindings)?;
+    deliver(cfg, ipc, calibration, started, repeats, prompter)
+}
+
 /// Writes `calibration` to the file and sends it to the service (unless `--no-send`); the
 /// run's result.
 pub(crate) fn deliver(

@@ -227,20 +227,14 @@ pub(crate) fn run_pose_actors(
         }
     }
     prompter.set_actor(EVERY_ACTOR);
-    for (a, b) in bodies.iter().enumerate() {
-        let _ = writeln!(
-            err,
-            "flextrack-calib: actor {a}: {} nodes, {:.2} m, facing {:.0} deg",
-            bindings.iter().filter(|n| n.actor == a as u8).count(),
-            b.body_height_m,
-            b.heading_deg
-        );
-    }
-    let calibration = Calibration::of_actors(
-        flextrack_app::unix_ns() / 1_000_000,
+    deliver_actors(
+        cfg,
+        ipc,
         bodies,
-        cfg.model.id.clone(),
         bindings,
-    )?;
-    deliver(cfg, ipc, calibration, started, repeats, prompter)
+        &cfg.model.id,
+        started,
+        repeats,
+        prompter,
+    )
 }

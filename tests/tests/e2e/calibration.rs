@@ -236,62 +236,14 @@ fn two_actors_from_one_walk_are_each_bound_and_tracked() {
     .unwrap();
     assert_eq!(written.bindings().len(), 34);
     assert_eq!(written.actors().len(), 2);
-    for b in written.bindings() {
-        let t = emu
-            .truth
-            .nodes
-            .iter()
-            .find(|n| n.address == b.node.to_string())
-            .unwrap();
-        assert_eq!(
-            (usize::from(b.actor), b.segment),
-            (t.actor, t.segment),
-            "node {}",
-            b.node
-        );
-    }
+    assert_every_binding_is_the_truth(&emu, &written);
     for (a, h) in heights.iter().enumerate() {
         assert!((written.actors()[a].body_height_m - h).abs() < 1e-9);
     }
     assert_eq!(result.accepted, Some(true), "{:?}", result.service_answer);
 
     // Each actor's frames on their own topic, each following their own performer.
-    let ipc = Ipc::new(&u.topics, "test").unwrap();
-    let subs: Vec<_> = (0..2u8)
-        .map(|a| ipc.skeleton_subscriber_of(a).unwrap())
-        .collect();
-    std::thread::sleep(Duration::from_millis(2500));
-    for s in &subs {
-        while s.try_receive().unwrap().is_some() {}
-    }
-    std::thread::sleep(Duration::from_millis(300));
-    for (a, s) in subs.iter().enumerate() {
-        let mut frames = Vec::new();
-        s.receive_all(Duration::from_millis(200), &mut frames)
-            .unwrap();
-        let f = frames.last().expect("frames of every actor");
-        assert_eq!(usize::from(f.actor), a);
-        let mut errors = Vec::new();
-        for seg in Segment::ALL {
-            assert_eq!(f.segment(seg).valid, 1);
-            // Within 5 ms of the frame's instant: what is checked is the binding and
-            // strapping (tens of degrees off when wrong), not the latency of a loaded machine.
-            errors.push(flextrack_tests::degrees_from(
-                &emu,
-                &emu.performers[a],
-                f,
-                seg,
-                5,
-            ));
-        }
-        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
-        eprintln!("actor {a}: segment errors (deg) {errors:.1?}");
-        assert!(
-            mean < 10.0,
-            "actor {a}: mean error {mean:.1} deg: {errors:?}"
-        );
-        assert!(errors.iter().all(|e| *e < 20.0), "actor {a}: {errors:?}");
-    }
+    each_actor_follows_their_performer(&emu, &u.topics, &[&Segment::ALL, &Segment::ALL], 2500);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -354,6 +306,18 @@ fn two_actors_with_the_poses_one_after_another_a_mixed_set() {
     .unwrap();
     assert_eq!(written.bindings().len(), 28);
     assert_eq!(written.actors().len(), 2);
+    assert_every_binding_is_the_truth(&emu, &written);
+    assert_eq!(result.accepted, Some(true), "{:?}", result.service_answer);
+
+    each_actor_follows_their_performer(&emu, &u.topics, &[&wears[0], &wears[1]], 1500);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every binding of `written` is its node's (actor, segment) in the emulator's truth.
+fn assert_every_binding_is_the_truth(
+    emu: &flextrack_sim::Emulator,
+    written: &flextrack_shared::calibration::Calibration,
+) {
     for b in written.bindings() {
         let t = emu
             .truth
@@ -368,13 +332,22 @@ fn two_actors_with_the_poses_one_after_another_a_mixed_set() {
             b.node
         );
     }
-    assert_eq!(result.accepted, Some(true), "{:?}", result.service_answer);
+}
 
-    let ipc = Ipc::new(&u.topics, "test").unwrap();
-    let subs: Vec<_> = (0..2u8)
+/// After `settle_ms`, each actor's newest frame, on their own topic, follows their performer
+/// on every segment they wear (mean within 10 deg, each within 20), and marks the segments
+/// they do not wear as not valid.
+fn each_actor_follows_their_performer(
+    emu: &flextrack_sim::Emulator,
+    topics: &flextrack_shared::payload::Topics,
+    wears: &[&[Segment]],
+    settle_ms: u64,
+) {
+    let ipc = Ipc::new(topics, "test").unwrap();
+    let subs: Vec<_> = (0..wears.len() as u8)
         .map(|a| ipc.skeleton_subscriber_of(a).unwrap())
         .collect();
-    std::thread::sleep(Duration::from_millis(1500));
+    std::thread::sleep(Duration::from_millis(settle_ms));
     for s in &subs {
         while s.try_receive().unwrap().is_some() {}
     }
@@ -392,8 +365,10 @@ fn two_actors_with_the_poses_one_after_another_a_mixed_set() {
                 continue;
             }
             assert_eq!(f.segment(seg).valid, 1);
+            // Within 5 ms of the frame's instant: what is checked is the binding and
+            // strapping (tens of degrees off when wrong), not the latency of a loaded machine.
             errors.push(flextrack_tests::degrees_from(
-                &emu,
+                emu,
                 &emu.performers[a],
                 f,
                 seg,
@@ -408,5 +383,4 @@ fn two_actors_with_the_poses_one_after_another_a_mixed_set() {
         );
         assert!(errors.iter().all(|e| *e < 20.0), "actor {a}: {errors:?}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
