@@ -197,6 +197,14 @@ impl Segment {
         }
     }
 
+    /// The thighs, shanks and feet.
+    pub const fn is_leg(self) -> bool {
+        matches!(
+            self,
+            LeftUpperLeg | LeftLowerLeg | LeftFoot | RightUpperLeg | RightLowerLeg | RightFoot
+        )
+    }
+
     /// `-1` for the left side, `+1` for the right, `0` for the centre line.
     pub const fn side(self) -> i8 {
         match self {

@@ -87,11 +87,14 @@ pub struct WalkStats {
     /// accelerometer's RMS deviation from 1 g, the share of its variance above 5 Hz, and each
     /// per-node feature's distance from the model's distribution for that segment (|z|).
     pub nodes: Vec<(Segment, f64, f64, f64, [f64; UNARY])>,
+    /// Per node (as `nodes`): the share of the accelerometer's variance above 10 Hz (impacts
+    /// and the skin's wobble: soft-tissue motion).
+    pub above_10hz: Vec<f64>,
 }
 
-fn acc_stats(acc: &[Vector3<f64>], rate_hz: f64) -> (f64, f64) {
+fn acc_stats(acc: &[Vector3<f64>], rate_hz: f64) -> (f64, f64, f64) {
     if acc.is_empty() {
-        return (f64::NAN, f64::NAN);
+        return (f64::NAN, f64::NAN, f64::NAN);
     }
     let m: Vec<f64> = acc.iter().map(|a| a.norm()).collect();
     let dev = (m.iter().map(|v| (v - 1.0).powi(2)).sum::<f64>() / m.len() as f64).sqrt();
@@ -101,7 +104,12 @@ fn acc_stats(acc: &[Vector3<f64>], rate_hz: f64) -> (f64, f64) {
     let mean = m.iter().sum::<f64>() / m.len() as f64;
     let var: f64 = m.iter().map(|v| (v - mean).powi(2)).sum();
     let hf: f64 = m.iter().zip(&smooth).map(|(v, s)| (v - s).powi(2)).sum();
-    (dev, if var > 0.0 { hf / var } else { f64::NAN })
+    // And by a 0.1 s moving average (10 Hz).
+    let half10 = ((0.05 * rate_hz).round() as usize).max(1);
+    let smooth10 = flextrack_calib::walk::moving_average(&m, half10);
+    let hf10: f64 = m.iter().zip(&smooth10).map(|(v, s)| (v - s).powi(2)).sum();
+    let share = |x: f64| if var > 0.0 { x / var } else { f64::NAN };
+    (dev, share(hf), share(hf10))
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
@@ -134,11 +142,14 @@ impl WalkStats {
             let d = &model.unary[seg.index()];
             let z: [f64; UNARY] =
                 std::array::from_fn(|k| ((a.unary[i][k] - d.mean[k]) / d.sd[k]).abs());
-            let (dev, hf) = walk
+            let (dev, hf, hf10) = walk
                 .acc_sensor_g
                 .get(i)
-                .map_or((f64::NAN, f64::NAN), |acc| acc_stats(acc, walk.rate_hz));
+                .map_or((f64::NAN, f64::NAN, f64::NAN), |acc| {
+                    acc_stats(acc, walk.rate_hz)
+                });
             self.nodes.push((*seg, a.rate_dps[i], dev, hf, z));
+            self.above_10hz.push(hf10);
         }
     }
 
@@ -146,29 +157,186 @@ impl WalkStats {
     pub fn line(&self, label: &str, segments: &[Segment]) -> String {
         let mut cells = Vec::new();
         for seg in segments {
-            let of: Vec<_> = self.nodes.iter().filter(|n| n.0 == *seg).collect();
+            let of: Vec<usize> = (0..self.nodes.len())
+                .filter(|&k| self.nodes[k].0 == *seg)
+                .collect();
             if of.is_empty() {
                 continue;
             }
             cells.push(format!(
-                "{}:{:.0}/{:.2}/{:.2}",
+                "{}:{:.0}/{:.2}/{:.2}/{:.2}",
                 short_name(*seg),
-                mean(of.iter().map(|n| n.1)),
-                mean(of.iter().map(|n| n.2)),
-                mean(of.iter().map(|n| n.3))
+                mean(of.iter().map(|&k| self.nodes[k].1)),
+                mean(of.iter().map(|&k| self.nodes[k].2)),
+                mean(of.iter().map(|&k| self.nodes[k].3)),
+                mean(
+                    of.iter()
+                        .map(|&k| self.above_10hz.get(k).copied().unwrap_or(f64::NAN))
+                ),
             ));
         }
         let z: Vec<String> = (0..UNARY)
             .map(|k| format!("{:.1}", mean(self.nodes.iter().map(|n| n.4[k]))))
             .collect();
         format!(
-            "{label:<34} stride {:.2} Hz  score/node {:>6.1}  |z| per feature {}  per segment rate dps/acc dev g/HF share: {}",
+            "{label:<34} stride {:.2} Hz  score/node {:>6.1}  |z| per feature {}  per segment rate dps/acc dev g/share >5 Hz/>10 Hz: {}",
             mean(self.stride_hz.iter().copied()),
             mean(self.score_per_node.iter().copied()),
             z.join(" "),
             cells.join(" ")
         )
     }
+}
+
+/// A sensor at rest, over the stillest second of a recording (least gyroscope RMS, or without
+/// a gyroscope least orientation spread): what noise, bias and drift look like there.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct RestStats {
+    /// Where the second starts, seconds.
+    pub at_s: f64,
+    /// The gyroscope's mean over the second, deg/s (its bias if the sensor is still), and its
+    /// standard deviation per axis (noise), deg/s; NaN without a gyroscope.
+    pub gyro_mean_dps: f64,
+    pub gyro_sd_dps: f64,
+    /// The accelerometer's standard deviation per axis, g (noise if still).
+    pub acc_sd_g: f64,
+    /// The orientation's RMS angle from its mean over the second, degrees.
+    pub orientation_sd_deg: f64,
+    /// Still: the gyroscope under 3 deg/s RMS (without one: orientation within 0.5 deg).
+    pub still: bool,
+}
+
+/// [`RestStats`] of one sensor's orientations, specific force (g) and angular velocity
+/// (deg/s, when recorded), all at `rate_hz`; `None` under a second of samples.
+pub fn rest_stats(
+    q: &[Rotation],
+    acc_g: &[Vector3<f64>],
+    gyro_dps: &[Vector3<f64>],
+    rate_hz: f64,
+) -> Option<RestStats> {
+    let w = rate_hz.round() as usize;
+    let n = q.len();
+    if w < 2 || n < w {
+        return None;
+    }
+    let sd3 = |v: &[Vector3<f64>]| -> (f64, f64) {
+        let m = v.iter().sum::<Vector3<f64>>() / v.len() as f64;
+        let var = v.iter().map(|x| (x - m).norm_squared()).sum::<f64>() / v.len() as f64;
+        (m.norm(), (var / 3.0).sqrt())
+    };
+    let spread = |qs: &[Rotation]| -> f64 {
+        let m = flextrack_calib::features::mean_rotation(qs);
+        (qs.iter()
+            .map(|x| flextrack_shared::math::angle_between(x, &m).powi(2))
+            .sum::<f64>()
+            / qs.len() as f64)
+            .sqrt()
+            .to_degrees()
+    };
+    let step = (w / 4).max(1);
+    let mut best: Option<(f64, usize)> = None;
+    let mut t = 0;
+    while t + w <= n {
+        let cost = if gyro_dps.len() >= t + w {
+            let g = &gyro_dps[t..t + w];
+            (g.iter().map(|x| x.norm_squared()).sum::<f64>() / w as f64).sqrt()
+        } else {
+            spread(&q[t..t + w])
+        };
+        if best.is_none_or(|(c, _)| cost < c) {
+            best = Some((cost, t));
+        }
+        t += step;
+    }
+    let (cost, t) = best?;
+    let (gm, gs) = if gyro_dps.len() >= t + w {
+        sd3(&gyro_dps[t..t + w])
+    } else {
+        (f64::NAN, f64::NAN)
+    };
+    let acc_sd = if acc_g.len() >= t + w {
+        sd3(&acc_g[t..t + w]).1
+    } else {
+        f64::NAN
+    };
+    Some(RestStats {
+        at_s: t as f64 / rate_hz,
+        gyro_mean_dps: gm,
+        gyro_sd_dps: gs,
+        acc_sd_g: acc_sd,
+        orientation_sd_deg: spread(&q[t..t + w]),
+        still: if gyro_dps.len() >= t + w {
+            cost < 3.0
+        } else {
+            cost < 0.5
+        },
+    })
+}
+
+/// [`rest_stats`] of every sensor of a recording that has orientations, by label.
+pub fn recording_rest(rec: &Recording) -> Vec<(String, RestStats)> {
+    rec.sensors
+        .iter()
+        .filter_map(|t| {
+            let q: Option<Vec<Rotation>> = t.samples.iter().map(|s| s.world_from_sensor).collect();
+            let acc: Vec<Vector3<f64>> = t
+                .samples
+                .iter()
+                .filter_map(|s| s.specific_force_mps2.map(|a| a / GRAVITY))
+                .collect();
+            let gyro: Vec<Vector3<f64>> = t
+                .samples
+                .iter()
+                .filter_map(|s| s.angular_velocity_rps.map(|w| w.map(f64::to_degrees)))
+                .collect();
+            let n = t.samples.len();
+            let acc = if acc.len() == n { acc } else { Vec::new() };
+            let gyro = if gyro.len() == n { gyro } else { Vec::new() };
+            Some((t.label.clone(), rest_stats(&q?, &acc, &gyro, rec.rate_hz)?))
+        })
+        .collect()
+}
+
+/// One line of rest figures over sensors: the range of each figure over the still ones.
+pub fn rest_line(label: &str, rest: &[(String, RestStats)]) -> String {
+    let still: Vec<&RestStats> = rest.iter().map(|r| &r.1).filter(|r| r.still).collect();
+    if still.is_empty() {
+        return format!(
+            "{label}: at rest: no still second in any of {} sensors (the stillest: {})",
+            rest.len(),
+            rest.iter()
+                .map(|(l, r)| format!(
+                    "{l} {:.1} deg/s or {:.2} deg",
+                    r.gyro_mean_dps.max(r.gyro_sd_dps),
+                    r.orientation_sd_deg
+                ))
+                .take(3)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let range = |f: &dyn Fn(&RestStats) -> f64, digits: usize| -> String {
+        let v: Vec<f64> = still
+            .iter()
+            .map(|r| f(r))
+            .filter(|x| x.is_finite())
+            .collect();
+        if v.is_empty() {
+            return "-".into();
+        }
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        format!("{lo:.digits$}-{hi:.digits$}")
+    };
+    format!(
+        "{label}: at rest ({} of {} sensors still for a second): gyro mean {} deg/s, gyro noise {} deg/s, acc noise {} g, orientation noise {} deg",
+        still.len(),
+        rest.len(),
+        range(&|r| r.gyro_mean_dps, 2),
+        range(&|r| r.gyro_sd_dps, 2),
+        range(&|r| r.acc_sd_g, 4),
+        range(&|r| r.orientation_sd_deg, 3),
+    )
 }
 
 /// The walk method's verdicts on one recording.
@@ -193,18 +361,34 @@ pub struct WalkTally {
     pub stats: WalkStats,
     /// The segments the labels name.
     pub segments: Vec<Segment>,
+    /// Per window, the turns' word on the legs as the labels group them
+    /// ([`flextrack_calib::walk::sides_from_turns`], `a` the left leg's nodes): slope's t and
+    /// degrees turned.
+    pub turn_tests: Vec<(f64, f64)>,
+    /// Windows whose best binding is the truth or the truth with left and right exchanged
+    /// (every node's segment right but for its side).
+    pub right_but_side: usize,
+    /// 6-axis: windows where every leg node was sure of all but its side, so the turns were
+    /// asked; of them, where the turns decided, and decided right.
+    pub turns_asked: usize,
+    pub turns_decided: usize,
+    pub turns_right: usize,
 }
 
 impl WalkTally {
     pub fn line(&self) -> String {
         format!(
-            "walk method, {:.0} s windows: {} windows: {} bound by the walk alone, {} need gestures, {} refused; sure but wrong: {}; side (left/right) of the best binding right for {} of {} lateral nodes; {} of {} nodes sure; {} windows like the training walks (lowest score per node {:.1}){}",
+            "walk method, {:.0} s windows: {} windows: {} bound by the walk alone, {} need gestures, {} refused; sure but wrong: {}; every segment right but perhaps the sides in {} windows; the turns asked in {}, decided {} ({} right); side (left/right) of the best binding right for {} of {} lateral nodes; {} of {} nodes sure; {} windows like the training walks (lowest score per node {:.1}){}",
             self.window_s,
             self.windows,
             self.bound_by_walk,
             self.need_gestures,
             self.refused,
             self.sure_but_wrong,
+            self.right_but_side,
+            self.turns_asked,
+            self.turns_decided,
+            self.turns_right,
             self.sides_right,
             self.lateral_nodes,
             self.nodes_sure,
@@ -293,6 +477,9 @@ pub fn evaluate_recording(
                 continue;
             }
         };
+        if let Some(ts) = turns_on_true_legs(&a, &truth) {
+            t.turn_tests.push((ts.t, ts.turned_deg));
+        }
         let p = problems(&walk, &a);
         if !p.is_empty() {
             t.refused += 1;
@@ -321,7 +508,20 @@ pub fn evaluate_recording(
                 t.sides_right += usize::from(truth.side() == r.segment.side());
             }
         }
-        if all_sure && b.iter().all(|r| r.segment == truth[r.node]) {
+        let right = b.iter().all(|r| r.segment == truth[r.node]);
+        t.right_but_side +=
+            usize::from(right || b.iter().all(|r| r.segment == truth[r.node].mirror()));
+        if let Some(test) = b.iter().find_map(|r| r.turn_test) {
+            t.turns_asked += 1;
+            if test.a_is_left().is_some() {
+                t.turns_decided += 1;
+                t.turns_right += usize::from(
+                    b.iter()
+                        .all(|r| !r.segment.is_leg() || r.segment.side() == truth[r.node].side()),
+                );
+            }
+        }
+        if all_sure && right {
             t.bound_by_walk += 1;
         } else {
             t.need_gestures += 1;
@@ -345,6 +545,42 @@ pub fn virtual_walk_stats(
         stats.add(model, &s.recording, &truth);
     }
     Ok(stats)
+}
+
+/// The turns' word ([`flextrack_calib::walk::sides_from_turns`]) on the legs as `truth` (every
+/// node's segment) groups them, `a` the left leg's nodes.
+pub fn turns_on_true_legs(
+    a: &flextrack_calib::walk::Analysis,
+    truth: &[Segment],
+) -> Option<flextrack_calib::walk::TurnSides> {
+    let legs = |side: i8| -> Vec<usize> {
+        (0..truth.len())
+            .filter(|&i| truth[i].side() == side && truth[i].is_leg())
+            .collect()
+    };
+    flextrack_calib::walk::sides_from_turns(a, &legs(-1), &legs(1))
+}
+
+/// The turns' word on the legs of `walks` virtual walks on `segments` from `seed` under `cond`
+/// (`a` the truly left leg's nodes): one per walk that analyses.
+pub fn virtual_turn_tests(
+    cond: &WalkConditions,
+    segments: &[Segment],
+    walks: usize,
+    seed: u64,
+) -> Result<Vec<flextrack_calib::walk::TurnSides>, LabError> {
+    let mut out = Vec::new();
+    for k in 0..walks as u64 {
+        let s = simulate_walk(seed + k, segments, cond)?;
+        let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
+        let Ok(a) = analyse(&s.recording) else {
+            continue;
+        };
+        if let Some(ts) = turns_on_true_legs(&a, &truth) {
+            out.push(ts);
+        }
+    }
+    Ok(out)
 }
 
 /// The lab's virtual walks on `segs` measured like a recording, one line each: with 6-axis
@@ -385,15 +621,45 @@ pub fn virtual_rows(
             ],
         )
     };
-    conditions
-        .into_iter()
+    let mut rows: Vec<String> = conditions
+        .iter()
         .map(
-            |(name, cond)| match virtual_walk_stats(m, &cond, segs, 6, 91_000) {
+            |(name, cond)| match virtual_walk_stats(m, cond, segs, 6, 91_000) {
                 Ok(s) => s.line(&format!("{name} (6 walks, {} segments)", segs.len()), segs),
                 Err(e) => format!("{name}: {e}"),
             },
         )
-        .collect()
+        .collect();
+    if six_axis {
+        let (name, cond) = &conditions[1];
+        rows.push(match virtual_turn_tests(cond, segs, 40, 91_000) {
+            Ok(v) => {
+                let decided = v.iter().filter(|t| t.a_is_left().is_some()).count();
+                let right = v.iter().filter(|t| t.a_is_left() == Some(true)).count();
+                let neg = v.iter().filter(|t| t.slope < 0.0).count();
+                format!(
+                    "{name}: the turns on the true legs (40 walks): decided {decided} ({right} right), \
+                     the left leg slower in left turns in {neg}"
+                )
+            }
+            Err(e) => format!("{name}: {e}"),
+        });
+    }
+    // The lab's sensors at rest are its parameters (its walks hold no still second).
+    let (name, c) = &conditions[0];
+    rows.push(format!(
+        "{name}: at rest (the lab's parameters): orientation noise {} deg per axis per sample \
+         (white, {:.2} deg RMS angle), drift {} deg/min, acc noise {} g per axis, acc bias {} g \
+         (sd per axis, fixed per node), clocks up to {} ms behind (fixed per node); no \
+         gyroscope (the walk method reads orientations and accelerations)",
+        c.noise_deg,
+        c.noise_deg * 3f64.sqrt(),
+        c.drift_deg_per_min,
+        c.acc_noise_g,
+        c.acc_bias_g,
+        c.clock_offset_s * 1e3
+    ));
+    rows
 }
 
 /// One recording's row of the table: what the file holds and the walk method's verdicts.
@@ -406,6 +672,8 @@ pub struct RecordingRow {
     pub walk: Option<WalkTally>,
     /// Judged by the 6-axis model (its sensors share no heading).
     pub six_axis: bool,
+    /// Every sensor over its stillest second.
+    pub rest: Vec<(String, RestStats)>,
 }
 
 /// `evaluate --from-motion --recordings`: every recording under `paths`, and the lab's virtual
@@ -425,6 +693,9 @@ pub fn evaluate_recordings(
         println!("{}", row.summary);
         for n in &row.notes {
             println!("  note: {n}");
+        }
+        if !row.rest.is_empty() {
+            println!("  {}", rest_line("sensors", &row.rest));
         }
         if let Some(w) = &row.walk {
             println!("  {}", w.line());
@@ -467,6 +738,7 @@ fn evaluate_path(
                 notes: rec.notes.clone(),
                 walk: evaluate_recording(&rec, m, window_s),
                 six_axis: !rec.common_heading,
+                rest: recording_rest(&rec),
             }
         }
         Err(e) => RecordingRow {
@@ -476,6 +748,7 @@ fn evaluate_path(
             notes: Vec::new(),
             walk: None,
             six_axis: false,
+            rest: Vec::new(),
         },
     }
 }
@@ -539,11 +812,94 @@ mod tests {
         assert_eq!(t.familiar_windows, 1, "{}", t.line());
         assert_eq!(t.sides_right, t.lateral_nodes, "{}", t.line());
         assert_eq!(t.stats.nodes.len(), segs.len());
+        // The turns' test on the legs as the labels group them ran (and, the turns of one
+        // walk being few, decided nothing or decided right).
+        assert_eq!(t.turn_tests.len(), 1);
         // A recording with one placed sensor is not a walk to bind.
         let mut one = rec.clone();
         for t in &mut one.sensors[1..] {
             t.segment = None;
         }
         assert!(evaluate_recording(&one, &model, 12.0).is_none());
+    }
+
+    fn mirrored(segs: &[Segment]) -> Vec<Segment> {
+        segs.iter().map(|s| s.mirror()).collect()
+    }
+
+    /// The two chirality-free side cues on virtual walks: the pelvis turns forward with the
+    /// swinging leg, and in turns the inner leg swings slower.
+    #[test]
+    fn the_pelvis_and_the_turns_tell_left_from_right() {
+        let mut slopes = Vec::new();
+        for seed in 5100..5104 {
+            let s = simulate_walk(seed, &Segment::ALL, &WalkConditions::default()).unwrap();
+            let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
+            let a = analyse(&s.recording).unwrap();
+            let cue = flextrack_calib::walk::pelvis_rotation_cue(&a, &truth).unwrap();
+            assert!(
+                cue > flextrack_calib::walk::PELVIS_CUE,
+                "seed {seed}: {cue}"
+            );
+            let m = flextrack_calib::walk::pelvis_rotation_cue(&a, &mirrored(&truth)).unwrap();
+            assert!(m < -flextrack_calib::walk::PELVIS_CUE, "seed {seed}: {m}");
+            let t = turns_on_true_legs(&a, &truth).unwrap();
+            // Whatever it decides, it never decides the wrong way.
+            assert_ne!(t.a_is_left(), Some(false), "seed {seed}: {t:?}");
+            slopes.push(t.slope);
+        }
+        // The inner leg swings slower: the left leg's turn slope is negative.
+        assert!(
+            slopes.iter().filter(|s| **s < 0.0).count() >= 3,
+            "{slopes:?}"
+        );
+    }
+
+    /// A walker whose limbs couple roll with swing the other way round than the lab's (the one
+    /// side feature negated): the pelvis disagrees with the model's sides, so no lateral node is
+    /// bound by the walk; and a 6-axis model takes no side from itself.
+    #[test]
+    fn sides_are_not_taken_from_the_gaits_chirality_alone() {
+        let s = simulate_walk(5200, &Segment::ALL, &WalkConditions::default()).unwrap();
+        let truth: Vec<Segment> = s.truth.iter().map(|t| t.0).collect();
+        let mut a = analyse(&s.recording).unwrap();
+        let model = MotionModel::default_model().unwrap();
+        let b = bind(&model, &a, &Segment::ALL);
+        assert!(b.iter().all(|r| r.sure && r.segment == truth[r.node]));
+        for u in &mut a.unary {
+            u[4] = -u[4];
+        }
+        let b = bind(&model, &a, &Segment::ALL);
+        for r in &b {
+            assert!(
+                !(r.sure && r.segment.side() != 0),
+                "node {} sure on {} (truth {})",
+                r.node,
+                r.segment,
+                truth[r.node]
+            );
+            if r.sure {
+                assert_eq!(r.segment, truth[r.node]);
+            }
+        }
+        let legs = [
+            Segment::LeftUpperLeg,
+            Segment::LeftLowerLeg,
+            Segment::LeftFoot,
+            Segment::RightUpperLeg,
+            Segment::RightLowerLeg,
+            Segment::RightFoot,
+        ];
+        let s = simulate_walk(5201, &legs, &WalkConditions::six_axis_2g()).unwrap();
+        let a = analyse(&s.recording).unwrap();
+        let six = MotionModel::six_axis_model().unwrap();
+        assert!(six.six_axis);
+        for r in bind(&six, &a, &legs) {
+            if r.sure {
+                // Only when the turns decided.
+                assert!(r.turn_test.and_then(|t| t.a_is_left()).is_some(), "{r:?}");
+                assert_eq!(r.segment, s.truth[r.node].0);
+            }
+        }
     }
 }

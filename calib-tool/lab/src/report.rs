@@ -141,6 +141,13 @@ pub fn evaluate_motion_table(
             "walk 15 s, sensor noise x2, drift x2",
             WalkConditions::noise_and_drift_doubled(),
         ),
+        (
+            "walk 15 s, the gait's chirality reversed",
+            WalkConditions {
+                reverse_chirality: true,
+                ..WalkConditions::default()
+            },
+        ),
     ];
     if six_axis {
         for (_, c) in &mut conditions {

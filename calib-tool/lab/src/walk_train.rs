@@ -128,6 +128,7 @@ fn fit_distributions(
         sure_margin,
         lowest_training_score: f64::NEG_INFINITY,
         required: Vec::new(),
+        six_axis: false,
         unary: u.iter().map(|x| fit_dist(x, &UNARY_FLOOR)).collect(),
         pair: p
             .iter()

@@ -47,6 +47,12 @@ pub struct WalkConditions {
     /// The accelerometer's range, g per axis (HuGaDB's sensors: 2): readings beyond it clip;
     /// infinite: none.
     pub acc_range_g: f64,
+    /// A walker whose gait has the other chirality: the walk method's one side feature
+    /// (unary 4, how the sagittal swing couples with roll: a mirror image reverses it) negated
+    /// for every node after the analysis. The 6-axis model bound real walkers' legs to the
+    /// wrong sides on it; this asks whether the 9-axis model would too (the sides there also come
+    /// from the shared heading and the lever arms).
+    pub reverse_chirality: bool,
 }
 
 impl Default for WalkConditions {
@@ -63,6 +69,7 @@ impl Default for WalkConditions {
             clip: None,
             six_axis: false,
             acc_range_g: f64::INFINITY,
+            reverse_chirality: false,
         }
     }
 }
@@ -385,6 +392,7 @@ pub fn training_walk(
         } else {
             f64::INFINITY
         },
+        reverse_chirality: false,
     };
     let s = simulate_walk(crate::train::training_seed(seed, k), &Segment::ALL, &cond)?;
     Ok((cond, s))
@@ -411,6 +419,7 @@ pub fn train_motion(
     let mut model = crate::walk_train::fit_walk_model(&walks, seed, sure_margin);
     if six_axis {
         model.id = format!("{}-6d", model.id);
+        model.six_axis = true;
     }
     Ok(model)
 }
@@ -469,7 +478,14 @@ pub fn evaluate_motion(
         let s = simulate_walk(crate::train::evaluation_seed(seed, k), segments, cond)?;
         let body = flextrack_shared::body::BodyModel::from_height(s.body_height_m);
         let a = match analyse(&s.recording) {
-            Ok(a) => a,
+            Ok(mut a) => {
+                if cond.reverse_chirality {
+                    for u in &mut a.unary {
+                        u[4] = -u[4];
+                    }
+                }
+                a
+            }
             Err(e) => {
                 t.not_bound += 1;
                 if t.reasons.len() < 8 {

@@ -24,11 +24,19 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         .collect();
     let turn = moving_average(&turn, ((0.3 * rate) as usize).max(1));
     let world_rates = rates.clone();
+    let horizontal: Vec<Vec<f64>> = rates
+        .iter()
+        .map(|r| r.iter().map(|w| w.x.hypot(w.y)).collect())
+        .collect();
     for r in &mut rates {
         for (w, c) in r.iter_mut().zip(&turn) {
             w.z -= c;
         }
     }
+    let yaw: Vec<Vec<f64>> = rates
+        .iter()
+        .map(|r| r.iter().map(|w| w.z).collect())
+        .collect();
     let rate_dps: Vec<f64> = rates
         .iter()
         .map(|r| rms(r.iter().map(|w| w.norm())).to_degrees())
@@ -174,5 +182,8 @@ pub fn analyse(rec: &Recording) -> Result<Analysis, MotionError> {
         rate_hz: rate,
         lever,
         half_baseline: h,
+        turn,
+        horizontal,
+        yaw,
     })
 }

@@ -29,6 +29,9 @@ pub struct MotionBinding {
     /// When its side came from the accelerations ([`lateral_offset`]): the distance between
     /// the pair found (metres) and its standard error.
     pub side_test: Option<(f64, f64)>,
+    /// With a 6-axis model, for leg nodes sure of all but their side: what the turns said
+    /// ([`sides_from_turns`], `a` the legs bound left), whether or not it decided.
+    pub turn_test: Option<TurnSides>,
 }
 
 /// The moves tried against a binding: the mirror image of every lateral node, of the arms
@@ -236,6 +239,46 @@ fn settle_sides(a: &Analysis, out: &mut [MotionBinding], sure_but_side: &[bool])
     }
 }
 
+/// How clearly the pelvis' rotation must agree with the legs' sides
+/// ([`pelvis_rotation_cue`]) for the walk to bind them: the lab's true bindings score 0.32 at
+/// the least (150 walks, seed 4000; median 0.50).
+pub const PELVIS_CUE: f64 = 0.15;
+
+/// 6-axis: when every leg node is sure of all but its side, the turns decide which leg is
+/// which ([`sides_from_turns`]): the legs as bound, or their mirror image; else they stay
+/// unsure (for the gestures). Arms and shoulders have no such test and stay unsure.
+fn settle_legs_by_turns(a: &Analysis, out: &mut [MotionBinding], sure_but_side: &[bool]) {
+    let legs: Vec<usize> = (0..out.len())
+        .filter(|&i| out[i].segment.is_leg())
+        .collect();
+    if legs.is_empty() || legs.iter().any(|&i| !sure_but_side[i]) {
+        return;
+    }
+    let side = |s: i8| -> Vec<usize> {
+        legs.iter()
+            .copied()
+            .filter(|&i| out[i].segment.side() == s)
+            .collect()
+    };
+    let Some(test) = sides_from_turns(a, &side(-1), &side(1)) else {
+        return;
+    };
+    for &i in &legs {
+        out[i].turn_test = Some(test);
+    }
+    let Some(as_bound) = test.a_is_left() else {
+        return;
+    };
+    for &i in &legs {
+        if !as_bound {
+            let s = out[i].segment;
+            out[i].segment = s.mirror();
+            out[i].rival = Some(s);
+        }
+        out[i].sure = true;
+    }
+}
+
 /// The most likely binding of nodes to `declared` (one node each, node order as analysed), with
 /// every node's margin against its best rival binding.
 pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<MotionBinding> {
@@ -325,13 +368,43 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
             margin: margin[i].0,
             rival: margin[i].1,
             spare: spare[i],
-            sure: familiar && spare[i] >= 0.0,
+            // 6-axis: no side from the model.
+            sure: familiar && spare[i] >= 0.0 && !(model.six_axis && segs[i].side() != 0),
             side_test: None,
+            turn_test: None,
         })
         .collect();
     if familiar {
         let sure_but_side: Vec<bool> = spare_beside_mirror.iter().map(|m| *m >= 0.0).collect();
-        settle_sides(a, &mut out, &sure_but_side);
+        if model.six_axis {
+            // Each leg node in its own leg: exchanging it alone with the node on its mirror
+            // segment (a foot of one leg with the shank of the other's chain) must fall short
+            // as any rival does; only the legs' mirror image as a whole is the turns' to judge.
+            let in_chain: Vec<bool> = (0..n)
+                .map(|i| {
+                    let Some(j) = (0..n).find(|&j| segs[j] == segs[i].mirror() && j != i) else {
+                        return true;
+                    };
+                    let mut alt = segs.clone();
+                    alt.swap(i, j);
+                    best - model.score(a, &alt) >= model.required(segs[i], segs[j])
+                })
+                .collect();
+            let sure: Vec<bool> = (0..n).map(|i| sure_but_side[i] && in_chain[i]).collect();
+            settle_legs_by_turns(a, &mut out, &sure);
+        } else {
+            settle_sides(a, &mut out, &sure_but_side);
+            // The model's sides rest on the gait's chirality (unary 4); a walker whose limbs
+            // couple roll with swing the other way would be mirrored, sure (the lab: 100 of
+            // 100 such walkers written mirrored). The pelvis' rotation, which reads no
+            // chirality, must agree, or the sides are left to the gestures.
+            let bound: Vec<Segment> = out.iter().map(|b| b.segment).collect();
+            if pelvis_rotation_cue(a, &bound).is_none_or(|c| c < PELVIS_CUE) {
+                for b in out.iter_mut().filter(|b| b.segment.side() != 0) {
+                    b.sure = false;
+                }
+            }
+        }
     }
     // Look-alikes stand or fall together: when the walk is unsure of one member of a group, a
     // sure-looking member may hold that one's segment, so none of them is trusted.

@@ -43,6 +43,29 @@ pub fn lateral_sign(a: &Analysis, segs: &[Segment]) -> Option<f64> {
     (any && total.abs() > 0.02).then(|| total.signum())
 }
 
+/// The pelvis' word on which leg is which, for a binding with a pelvis and both thighs: the
+/// pelvis turns forward on the side of the leg that swings (Inman; the lab's performer does
+/// the same): while the right thigh swings forward the pelvis turns to the left. Returns the
+/// correlation of the pelvis' yaw rate with the right thigh's forward swing rate less the left
+/// thigh's, as bound: clearly positive, the sides as bound; clearly negative, mirrored. Forward
+/// comes from the knees ([`lateral_sign`]), which bend the same way on either leg, and the yaw
+/// from the shared heading, so nothing here reads the gait's chirality. `None` without a bound
+/// pelvis and both thighs, or knees that do not tell forward.
+pub fn pelvis_rotation_cue(a: &Analysis, segs: &[Segment]) -> Option<f64> {
+    use Segment::*;
+    let node = |s: Segment| segs.iter().position(|x| *x == s);
+    let (p, l, r) = (node(Pelvis)?, node(LeftUpperLeg)?, node(RightUpperLeg)?);
+    let sign = lateral_sign(a, segs)?;
+    // About an axis pointing right, a forward swing (the knee going forward and up) is
+    // positive.
+    let swing: Vec<f64> = a.sagittal[r]
+        .iter()
+        .zip(&a.sagittal[l])
+        .map(|(x, y)| sign * (x - y))
+        .collect();
+    Some(correlation(&a.yaw[p], &swing))
+}
+
 /// Removes the least-squares line.
 fn detrend(y: &[f64]) -> Vec<f64> {
     let n = y.len() as f64;

@@ -69,6 +69,7 @@ mod lever;
 mod model;
 mod settle;
 mod signal;
+mod turns;
 pub use actors::*;
 pub use analyse::*;
 pub use bind::*;
@@ -77,6 +78,7 @@ pub use lever::*;
 pub use model::*;
 pub use settle::*;
 pub use signal::*;
+pub use turns::*;
 
 /// Per-node features (see [`Analysis`]).
 pub const UNARY: usize = 7;
@@ -130,6 +132,15 @@ pub struct Analysis {
     pub lever: Vec<Vec<Option<LeverArm>>>,
     /// Ticks of the recording the rates span (`rate tick k` is between ticks `k` and `k + 2h`).
     pub half_baseline: usize,
+    /// The shared turn at every rate tick: the median yaw rate of all nodes (rad/s about the
+    /// vertical, positive to the left), smoothed over 0.3 s. Heading-free.
+    pub turn: Vec<f64>,
+    /// Every node's horizontal angular speed at every rate tick (rad/s): how fast it swings,
+    /// whichever way it faces. Heading-free.
+    pub horizontal: Vec<Vec<f64>>,
+    /// Every node's yaw rate at every rate tick (rad/s about the vertical, positive to the
+    /// left), the shared turn removed.
+    pub yaw: Vec<Vec<f64>>,
 }
 
 /// Why a recording cannot be analysed.

@@ -65,6 +65,11 @@ pub struct MotionModel {
     /// `walk_train::tail_margin`).
     /// The model is surer than it should be of some look-alikes (the trunk's nodes).
     pub required: Vec<f64>,
+    /// Trained on 6-axis sensors (`train-motion --six-axis`): no heading is shared, so no
+    /// node's side is taken from the model (its one side feature is the gait's chirality,
+    /// which real walks contradicted); [`crate::walk::bind`] asks the turns instead.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub six_axis: bool,
 }
 
 /// How far below [`MotionModel::lowest_training_score`] (per node) a walk may score.

@@ -13,6 +13,13 @@
 //!   counted and reported ([`crate::SensorTrack::saturated`], [`crate::Recording::notes`]).
 //!   Without a magnetometer the fusion is 6D: each sensor's heading starts at its own zero
 //!   and drifts with its gyroscope's bias.
+//!   **The gyroscope's range is decided per sensor**: at ±2000 deg/s a leg sensor does not
+//!   saturate while walking (no leg segment turns that fast), yet in three of HuGaDB's walking
+//!   files some sensors' gyroscopes sit at their limit in 5-13% of the samples and read eight
+//!   times the rates of the same segment on the other leg: those sensors were left at the
+//!   MPU-6050's power-on range, ±250 deg/s (131 LSB per deg/s). A sensor whose gyroscope
+//!   saturates in [`GYRO_250_SHARE`] of its samples or more is read at ±250 deg/s, said in the
+//!   notes; its rates beyond 250 deg/s stay clipped (its orientation lags in fast swings).
 //! - **Xsens MT Manager's text export** of one sensor (`// Sample rate: 120.0Hz`, columns
 //!   `Acc_X ... Gyr_X ... Mag_X ...` in m/s², rad/s, a.u.): 9D fusion (heading from the
 //!   magnetometer, East-North-Up).
@@ -29,6 +36,11 @@ pub const HUGADB_RATE_HZ: f64 = 56.0;
 pub const HUGADB_ACC_LSB_PER_G: f64 = 16384.0;
 /// HuGaDB's gyroscope: LSB per deg/s at ±2000 deg/s.
 pub const HUGADB_GYRO_LSB_PER_DPS: f64 = 16.4;
+
+/// The MPU-6050's gyroscope at its power-on range, ±250 deg/s: LSB per deg/s.
+pub const MPU6050_GYRO_250_LSB_PER_DPS: f64 = 131.0;
+/// The share of saturated gyroscope samples from which a HuGaDB sensor is read at ±250 deg/s.
+pub const GYRO_250_SHARE: f64 = 0.005;
 
 /// The six HuGaDB sensors: prefix and segment.
 const HUGADB_SENSORS: [(&str, Segment); 6] = [
@@ -201,9 +213,21 @@ pub fn read_hugadb<R: BufRead>(
     let mut notes = vec![format!(
         "orientation fused from raw accelerometer and gyroscope with VQF (6D, no magnetometer: \
          each sensor's heading starts at its own zero and drifts), at the nominal {rate} Hz \
-         (HuGaDB has no time column), ±2 g and ±2000 deg/s"
+         (HuGaDB has no time column), ±2 g and ±2000 deg/s unless said below"
     )];
     for (k, t) in tracks.iter_mut().enumerate() {
+        if gyro_clipped[k] as f64 >= GYRO_250_SHARE * row as f64 {
+            let scale = HUGADB_GYRO_LSB_PER_DPS / MPU6050_GYRO_250_LSB_PER_DPS;
+            for s in &mut t.samples {
+                s.angular_velocity_rps = s.angular_velocity_rps.map(|w| w * scale);
+            }
+            notes.push(format!(
+                "{}: gyroscope read at ±250 deg/s, not the nominal ±2000 (saturated in {:.1}% \
+                 of the samples: no leg turns at 2000 deg/s; the MPU-6050's power-on range)",
+                t.label,
+                100.0 * gyro_clipped[k] as f64 / row as f64
+            ));
+        }
         fuse(&mut t.samples, 1.0 / rate, &acc_ok[k], false);
         if t.saturated > 0 {
             let acc = acc_ok[k].iter().filter(|ok| !**ok).count();

@@ -341,6 +341,47 @@ fn hugadb_is_fused_and_saturation_counted() {
     assert_eq!(r.sensors[5].samples.len(), 5);
 }
 
+/// A sensor whose gyroscope saturates while the others do not was left at the MPU-6050's
+/// ±250 deg/s: its rates are read at 131 LSB per deg/s, and the notes say so.
+#[test]
+fn hugadb_a_saturating_gyroscope_is_read_at_250_dps() {
+    let mut lines: Vec<String> = hugadb(200).lines().map(str::to_owned).collect();
+    // Left shin (fifth sensor): gyro z at 1310 counts (10 deg/s at ±250), saturated on 2 rows.
+    let z = 4 * 6 + 5;
+    for (r, line) in lines.iter_mut().skip(3).enumerate() {
+        let mut f: Vec<String> = line.split('\t').map(str::to_owned).collect();
+        f[z] = if r < 2 { "32767".into() } else { "1310".into() };
+        *line = f.join("\t");
+    }
+    let r = raw::read_hugadb(
+        "h.txt",
+        Cursor::new(lines.join("\n")),
+        &ReadOptions::default(),
+    )
+    .unwrap();
+    let w = r.sensors[4].samples[100].angular_velocity_rps.unwrap();
+    assert!(
+        (w.z.to_degrees() - 10.0).abs() < 0.01,
+        "{}",
+        w.z.to_degrees()
+    );
+    // The others at the nominal ±2000: 164 counts, 10 deg/s.
+    let w = r.sensors[3].samples[100].angular_velocity_rps.unwrap();
+    assert!(
+        (w.z.to_degrees() - 10.0).abs() < 0.01,
+        "{}",
+        w.z.to_degrees()
+    );
+    assert!(
+        r.notes
+            .iter()
+            .any(|n| n.starts_with("LS: gyroscope read at ±250 deg/s")),
+        "{:?}",
+        r.notes
+    );
+    assert!(!r.notes.iter().any(|n| n.starts_with("LF: gyroscope")));
+}
+
 #[test]
 fn hugadb_bad_input_names_the_line() {
     let e = raw::read_hugadb(

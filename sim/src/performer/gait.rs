@@ -113,6 +113,8 @@ pub(crate) struct Footstep {
     pub(crate) to: Place,
     /// Heel raise at lift-off, radians (reached during the stance before).
     pub(crate) heel: f64,
+    /// Toes up at heel strike, radians: the foot lands on its heel and rolls flat after.
+    pub(crate) strike: f64,
     /// Highest toe point of the swing above the floor, metres.
     pub(crate) clearance: f64,
 }
@@ -169,6 +171,9 @@ pub(crate) struct GaitStyle {
     pub(crate) look_deg: f64,
     pub(crate) look_hz: f64,
     pub(crate) look_phase: f64,
+    /// Heel raise at toe-off and toes up at heel strike, degrees (a full stride's step).
+    pub(crate) toe_off_deg: f64,
+    pub(crate) strike_deg: f64,
 }
 
 impl GaitStyle {
@@ -180,6 +185,8 @@ impl GaitStyle {
         look_deg: 0.0,
         look_hz: 0.1,
         look_phase: 0.0,
+        toe_off_deg: TOE_OFF_DEG,
+        strike_deg: STRIKE_DEG,
     };
 
     /// A walker's style from a seed of its own (so that drawing it leaves the performer's
@@ -194,14 +201,21 @@ impl GaitStyle {
             look_deg: rng.random_range(0.0..12.0),
             look_hz: rng.random_range(0.05..0.2),
             look_phase: rng.random_range(0.0..TAU),
+            toe_off_deg: rng.random_range(50.0..72.0),
+            strike_deg: rng.random_range(14.0..28.0),
         }
     }
 }
 
 /// Walking: fraction of a step the foot is in the air.
 const SWING: f64 = 0.8;
-/// Walking: heel raise at toe-off.
-const TOE_OFF_DEG: f64 = 35.0;
+/// Walking: heel raise at toe-off and toes up at heel strike, typical (each walker draws their
+/// own, [`GaitStyle`]). Fitted to real feet (issue 29): with 35 deg at toe-off and a flat landing
+/// the lab's feet turned at a third of the rate HuGaDB's feet do.
+const TOE_OFF_DEG: f64 = 60.0;
+const STRIKE_DEG: f64 = 20.0;
+/// Walking: how long the foot takes to roll flat after heel strike, in steps.
+const SLAP_STEPS: f64 = 0.2;
 /// Walking: pelvis sway to the stance side, metres, and its turn and drop, degrees.
 const SWAY_M: f64 = 0.02;
 const PELVIS_YAW_DEG: f64 = 4.0;
@@ -230,7 +244,8 @@ impl Gait {
     pub(crate) fn walk(d: &Dims, path: Path, rng: &mut impl Rng) -> Gait {
         let s = d.scale();
         let step_len = 0.33 * d.height * rng.random_range(0.93..1.07);
-        let cadence = rng.random_range(1.75..1.95);
+        // Steps per second: 1.75-2.35 (strides of 0.875-1.175 Hz; HuGaDB's walkers stride at 1.05-1.21).
+        let cadence = rng.random_range(1.75..2.35);
         let step_s = 1.0 / cadence;
         let speed = step_len * cadence;
         let ramp = (2.0 * step_s).min(path.length / speed);
@@ -303,7 +318,8 @@ impl Gait {
                 land,
                 from,
                 to,
-                heel: TOE_OFF_DEG.to_radians() * (travel / (2.0 * step_len)).min(1.0),
+                heel: g.style.toe_off_deg.to_radians() * (travel / (2.0 * step_len)).min(1.0),
+                strike: g.style.strike_deg.to_radians() * (travel / (2.0 * step_len)).min(1.0),
                 clearance: (0.03 + 0.03 * (travel / (2.0 * step_len)).min(1.0)) * s,
             });
             last[side] = to;
@@ -337,6 +353,7 @@ impl Gait {
                 from: last[side],
                 to,
                 heel: 0.0,
+                strike: 0.0,
                 clearance: 0.035 * d.scale(),
             });
             last[side] = to;
@@ -398,7 +415,16 @@ impl Gait {
             return swing(d, s, (t - s.lift) / (s.land - s.lift).max(1e-9));
         }
         let (place, since) = match i.checked_sub(1).and_then(|k| steps.get(k)) {
-            Some(prev) => (prev.to, prev.land),
+            Some(prev) => {
+                // Just after heel strike: the foot rolls flat about its heel (on the floor at its
+                // heel; `contact` is the toe's, planted once the foot is flat).
+                let slap = SLAP_STEPS * self.step_s;
+                if prev.strike > 0.0 && t < prev.land + slap {
+                    let up = prev.strike * (1.0 - smoothstep((t - prev.land) / slap));
+                    return FootTarget::on_heel(heel_point(d, &prev.to), prev.to.yaw, up, d, false);
+                }
+                (prev.to, prev.land)
+            }
             None => (self.start[side], 0.0),
         };
         let heel = steps.get(i).map_or(0.0, |next| {
@@ -479,22 +505,32 @@ impl Gait {
 }
 
 /// A foot `u` (0..1) through its swing: the toe travels on a low arch, the heel comes down from
-/// its push-off raise through a little dorsiflexion to flat at landing.
-/// How far the heel is behind the ankle, in body heights (Winter's foot length 0.152 minus
-/// the 0.114 in front of the ankle).
-const HEEL_BEHIND_ANKLE: f64 = 0.038;
-
+/// its push-off raise through a little dorsiflexion to the toes-up of heel strike, the heel
+/// landing on the floor at the step's place.
 fn swing(d: &Dims, s: &Footstep, u: f64) -> FootTarget {
     let e = smoother(u);
     let a = s.from.toe(d);
-    let b = s.to.toe(d);
+    // Where the toe is at heel strike: the heel on the floor at the step's place, toes up.
+    let b = FootTarget::on_heel(heel_point(d, &s.to), s.to.yaw, s.strike, d, true).toe;
     let lift = s.clearance * (PI * u).sin().powi(2);
-    let toe = Vector3::new(a.x + (b.x - a.x) * e, a.y + (b.y - a.y) * e, lift);
+    let toe = Vector3::new(
+        a.x + (b.x - a.x) * e,
+        a.y + (b.y - a.y) * e,
+        a.z + (b.z - a.z) * e + lift,
+    );
     let yaw = s.from.yaw + wrap_pi(s.to.yaw - s.from.yaw) * e;
-    let heel = s.heel * (1.0 - e) - 10f64.to_radians() * (PI * u).sin().powi(2);
+    let heel = s.heel * (1.0 - e) - s.strike * e - 10f64.to_radians() * (PI * u).sin().powi(2);
     // Toes up never put the heel through the floor: with the heel (Winter: 3.8 % of the
-    // height behind the ankle) at least 1 cm above it, whatever the step's clearance.
+    // height behind the ankle) at least 1 cm above it until it strikes, whatever the step's
+    // clearance.
     let toe_to_heel = d.tip.y + HEEL_BEHIND_ANKLE * d.height;
-    let room = ((lift - 0.01) / toe_to_heel).clamp(0.0, 1.0).asin();
+    let margin = 0.01 * (1.0 - e);
+    let room = ((toe.z - margin) / toe_to_heel).clamp(0.0, 1.0).asin();
     FootTarget::on_toe(toe, yaw, heel.max(-room), false)
+}
+
+/// The heel's floor point of a foot flat at `place`.
+fn heel_point(d: &Dims, place: &Place) -> Vector3<f64> {
+    Vector3::new(place.x, place.y, 0.0)
+        + yaw_rotation(place.yaw) * Vector3::new(0.0, -HEEL_BEHIND_ANKLE * d.height, 0.0)
 }

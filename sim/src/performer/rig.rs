@@ -94,6 +94,10 @@ impl Place {
     }
 }
 
+/// How far the heel is behind the ankle, in body heights (Winter's foot length 0.152 minus
+/// the 0.114 in front of the ankle).
+pub(crate) const HEEL_BEHIND_ANKLE: f64 = 0.038;
+
 /// Where a foot is: its toe point and orientation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct FootTarget {
@@ -109,6 +113,25 @@ impl FootTarget {
         FootTarget {
             toe,
             rot: yaw_rotation(yaw) * Rotation::from_axis_angle(&Vector3::x_axis(), -heel),
+            contact,
+        }
+    }
+
+    /// The foot facing `yaw` with its heel at `heel` (a floor point) and its toes up by
+    /// `toes_up` radians about the heel: heel strike and the roll flat after it.
+    pub(crate) fn on_heel(
+        heel: Vector3<f64>,
+        yaw: f64,
+        toes_up: f64,
+        d: &Dims,
+        contact: bool,
+    ) -> FootTarget {
+        let rot = yaw_rotation(yaw) * Rotation::from_axis_angle(&Vector3::x_axis(), toes_up);
+        let heel_in_foot = Vector3::new(0.0, -HEEL_BEHIND_ANKLE * d.height, d.tip.z);
+        let ankle = heel - rot * heel_in_foot;
+        FootTarget {
+            toe: ankle + rot * d.tip,
+            rot,
             contact,
         }
     }

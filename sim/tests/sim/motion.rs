@@ -471,5 +471,10 @@ fn a_swinging_foot_never_goes_through_the_floor() {
         }
         t += 0.005;
     }
-    assert!(lowest > 0.0, "a swinging foot's sole reached {lowest:.4} m");
+    // The heel touches the floor at heel strike and while the foot rolls flat (the toe not yet
+    // planted), never below it.
+    assert!(
+        lowest > -1e-9,
+        "a swinging foot's sole reached {lowest:.6} m"
+    );
 }
