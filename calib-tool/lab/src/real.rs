@@ -373,12 +373,19 @@ pub struct WalkTally {
     pub turns_asked: usize,
     pub turns_decided: usize,
     pub turns_right: usize,
+    /// Windows where the walk leaves only the sides to settle, by one gesture (the left leg
+    /// lifted), and every segment is right but perhaps the sides.
+    pub one_side_gesture: usize,
+    /// Windows where the walk left only the sides to the gesture but grouped the legs wrong
+    /// (a node sure in the other leg's chain): the gesture's check must refuse them
+    /// ([`flextrack_calib::walk::lifted_leg`]).
+    pub legs_mixed: usize,
 }
 
 impl WalkTally {
     pub fn line(&self) -> String {
         format!(
-            "walk method, {:.0} s windows: {} windows: {} bound by the walk alone, {} need gestures, {} refused; sure but wrong: {}; every segment right but perhaps the sides in {} windows; the turns asked in {}, decided {} ({} right); side (left/right) of the best binding right for {} of {} lateral nodes; {} of {} nodes sure; {} windows like the training walks (lowest score per node {:.1}){}",
+            "walk method, {:.0} s windows: {} windows: {} bound by the walk alone, {} need gestures, {} refused; sure but wrong: {}; every segment right but perhaps the sides in {} windows; the turns asked in {}, decided {} ({} right); only the sides left to one gesture (the left leg lifted), all else right, in {} (legs grouped wrong, for the gesture to refuse: {}); side (left/right) of the best binding right for {} of {} lateral nodes; {} of {} nodes sure; {} windows like the training walks (lowest score per node {:.1}){}",
             self.window_s,
             self.windows,
             self.bound_by_walk,
@@ -389,6 +396,8 @@ impl WalkTally {
             self.turns_asked,
             self.turns_decided,
             self.turns_right,
+            self.one_side_gesture,
+            self.legs_mixed,
             self.sides_right,
             self.lateral_nodes,
             self.nodes_sure,
@@ -511,6 +520,16 @@ pub fn evaluate_recording(
         let right = b.iter().all(|r| r.segment == truth[r.node]);
         t.right_but_side +=
             usize::from(right || b.iter().all(|r| r.segment == truth[r.node].mirror()));
+        let side_gesture = flextrack_calib::walk::gestures_to_settle(&b)
+            == [flextrack_shared::pose::Gesture::LeftLeg];
+        let mirror = b.iter().all(|r| r.segment == truth[r.node].mirror());
+        if side_gesture {
+            if right || mirror {
+                t.one_side_gesture += 1;
+            } else {
+                t.legs_mixed += 1;
+            }
+        }
         if let Some(test) = b.iter().find_map(|r| r.turn_test) {
             t.turns_asked += 1;
             if test.a_is_left().is_some() {
@@ -894,12 +913,57 @@ mod tests {
         let a = analyse(&s.recording).unwrap();
         let six = MotionModel::six_axis_model().unwrap();
         assert!(six.six_axis);
-        for r in bind(&six, &a, &legs) {
+        let b = bind(&six, &a, &legs);
+        for r in &b {
             if r.sure {
                 // Only when the turns decided.
                 assert!(r.turn_test.and_then(|t| t.a_is_left()).is_some(), "{r:?}");
                 assert_eq!(r.segment, s.truth[r.node].0);
             }
         }
+        // What is left is the sides: one gesture, the left leg lifted, settles them.
+        assert_eq!(
+            flextrack_calib::walk::gestures_to_settle(&b),
+            [flextrack_shared::pose::Gesture::LeftLeg]
+        );
+        let pose = flextrack_calib::model::Model::default_model().unwrap();
+        let body = flextrack_shared::body::BodyModel::from_height(s.body_height_m);
+        let settled = flextrack_calib::walk::settle(
+            &pose,
+            &s.recording,
+            &a,
+            &b,
+            &s.tpose,
+            &s.gestures,
+            &body,
+            false,
+        )
+        .unwrap();
+        let flextrack_calib::walk::Settled::Bound { nodes, .. } = settled else {
+            panic!("not bound: {settled:?}")
+        };
+        for r in &nodes {
+            assert_eq!(r.segment, s.truth[r.node].0);
+        }
+        // A leg grouping the walk got wrong (the shanks exchanged) is refused by the gesture.
+        let mut mixed = b.clone();
+        let (i, j) = (
+            mixed
+                .iter()
+                .position(|r| r.segment == Segment::LeftLowerLeg)
+                .unwrap(),
+            mixed
+                .iter()
+                .position(|r| r.segment == Segment::RightLowerLeg)
+                .unwrap(),
+        );
+        mixed[i].segment = Segment::RightLowerLeg;
+        mixed[j].segment = Segment::LeftLowerLeg;
+        let c = s
+            .gestures
+            .iter()
+            .find(|c| c.pose == flextrack_shared::pose::Gesture::LeftLeg)
+            .unwrap();
+        assert_eq!(flextrack_calib::walk::lifted_leg(&mixed, &s.tpose, c), None);
     }
 }

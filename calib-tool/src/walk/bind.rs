@@ -32,6 +32,9 @@ pub struct MotionBinding {
     /// With a 6-axis model, for leg nodes sure of all but their side: what the turns said
     /// ([`sides_from_turns`], `a` the legs bound left), whether or not it decided.
     pub turn_test: Option<TurnSides>,
+    /// Not sure, but only of its side: its segment and its leg are right, which leg is the
+    /// left one is not known ([`crate::walk::settle`] asks one gesture for it).
+    pub side_only: bool,
 }
 
 /// The moves tried against a binding: the mirror image of every lateral node, of the arms
@@ -267,6 +270,9 @@ fn settle_legs_by_turns(a: &Analysis, out: &mut [MotionBinding], sure_but_side: 
         out[i].turn_test = Some(test);
     }
     let Some(as_bound) = test.a_is_left() else {
+        for &i in &legs {
+            out[i].side_only = true;
+        }
         return;
     };
     for &i in &legs {
@@ -372,6 +378,7 @@ pub fn bind(model: &MotionModel, a: &Analysis, declared: &[Segment]) -> Vec<Moti
             sure: familiar && spare[i] >= 0.0 && !(model.six_axis && segs[i].side() != 0),
             side_test: None,
             turn_test: None,
+            side_only: false,
         })
         .collect();
     if familiar {

@@ -33,8 +33,60 @@ pub fn gestures_to_settle(bindings: &[MotionBinding]) -> Vec<flextrack_shared::p
     if unsure.is_empty() {
         return Vec::new();
     }
+    if sides_only(bindings) {
+        return vec![flextrack_shared::pose::Gesture::LeftLeg];
+    }
     crate::model::gestures_for(&unsure)
 }
+
+/// Every node the walk is unsure of is a leg node sure of all but its side: one gesture, the
+/// left leg lifted, tells the legs apart.
+fn sides_only(bindings: &[MotionBinding]) -> bool {
+    bindings
+        .iter()
+        .all(|b| b.sure || (b.side_only && b.segment.is_leg()))
+        && bindings.iter().any(|b| b.side_only)
+}
+
+/// Which leg lifted in the left-leg gesture, from how far each leg node turned between the
+/// T-pose and the gesture (the lifted thigh about 90 deg, the standing leg's nodes a few): the
+/// legs as bound left and right are the left and the right when every bound-left node turned
+/// at least [`LIFTED_DEG`] and every bound-right one at most [`STANDING_DEG`]; the other way
+/// round, mirrored. Anything else decides nothing, also a leg grouping the walk got wrong (a
+/// lifted node bound with the standing leg's).
+pub fn lifted_leg(
+    bindings: &[MotionBinding],
+    tpose: &crate::features::Capture,
+    left_leg: &crate::features::Capture,
+) -> Option<bool> {
+    let turned = |side: i8| -> Option<(f64, f64)> {
+        let v: Vec<f64> = bindings
+            .iter()
+            .filter(|b| b.segment.is_leg() && b.segment.side() == side)
+            .filter_map(|b| {
+                let a = tpose.world_from_sensor.get(b.node)?;
+                let c = left_leg.world_from_sensor.get(b.node)?;
+                Some(flextrack_shared::math::angle_between(a, c).to_degrees())
+            })
+            .collect();
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (!v.is_empty()).then_some((lo, hi))
+    };
+    let (l, r) = (turned(-1)?, turned(1)?);
+    if l.0 >= LIFTED_DEG && r.1 <= STANDING_DEG {
+        Some(true)
+    } else if r.0 >= LIFTED_DEG && l.1 <= STANDING_DEG {
+        Some(false)
+    } else {
+        None
+    }
+}
+
+/// [`lifted_leg`]: every node of the lifted leg turns at least this far (degrees)...
+pub const LIFTED_DEG: f64 = 25.0;
+/// ... and every node of the standing leg at most this far.
+pub const STANDING_DEG: f64 = 15.0;
 
 /// Settles the binding: unsure nodes by the pose model on the gestures captured (only those
 /// nodes, only among their segments), then every node's strapping from the T-pose and the
@@ -59,12 +111,36 @@ pub fn settle(
     use crate::classify::{NodeResult, Outcome, classify_with_turns};
     use crate::features::Capture;
     let mut segs: Vec<Segment> = bindings.iter().map(|b| b.segment).collect();
-    let unsure: Vec<usize> = bindings
+    let mut unsure: Vec<usize> = bindings
         .iter()
         .filter(|b| !b.sure)
         .map(|b| b.node)
         .collect();
     let mut pose_heading = None;
+    if sides_only(bindings) {
+        let g = flextrack_shared::pose::Gesture::LeftLeg;
+        let c = captures
+            .iter()
+            .find(|c| c.pose == g)
+            .ok_or(crate::classify::ClassifyError::Missing(g))?;
+        match lifted_leg(bindings, tpose, c) {
+            Some(true) => {}
+            Some(false) => {
+                for (s, b) in segs.iter_mut().zip(bindings) {
+                    if b.side_only {
+                        *s = s.mirror();
+                    }
+                }
+            }
+            None => {
+                return Ok(Settled::Repeat {
+                    gesture: g,
+                    reason: "neither leg was lifted clearly while the other stood: lift the left knee high, stand on the right leg".into(),
+                });
+            }
+        }
+        unsure.clear();
+    }
     if !unsure.is_empty() {
         let useg: Vec<Segment> = unsure.iter().map(|&i| segs[i]).collect();
         let gestures = crate::model::gestures_for(&useg);
