@@ -21,6 +21,7 @@
 pub mod actors;
 pub mod classify;
 pub mod features;
+pub mod from_recording;
 pub mod live;
 pub mod model;
 pub mod reset;

@@ -69,6 +69,14 @@ enum Cmd {
         /// lowest node address.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=flextrack_shared::payload::MAX_ACTORS as i64))]
         actors: u8,
+        /// Calibrate a recording being played as nodes (flextrack-sim --recording FILE) from
+        /// the file itself, no prompts: each node is matched to the recorded sensor whose
+        /// orientations it sends, bound to that sensor's labelled segment, and its strapping
+        /// taken from the file's own segment orientations (an MVNX export's); heading and
+        /// height from the file (--height where its head height is not a standing
+        /// subject's). --segments and the poses are not used.
+        #[arg(long, value_name = "FILE", conflicts_with_all = ["from_motion", "motion_model"])]
+        from_recording: Option<PathBuf>,
         #[command(flatten)]
         topics: TopicsArg,
     },
@@ -238,9 +246,26 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
             walk,
             motion_model,
             actors,
+            from_recording,
             topics,
         } => {
             let actors = usize::from(actors);
+            let from_recording = match &from_recording {
+                Some(path) => {
+                    anyhow::ensure!(actors == 1, "--from-recording: a recording is one actor");
+                    let rec = flextrack_recordings::read(
+                        path,
+                        &flextrack_recordings::ReadOptions::default(),
+                    )?;
+                    anyhow::ensure!(
+                        rec.reference.is_some(),
+                        "--from-recording {}: the file holds no segment orientations (an MVNX export does), so nothing says how its sensors sit on their segments",
+                        path.display()
+                    );
+                    Some(rec)
+                }
+                None => None,
+            };
             anyhow::ensure!(
                 segments.len() == 1 || segments.len() == actors,
                 "--segments given {} times for {actors} actors (give it once, or once per actor)",
@@ -285,7 +310,10 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                     }
                 }
             }
-            let segments = plans[0].segments.clone();
+            let segments = match &from_recording {
+                Some(rec) => rec.sensors.iter().filter_map(|t| t.segment).collect(),
+                None => plans[0].segments.clone(),
+            };
             let height = height[0];
             anyhow::ensure!(
                 (8.0..=20.0).contains(&walk.as_secs_f64()),
@@ -334,6 +362,7 @@ fn run(cli: Cli, stop: StopFlag) -> anyhow::Result<()> {
                 auto,
                 hold: std::time::Duration::from_secs_f64(hold),
                 from_motion,
+                from_recording,
                 actors: if actors > 1 { plans } else { Vec::new() },
                 ..flextrack_calib::live::RunConfig::new(
                     topics.topics(),

@@ -33,6 +33,80 @@ use actors::*;
 mod pose_actors;
 use pose_actors::*;
 
+/// `run --from-recording`: every node matched to the recorded sensor it plays, the strapping
+/// from the file's own segment orientations; a few tries over three seconds for a snapshot in
+/// which every node has sent.
+fn run_from_recording(
+    cfg: &RunConfig,
+    rec: &flextrack_recordings::Recording,
+    ipc: &Ipc,
+    samples: &flextrack_ipc::Subscribing<flextrack_shared::payload::NodeSamples>,
+    stop: &AtomicBool,
+    stream: &mut Stream,
+    prompter: &mut Prompter,
+) -> Result<RunResult, LiveError> {
+    let mut err = std::io::stderr();
+    let started = Instant::now();
+    let mut batches = Vec::new();
+    let mut last = String::from("no orientation from every node yet");
+    while started.elapsed() < Duration::from_secs(3) {
+        if stop.load(Ordering::Relaxed) {
+            return Err(LiveError::Interrupted);
+        }
+        batches.clear();
+        samples.receive_all(Duration::from_millis(200), &mut batches)?;
+        let now = Instant::now();
+        for b in &batches {
+            stream.push(b, now);
+        }
+        let Some(snapshot) = stream.latest() else {
+            continue;
+        };
+        match crate::from_recording::match_nodes(rec, &snapshot) {
+            Ok(m) => {
+                for (addr, &(k, i)) in stream.nodes.iter().zip(&m.nodes) {
+                    let t = &rec.sensors[k];
+                    let _ = writeln!(
+                        err,
+                        "  {:<18} {:<14} sensor {} (sample {i}, {:.2} s)",
+                        addr.to_string(),
+                        t.segment.map_or("?", |s| s.name()),
+                        t.label,
+                        t.samples[i].t
+                    );
+                }
+                let _ = writeln!(
+                    err,
+                    "flextrack-calib: every node matched a sensor of {} (within {:.3} deg); strapping from its segment orientations",
+                    rec.name, m.worst_deg
+                );
+                let (calibration, from_head) = crate::from_recording::calibration_from(
+                    rec,
+                    &stream.nodes,
+                    &m,
+                    cfg.body_height_m,
+                    flextrack_app::unix_ns() / 1_000_000,
+                )
+                .map_err(LiveError::Procedure)?;
+                let _ = writeln!(
+                    err,
+                    "flextrack-calib: {:.2} m ({}), facing {:.0} deg (the file's pelvis)",
+                    calibration.body_height_m(),
+                    if from_head {
+                        "from the file's head height"
+                    } else {
+                        "--height: the file's head height is not a standing subject's"
+                    },
+                    calibration.heading_deg()
+                );
+                return deliver(cfg, ipc, calibration, started, 0, prompter);
+            }
+            Err(e) => last = e,
+        }
+    }
+    Err(LiveError::Procedure(format!("nothing written: {last}")))
+}
+
 pub struct RunConfig {
     pub topics: Topics,
     pub segments: Vec<Segment>,
@@ -55,6 +129,9 @@ pub struct RunConfig {
     pub max_attempts: u8,
     /// Bind from a walk instead of the pose procedure.
     pub from_motion: Option<MotionRun>,
+    /// Calibrate a recording being played as nodes from the file itself
+    /// ([`crate::from_recording`]): no prompts; `segments` are the file's placed sensors'.
+    pub from_recording: Option<flextrack_recordings::Recording>,
     /// Several actors (issue 30), actor 0 first: what each wears and how tall they are.
     /// Empty: one actor, wearing `segments`, `body_height_m` tall. With the poses the actors
     /// take them one after another, in this order; from a walk the nodes are split into actors
@@ -110,6 +187,7 @@ impl RunConfig {
             wait_nodes: Duration::from_secs(20),
             max_attempts: 3,
             from_motion: None,
+            from_recording: None,
             actors: Vec::new(),
         }
     }
@@ -283,6 +361,9 @@ pub fn run(cfg: &RunConfig, stop: &AtomicBool) -> Result<RunResult, LiveError> {
 
     let started = Instant::now();
     let mut repeats = 0;
+    if let Some(rec) = &cfg.from_recording {
+        return run_from_recording(cfg, rec, &ipc, &samples, stop, &mut stream, &mut prompter);
+    }
     if actors > 1 && cfg.from_motion.is_none() {
         return run_pose_actors(
             cfg,
