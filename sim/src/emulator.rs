@@ -161,6 +161,12 @@ impl Emulator {
                     drift_deg_per_min: s.model.drift_rad_per_s.to_degrees() * 60.0,
                     disturbance: s.model.disturbance,
                     actor,
+                    sensor_label: cfg.recording.as_ref().and_then(|p| {
+                        p.tracks()
+                            .iter()
+                            .find(|t| t.segment == Some(s.model.segment))
+                            .map(|t| t.label.clone())
+                    }),
                 })
                 .collect(),
             // One actor: the truth file as it always was (its fields above say it all).

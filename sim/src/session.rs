@@ -55,6 +55,11 @@ pub struct TruthNode {
     /// The actor who wears it (`--actors`; 0 otherwise).
     #[serde(default)]
     pub actor: usize,
+    /// With `--recording`: the label of the recorded sensor this node plays (its segment is
+    /// the one the label names); the strapping is then unknown (identity) and the session's
+    /// body and heading are not the recording's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor_label: Option<String>,
 }
 
 impl Truth {
