@@ -401,6 +401,9 @@ fn forged_replies_are_refused_and_skip_nothing() {
     let _svc = InProcessService::start(cfg);
     let ipc = Ipc::new(&u.topics, "test").unwrap();
     wait_for_nodes(&ipc, 1, 1);
+    // Counted over the window the cycles are collected in: what a loaded machine may lose
+    // while the node joins (its ring outrun before the first query) is not the forger's doing.
+    let before = st_of(&latest_stats(&ipc), NodeAddr::from(addr));
     let samples = collect(&ipc, 3.0);
     let after = latest_stats(&ipc);
     stop.store(true, Ordering::Relaxed);
@@ -412,7 +415,8 @@ fn forged_replies_are_refused_and_skip_nothing() {
     assert!(forged > 30, "{forged} forged replies sent");
     assert!(st.ring_refused > 20, "{} refused", st.ring_refused);
     assert_eq!(
-        st.cycles_lost, 0,
+        st.cycles_lost - before.cycles_lost,
+        0,
         "a forged counter did not make the service skip"
     );
 }
