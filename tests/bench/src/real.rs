@@ -68,6 +68,9 @@ struct Row {
     mean: f64,
     worst: f64,
     pelvis_m: Option<(f64, f64)>,
+    /// The feet (ankle: the foot segment's origin), 3-D, flextrack's against Xsens's: mean
+    /// and max, metres.
+    feet_m: Option<(f64, f64)>,
 }
 
 fn compare(
@@ -98,6 +101,7 @@ fn compare(
     let mut worst = [0.0f64; SEGMENT_COUNT];
     let mut count = 0usize;
     let (mut pelvis_sum, mut pelvis_max) = (0.0, 0.0f64);
+    let (mut feet_sum, mut feet_max, mut feet_n) = (0.0, 0.0f64, 0usize);
     for i in from..n {
         let t = rec.sensors[0].samples[i].t;
         let mut inputs: FrameInputs = [None; SEGMENT_COUNT];
@@ -139,6 +143,18 @@ fn compare(
             pelvis_sum += d;
             pelvis_max = pelvis_max.max(d);
         }
+        for foot in [Segment::LeftFoot, Segment::RightFoot] {
+            // Worn feet only: an unworn foot stays at the rest pose.
+            if rec.on(foot).is_none() {
+                continue;
+            }
+            if let Some(x) = &reference.segments[foot.index()] {
+                let d = (e.positions.origins[foot.index()] - x[i].origin_m).norm();
+                feet_sum += d;
+                feet_max = feet_max.max(d);
+                feet_n += 1;
+            }
+        }
         count += 1;
     }
     let per_segment: Vec<(Segment, f64, f64)> = Segment::ALL
@@ -154,6 +170,7 @@ fn compare(
         mean,
         worst: worst_all,
         pelvis_m: pelvis0.map(|_| (pelvis_sum / count.max(1) as f64, pelvis_max)),
+        feet_m: (feet_n > 0).then(|| (feet_sum / feet_n as f64, feet_max)),
     }
 }
 
@@ -290,19 +307,23 @@ fn xsens(rec: &Recording, pose: ResetPose) -> Option<serde_json::Value> {
             .map(|(_, m, _)| format!("{m:>5.1}"))
             .collect();
         println!(
-            "  {:<28} {:>6.1} {:>6.1}  {}{}",
+            "  {:<28} {:>6.1} {:>6.1}  {}{}{}",
             r.label,
             r.mean,
             r.worst,
             v.join(" "),
             r.pelvis_m
                 .map(|(m, x)| format!("   pelvis horizontal {:.3} / {:.3} m (mean / max)", m, x))
+                .unwrap_or_default(),
+            r.feet_m
+                .map(|(m, x)| format!(", feet 3-D {:.3} / {:.3} m", m, x))
                 .unwrap_or_default()
         );
         out.push(json!({
             "strapping": r.label, "mean_deg": r.mean, "worst_deg": r.worst,
             "per_segment": r.per_segment.iter().map(|(s, m, w)| json!({"segment": s.name(), "mean_deg": m, "worst_deg": w})).collect::<Vec<_>>(),
             "pelvis_horizontal_m": r.pelvis_m.map(|(m, x)| json!({"mean": m, "max": x})),
+            "feet_3d_m": r.feet_m.map(|(m, x)| json!({"mean": m, "max": x})),
         }));
     }
     Some(
