@@ -102,6 +102,11 @@ fn compare(
     let mut count = 0usize;
     let (mut pelvis_sum, mut pelvis_max) = (0.0, 0.0f64);
     let (mut feet_sum, mut feet_max, mut feet_n) = (0.0, 0.0f64, 0usize);
+    // Worn feet only: an unworn foot stays at the rest pose.
+    let worn_feet: Vec<Segment> = [Segment::LeftFoot, Segment::RightFoot]
+        .into_iter()
+        .filter(|f| rec.on(*f).is_some())
+        .collect();
     for i in from..n {
         let t = rec.sensors[0].samples[i].t;
         let mut inputs: FrameInputs = [None; SEGMENT_COUNT];
@@ -143,11 +148,7 @@ fn compare(
             pelvis_sum += d;
             pelvis_max = pelvis_max.max(d);
         }
-        for foot in [Segment::LeftFoot, Segment::RightFoot] {
-            // Worn feet only: an unworn foot stays at the rest pose.
-            if rec.on(foot).is_none() {
-                continue;
-            }
+        for &foot in &worn_feet {
             if let Some(x) = &reference.segments[foot.index()] {
                 let d = (e.positions.origins[foot.index()] - x[i].origin_m).norm();
                 feet_sum += d;
